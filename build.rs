@@ -1,0 +1,17 @@
+//! Build script: compiles `proto/` with protox (no system `protoc` needed) and
+//! embeds an rpath to libtorch so the binary finds it without LD_LIBRARY_PATH.
+use std::path::PathBuf;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    println!("cargo:rerun-if-changed=proto/alpaca.proto");
+    println!("cargo:rerun-if-env-changed=LIBTORCH");
+    let fds = protox::compile(["proto/alpaca.proto"], ["proto"])?;
+    prost_build::Config::new().compile_fds(fds)?;
+    if let Ok(libtorch) = std::env::var("LIBTORCH") {
+        let lib = PathBuf::from(libtorch).join("lib");
+        let lib = lib.canonicalize().unwrap_or(lib);
+        println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
+        // libtorch_cpu finds libcudart/libcupti through its own $ORIGIN rpath.
+    }
+    Ok(())
+}

@@ -1,0 +1,1 @@
+//! The Pusher Robot application (rapier2d). (Being built.)

@@ -1,0 +1,1 @@
+//! The fixed-wing UAV application (rapier3d + aerodynamics). (Being built.)

@@ -1,0 +1,17 @@
+//! alpaca — competency-aware reinforcement-learning agents, as a service.
+//!
+//! Start from [`app::Application`] (the application systems), [`traj::Trajectory`]
+//! (episode data) and [`cli`] (the command line). `docs/ARCHITECTURE.md` describes
+//! every module and how data flows between them.
+#![warn(missing_docs)]
+
+pub mod app;
+pub mod cli;
+pub mod competency;
+pub mod conditions;
+pub mod logic;
+pub mod pwm;
+pub mod server;
+pub mod strategy;
+pub mod traj;
+pub mod vv;

@@ -1,0 +1,2 @@
+//! Strategies: trajectory abstraction, feature scoring, symmetry detection,
+//! categories, trajectory distances, clustering. (Not built yet.)
