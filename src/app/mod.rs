@@ -9,20 +9,20 @@
 pub mod cli;
 mod episode;
 pub mod pusher;
-pub mod uav;
+pub mod render;
 mod scene;
+pub mod uav;
 
 use std::fmt;
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-pub use episode::{run_episode, run_episodes_parallel, EpisodeRequest};
+pub use episode::{EpisodeRequest, run_episode, run_episodes_parallel};
 pub use scene::{Element, Geom, Observable, Scene};
 
 pub use crate::traj::{
-    Dim, Event, Interval, NamedCondition, Outcome, Phase, Scenario, ScenarioRange, Spec,
-    Trajectory,
+    Dim, Event, Interval, NamedCondition, Outcome, Phase, Scenario, ScenarioRange, Spec, Trajectory,
 };
 
 /// Errors of the application layer; `field` names the offending input.
@@ -110,7 +110,10 @@ impl fmt::Debug for Expectations {
             .field("min_speed", &self.min_speed)
             .field("strategy", &self.strategy)
             .field("weight", &self.weight)
-            .field("strategy_score", &self.strategy_score.as_ref().map(|_| "<fn>"))
+            .field(
+                "strategy_score",
+                &self.strategy_score.as_ref().map(|_| "<fn>"),
+            )
             .finish()
     }
 }
@@ -197,12 +200,44 @@ pub trait Application: Send + Sync {
     fn evaluate(&self, scenario: &Scenario, states: &[Vec<f32>], tasks: &[Vec<f32>]) -> Outcome;
     /// An SVG picture of a trajectory.
     fn render_svg(&self, trajectory: &Trajectory) -> String;
+    /// A coarse behaviour label of a trajectory (e.g. the Pusher's contact pattern:
+    /// `push`, `tap`, `wall bounce`), used by `simulate --summary`. Default: none.
+    fn behaviour(&self, _trajectory: &Trajectory) -> Option<String> {
+        None
+    }
+    /// Retrains the application's default agent (`alpaca train-agent --app …`) and
+    /// returns a short report. Default: the application has no trainable agent.
+    fn train_agent(&self, _opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
+        Err(AppError::field(
+            "app",
+            format!("`{}` has no trainable agent", self.spec().app),
+        ))
+    }
+}
+
+/// Options of `alpaca train-agent`, passed to [`Application::train_agent`].
+/// Applications interpret the numbers as budgets and document their defaults.
+#[derive(Clone, Debug, Default)]
+pub struct TrainOptions {
+    /// Where to write the weights (default: the application's `models/<app>/…` file).
+    pub out: Option<std::path::PathBuf>,
+    /// Seed of all random streams.
+    pub seed: u64,
+    /// Outer iterations (DAgger rounds, …); 0 = the application's default.
+    pub iterations: usize,
+    /// Episodes per iteration; 0 = the application's default.
+    pub episodes: usize,
+    /// Gradient epochs per iteration; 0 = the application's default.
+    pub epochs: usize,
+    /// Worker threads (rayon and libtorch); 0 = all cores.
+    pub threads: usize,
 }
 
 /// All built-in applications, sorted by id.
 pub fn registry() -> Vec<Arc<dyn Application>> {
     let apps: Vec<Arc<dyn Application>> = vec![
         // Applications register here, one line each.
+        Arc::new(pusher::Pusher::new()),
     ];
     let mut apps = apps;
     apps.sort_by(|a, b| a.spec().app.cmp(&b.spec().app));

@@ -1,0 +1,280 @@
+//! Pusher tests: determinism, scenario validity, JSON round-trip replay, event
+//! recording, evaluation from states, bad input naming the field.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::*;
+use crate::app::{EpisodeRequest, Expectations, run_episode};
+use crate::traj::Phase;
+
+fn sample(n: usize, seed: u64, stochastic: bool) -> Vec<Scenario> {
+    let app = Pusher::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            app.sample_scenario(&mut rng, &ScenarioRange::default(), stochastic)
+                .unwrap()
+        })
+        .collect()
+}
+
+fn run(s: &Scenario, policy: &str) -> Trajectory {
+    let app = Pusher::new();
+    run_episode(
+        &app,
+        &EpisodeRequest {
+            scenario: s.clone(),
+            policy: policy.into(),
+            expectations: Expectations::default(),
+        },
+    )
+    .unwrap()
+}
+
+fn bits(t: &Trajectory) -> Vec<u32> {
+    t.states.iter().flatten().map(|x| x.to_bits()).collect()
+}
+
+#[test]
+fn deterministic_variant_is_bit_for_bit_reproducible() {
+    for s in sample(3, 1, false) {
+        let a = run(&s, "random");
+        let b = run(&s, "random");
+        assert_eq!(bits(&a), bits(&b));
+        assert_eq!(a, b);
+    }
+}
+
+#[test]
+fn stochastic_variant_is_reproducible_from_its_seed_and_differs_across_seeds() {
+    let s = sample(1, 2, true).remove(0);
+    assert!(!s.hidden.is_empty());
+    for h in &s.hidden {
+        assert!(s.params.contains_key(h));
+    }
+    let a = run(&s, "random");
+    assert_eq!(bits(&a), bits(&run(&s, "random")));
+    let mut s2 = s.clone();
+    s2.seed ^= 1;
+    // Same initial configuration, another noise stream (and random torques): the paths differ.
+    assert_ne!(bits(&a), bits(&run(&s2, "random")));
+}
+
+#[test]
+fn stochastic_noise_changes_the_path_for_the_same_actions() {
+    let det = sample(1, 3, false).remove(0);
+    let mut sto = det.clone();
+    sto.stochastic = true;
+    let mut a = PusherSim::new();
+    let mut b = PusherSim::new();
+    Simulator::reset(&mut a, &det).unwrap();
+    Simulator::reset(&mut b, &sto).unwrap();
+    let mut ev = Vec::new();
+    for _ in 0..20 {
+        a.step_into(&[0.5, -0.3], &mut ev);
+        b.step_into(&[0.5, -0.3], &mut ev);
+    }
+    assert_ne!(a.state(), b.state());
+}
+
+#[test]
+fn sampled_scenarios_are_valid_and_inside_the_range() {
+    let app = Pusher::new();
+    let range = crate::app::cli::parse_range(r#"{"ball_radius":{"min":0.01,"max":0.02}}"#).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    for _ in 0..200 {
+        let s = app.sample_scenario(&mut rng, &range, false).unwrap();
+        app.validate_scenario(&s).unwrap();
+        let r = s.params["ball_radius"];
+        assert!((0.01..=0.02).contains(&r), "{r}");
+        let p = scenario::Params::from_scenario(&s).unwrap();
+        let d = scenario::dist([p.ball_x, p.ball_y], [p.target_x, p.target_y]);
+        assert!(d >= scenario::MIN_BALL_TARGET_DIST);
+    }
+}
+
+#[test]
+fn named_conditions_sample_inside_their_ranges() {
+    let app = Pusher::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for c in app.conditions() {
+        for _ in 0..20 {
+            let s = app.sample_scenario(&mut rng, &c.range, false).unwrap();
+            for (k, iv) in &c.range.params {
+                if let Some(v) = s.params.get(k) {
+                    assert!(
+                        *v >= iv.min - 1e-6 && *v <= iv.max + 1e-6,
+                        "{} {k}={v}",
+                        c.name
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn scenario_json_round_trip_replays_identically() {
+    for s in sample(2, 6, true).into_iter().chain(sample(2, 7, false)) {
+        let a = run(&s, "random");
+        let text = serde_json::to_string(&a).unwrap();
+        let back: Trajectory = serde_json::from_str(&text).unwrap();
+        assert_eq!(back.scenario, s);
+        let b = run(&back.scenario, "random");
+        assert_eq!(bits(&a), bits(&b));
+        assert_eq!(a.events, b.events);
+        assert_eq!(a.outcome, b.outcome);
+    }
+}
+
+#[test]
+fn contact_events_are_paired_and_name_parts() {
+    let mut seen = 0;
+    for s in sample(10, 8, false) {
+        let t = run(&s, "random");
+        let mut open: std::collections::BTreeMap<String, usize> = Default::default();
+        for e in t.events.iter().filter(|e| e.kind == "contact") {
+            assert!(PARTS.contains(&e.object.as_str()), "{}", e.object);
+            match e.phase {
+                Phase::Start => assert!(open.insert(e.object.clone(), e.step).is_none()),
+                Phase::End => {
+                    let start = open.remove(&e.object).expect("end without start");
+                    assert_eq!(e.value, Some((e.step - start) as f64));
+                    seen += 1;
+                }
+                Phase::Instant => panic!("contact events are start/end"),
+            }
+        }
+        assert!(open.is_empty(), "open contacts at episode end: {open:?}");
+    }
+    assert!(
+        seen > 0,
+        "random flailing should touch the ball at least once in 10 episodes"
+    );
+}
+
+#[test]
+fn a_ball_rolling_into_a_wall_records_the_wall_contact() {
+    let app = Pusher::new();
+    let mut s = sample(1, 9, false).remove(0);
+    // Arm folded away to the west, ball near the east wall, pushed east by the first step.
+    s.params.insert("q1".into(), std::f64::consts::PI);
+    s.params.insert("q2".into(), 0.0);
+    s.params.insert("ball_x".into(), 0.44);
+    s.params.insert("ball_y".into(), 0.0);
+    s.params.insert("target_x".into(), 0.0);
+    s.params.insert("target_y".into(), 0.3);
+    app.validate_scenario(&s).unwrap();
+    let mut sim = PusherSim::new();
+    Simulator::reset(&mut sim, &s).unwrap();
+    // Give the ball an eastward push through the simulator's own API.
+    sim.push_ball_for_test([1.0, 0.0]);
+    let mut ev = Vec::new();
+    for _ in 0..10 {
+        sim.step_into(&[0.0, 0.0], &mut ev);
+    }
+    assert!(
+        ev.iter()
+            .any(|e| e.object == "wall_east" && e.phase == Phase::Start),
+        "{ev:?}"
+    );
+}
+
+#[test]
+fn evaluate_from_states_matches_the_simulator_outcome() {
+    let app = Pusher::new();
+    for s in sample(6, 10, false) {
+        let t = run(&s, "expert");
+        let o = app.evaluate(&s, &t.states, &t.tasks);
+        assert_eq!(o, t.outcome);
+    }
+}
+
+#[test]
+fn bad_scenarios_name_the_field() {
+    let app = Pusher::new();
+    let base = sample(1, 11, false).remove(0);
+    let check = |edit: &dyn Fn(&mut Scenario), field: &str| {
+        let mut s = base.clone();
+        edit(&mut s);
+        let e = app.validate_scenario(&s).unwrap_err().to_string();
+        assert!(e.contains(field), "{e} should name {field}");
+    };
+    check(
+        &|s| {
+            s.params.insert("ball_x".into(), 0.49);
+        },
+        "params.ball_x",
+    );
+    check(
+        &|s| {
+            s.params.insert("ball_y".into(), f64::NAN);
+        },
+        "params.ball_y",
+    );
+    check(
+        &|s| {
+            s.params.insert("ball_radius".into(), -0.01);
+        },
+        "params.ball_radius",
+    );
+    check(
+        &|s| {
+            s.params.remove("target_x");
+        },
+        "params.target_x",
+    );
+    check(
+        &|s| {
+            s.params.insert("wind".into(), 1.0);
+        },
+        "params.wind",
+    );
+    check(
+        &|s| {
+            s.app = "uav".into();
+        },
+        "app",
+    );
+}
+
+#[test]
+fn scene_has_the_report_elements_and_roles() {
+    let app = Pusher::new();
+    let s = sample(1, 12, false).remove(0);
+    let scene = app.scene(&s);
+    for name in [
+        "origin",
+        "upper arm",
+        "forearm",
+        "elbow",
+        "hand",
+        "ball center",
+        "ball edge",
+        "target center",
+        "target edge",
+        "east wall",
+        "north-east corner",
+    ] {
+        assert!(scene.elements.iter().any(|e| e.name == name), "{name}");
+    }
+    let roles: Vec<&String> = scene.elements.iter().flat_map(|e| &e.roles).collect();
+    for r in [
+        "wall closest to target",
+        "corner furthest from ball",
+        "wall center closest to target",
+    ] {
+        assert_eq!(roles.iter().filter(|x| x.as_str() == r).count(), 1, "{r}");
+    }
+    assert!(scene.observables.iter().any(|o| o.name == "ball radius"));
+    assert!(scene.observables.iter().any(|o| o.name == "ball mass"));
+}
+
+#[test]
+fn render_draws_an_svg() {
+    let s = sample(1, 13, false).remove(0);
+    let t = run(&s, "random");
+    let svg = Pusher::new().render_svg(&t);
+    assert!(svg.starts_with("<svg") && svg.contains("polyline") && svg.ends_with("</svg>"));
+}
