@@ -1,28 +1,388 @@
-//! Command-line entry points of `competency`.
+//! Command-line entry points of `competency`: `alpaca assess` (pre-mission GOA of
+//! scenarios) and `alpaca bench etgoa` (the ET-GOA δ sweep).
 
-/// Arguments of the `Assess` command (placeholder until implemented).
+use std::io::{BufRead, Write};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context, bail};
+
+use super::bench::{RecordedEpisode, SweepRow, SweepSetup, sweep};
+use super::forecasters::SimulatorForecaster;
+use super::synthetic::{Drift, DriftForecaster};
+use super::{
+    AssessConfig, Forecaster, GoaForm, History, MonitorConfig, OutcomeRequest, ProportionInterval,
+    SurpriseConfig, SurpriseMethod, assess, resolve_requests,
+};
+use crate::app::{Application, Scenario};
+
+/// Where Monte-Carlo samples come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ForecasterKind {
+    /// The application's stochastic simulator and agent (ground truth; mission start only).
+    Simulator,
+}
+
+/// Confidence-interval kind for probabilities.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum IntervalKind {
+    /// Wilson score interval.
+    Wilson,
+    /// Clopper–Pearson exact interval.
+    ClopperPearson,
+}
+
+impl From<IntervalKind> for ProportionInterval {
+    fn from(k: IntervalKind) -> Self {
+        match k {
+            IntervalKind::Wilson => ProportionInterval::Wilson,
+            IntervalKind::ClopperPearson => ProportionInterval::ClopperPearson,
+        }
+    }
+}
+
+/// Surprise Index estimator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum MethodKind {
+    /// Per-dimension Gaussian two-sided tail, minimum over dimensions.
+    Gaussian,
+    /// Mahalanobis distance with the χ² tail.
+    Mahalanobis,
+    /// Kernel-density highest-density-region integral.
+    Kde,
+}
+
+impl From<MethodKind> for SurpriseMethod {
+    fn from(k: MethodKind) -> Self {
+        match k {
+            MethodKind::Gaussian => SurpriseMethod::Gaussian,
+            MethodKind::Mahalanobis => SurpriseMethod::Mahalanobis,
+            MethodKind::Kde => SurpriseMethod::Kde,
+        }
+    }
+}
+
+/// Pre-mission competency assessment (GOA) of one or more scenarios.
+///
+/// Example: `alpaca assess --app pusher --scenario s.json --outcomes success,time_to_goal=15 --samples 100`
 #[derive(Debug, clap::Args)]
 pub struct AssessArgs {
-    /// Free-form arguments (placeholder).
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    pub rest: Vec<String>,
+    /// Application id (`pusher`, `uav`).
+    #[arg(long)]
+    pub app: String,
+    /// A scenario as JSON (one object), or JSON lines with one scenario per line.
+    #[arg(long, value_name = "FILE")]
+    pub scenario: PathBuf,
+    /// Outcomes, comma-separated: `metric` (pass/fail), `metric=T` (threshold T) or
+    /// `metric=T1:T2:T3@T` (bins cut at T1 < T2 < T3, competency threshold T).
+    /// Prefix `raw:` for the scalar GOA form, e.g. `raw:battery_left=20`.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub outcomes: Vec<String>,
+    /// Monte-Carlo samples per scenario.
+    #[arg(long, default_value_t = 100)]
+    pub samples: usize,
+    /// Confidence level of the intervals.
+    #[arg(long, default_value_t = 0.9)]
+    pub confidence: f64,
+    /// Interval for probabilities.
+    #[arg(long, value_enum, default_value = "wilson")]
+    pub interval: IntervalKind,
+    /// Source of the Monte-Carlo samples.
+    #[arg(long, value_enum, default_value = "simulator")]
+    pub forecaster: ForecasterKind,
+    /// Policy to assess (`agent` or `random`).
+    #[arg(long, default_value = "agent")]
+    pub policy: String,
+    /// Print the whole assessment as one JSON line per scenario instead of statements.
+    #[arg(long)]
+    pub json: bool,
 }
 
-/// Runs the `Assess` command.
-pub fn run_assess(_args: AssessArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`Assess` is not implemented yet")
+/// Parses one `--outcomes` item (see [`AssessArgs::outcomes`]).
+pub fn parse_outcome(spec: &str) -> anyhow::Result<OutcomeRequest> {
+    let spec = spec.trim();
+    let (form, spec) = match spec.strip_prefix("raw:") {
+        Some(rest) => (GoaForm::Raw, rest),
+        None => (GoaForm::Ordinal, spec),
+    };
+    let Some((metric, rest)) = spec.split_once('=') else {
+        if spec.is_empty() {
+            bail!("--outcomes: empty outcome");
+        }
+        return Ok(OutcomeRequest {
+            metric: spec.into(),
+            thresholds: vec![],
+            threshold: None,
+            form,
+        });
+    };
+    let num = |s: &str| -> anyhow::Result<f64> {
+        s.trim()
+            .parse::<f64>()
+            .with_context(|| format!("--outcomes `{spec}`: `{s}` is not a number"))
+    };
+    let (edges, chosen) = match rest.split_once('@') {
+        Some((e, c)) => (e, Some(num(c)?)),
+        None => (rest, None),
+    };
+    let edges: Vec<f64> = edges.split(':').map(num).collect::<anyhow::Result<_>>()?;
+    let (thresholds, threshold) = match (edges.len(), chosen) {
+        (1, None) => (vec![], Some(edges[0])),
+        (_, c) => (edges, c),
+    };
+    Ok(OutcomeRequest {
+        metric: metric.trim().into(),
+        thresholds,
+        threshold,
+        form,
+    })
 }
 
-/// Arguments of the `BenchEtgoa` command (placeholder until implemented).
+fn read_scenarios(path: &PathBuf) -> anyhow::Result<Vec<Scenario>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    if let Ok(s) = serde_json::from_str::<Scenario>(&text) {
+        return Ok(vec![s]);
+    }
+    let mut out = Vec::new();
+    for (i, line) in std::io::BufReader::new(text.as_bytes()).lines().enumerate() {
+        let line = line?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        out.push(
+            serde_json::from_str::<Scenario>(&line)
+                .with_context(|| format!("{} line {}: not a scenario", path.display(), i + 1))?,
+        );
+    }
+    if out.is_empty() {
+        bail!("{}: no scenario found", path.display());
+    }
+    Ok(out)
+}
+
+/// Runs `alpaca assess`.
+pub fn run_assess(args: AssessArgs) -> anyhow::Result<()> {
+    let app: Arc<dyn Application> = crate::app::get(&args.app)?;
+    let requests: Vec<OutcomeRequest> = args
+        .outcomes
+        .iter()
+        .map(|s| parse_outcome(s))
+        .collect::<anyhow::Result<_>>()?;
+    let resolved = resolve_requests(&requests, &app.outcome_metrics())?;
+    if !(2..=100_000).contains(&args.samples) {
+        bail!("--samples must be between 2 and 100000");
+    }
+    let cfg = AssessConfig {
+        confidence: args.confidence,
+        interval: args.interval.into(),
+        ..AssessConfig::default()
+    };
+    cfg.validate()?;
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    for (i, scenario) in read_scenarios(&args.scenario)?.into_iter().enumerate() {
+        app.validate_scenario(&scenario)
+            .with_context(|| format!("scenario {}", i + 1))?;
+        let obs = app.initial_observation(&scenario)?;
+        let t0 = std::time::Instant::now();
+        let samples = match args.forecaster {
+            ForecasterKind::Simulator => {
+                let mut f = SimulatorForecaster::new(app.clone(), scenario.clone(), &args.policy);
+                f.forecast(&History::new(obs.state, obs.task), args.samples)?
+            }
+        };
+        let a = assess(&samples.outcomes, &resolved, &cfg)?;
+        let secs = t0.elapsed().as_secs_f64();
+        if args.json {
+            let line = serde_json::json!({
+                "app": args.app, "scenario": scenario, "forecaster": format!("{:?}", args.forecaster).to_lowercase(),
+                "seconds": secs, "assessment": a,
+            });
+            writeln!(out, "{line}")?;
+        } else {
+            writeln!(
+                out,
+                "# scenario {} (seed {}), {} samples from the {:?} forecaster, {:.2} s",
+                i + 1,
+                scenario.seed,
+                a.n_samples,
+                args.forecaster,
+                secs
+            )?;
+            for s in &a.statements {
+                writeln!(out, "{s}")?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// ET-GOA δ sweep: replays episodes through ET-GOA for each δ and through periodic GOA,
+/// printing per δ the re-assessments, compute time and MSE from periodic GOA.
 #[derive(Debug, clap::Args)]
 pub struct BenchEtgoaArgs {
-    /// Free-form arguments (placeholder).
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    pub rest: Vec<String>,
+    /// Applications, comma-separated (`pusher`, `uav`, or `synthetic` for the built-in drift system).
+    #[arg(long, value_delimiter = ',', default_value = "pusher,uav")]
+    pub apps: Vec<String>,
+    /// Thresholds δ to sweep.
+    #[arg(long, value_delimiter = ',', default_value = "0.01,0.02,0.05,0.1,0.2")]
+    pub deltas: Vec<f64>,
+    /// Episodes per application.
+    #[arg(long, default_value_t = 4)]
+    pub episodes: usize,
+    /// Monte-Carlo samples per forecast.
+    #[arg(long, default_value_t = 100)]
+    pub samples: usize,
+    /// Surprise Index estimator.
+    #[arg(long, value_enum, default_value = "gaussian")]
+    pub method: MethodKind,
+    /// Period of the periodic reference, in steps.
+    #[arg(long, default_value_t = 1)]
+    pub period: usize,
+    /// Outcomes to assess (same syntax as `alpaca assess --outcomes`).
+    #[arg(long, value_delimiter = ',', default_value = "success")]
+    pub outcomes: Vec<String>,
+    /// Seed of the episodes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
-/// Runs the `BenchEtgoa` command.
-pub fn run_bench_etgoa(_args: BenchEtgoaArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`BenchEtgoa` is not implemented yet")
+fn print_rows(rows: &[SweepRow]) -> anyhow::Result<()> {
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    for r in rows {
+        writeln!(out, "{}", serde_json::to_string(r)?)?;
+    }
+    let mut err = std::io::stderr().lock();
+    writeln!(
+        err,
+        "{:<10} {:<9} {:>6} {:>6} {:>8} {:>8} {:>9} {:>7} {:>9} {:>9}",
+        "app",
+        "mode",
+        "delta",
+        "steps",
+        "re-assm",
+        "fewer%",
+        "seconds",
+        "t-ratio",
+        "mse",
+        "noise-mse"
+    )?;
+    for r in rows {
+        writeln!(
+            err,
+            "{:<10} {:<9} {:>6} {:>6} {:>8} {:>8.1} {:>9.3} {:>7.3} {:>9.5} {:>9.5}",
+            r.app,
+            r.mode,
+            r.delta.map(|d| d.to_string()).unwrap_or_else(|| "-".into()),
+            r.steps,
+            r.reassessments,
+            r.fewer_than_periodic_pct,
+            r.seconds,
+            r.time_ratio,
+            r.mse,
+            r.periodic_noise_mse
+        )?;
+    }
+    Ok(())
 }
 
+/// Runs `alpaca bench etgoa`.
+pub fn run_bench_etgoa(args: BenchEtgoaArgs) -> anyhow::Result<()> {
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let requests: Vec<OutcomeRequest> = args
+        .outcomes
+        .iter()
+        .map(|s| parse_outcome(s))
+        .collect::<anyhow::Result<_>>()?;
+    let base = MonitorConfig {
+        samples: args.samples,
+        surprise: SurpriseConfig {
+            method: args.method.into(),
+            ..SurpriseConfig::default()
+        },
+        ..MonitorConfig::default()
+    };
+    base.validate()?;
+    for app in &args.apps {
+        let rows = match app.as_str() {
+            "synthetic" => bench_synthetic(&args, &requests, &base)?,
+            other => {
+                let _ = crate::app::get(other)?;
+                bail!(
+                    "`bench etgoa --apps {other}` needs the world-model forecaster, which is not available in this build yet; \
+                     try `--apps synthetic`"
+                );
+            }
+        };
+        print_rows(&rows)?;
+    }
+    Ok(())
+}
+
+/// Synthetic episodes: half undisturbed, half pushed back once at a random step.
+fn bench_synthetic(
+    args: &BenchEtgoaArgs,
+    requests: &[OutcomeRequest],
+    base: &MonitorConfig,
+) -> anyhow::Result<Vec<SweepRow>> {
+    use rand::{Rng, SeedableRng};
+    let sys = Drift::default();
+    let resolved = resolve_requests(requests, &sys.metrics())?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.seed);
+    let episodes: Vec<RecordedEpisode> = (0..args.episodes)
+        .map(|i| {
+            let push = (i % 2 == 1).then(|| {
+                (
+                    rng.random_range(5..sys.horizon - 5),
+                    -rng.random_range(3.0..10.0f32),
+                )
+            });
+            let states = sys.simulate(push, Some(args.seed.wrapping_add(i as u64)));
+            RecordedEpisode {
+                tasks: vec![vec![]; states.len()],
+                actions: vec![vec![]; states.len() - 1],
+                states,
+            }
+        })
+        .collect();
+    let spec = sys.spec();
+    let setup = SweepSetup {
+        app: "synthetic",
+        spec: &spec,
+        requests: &resolved,
+        base,
+        episodes: &episodes,
+        deltas: &args.deltas,
+        period: args.period,
+    };
+    Ok(sweep(setup, |s| Ok(DriftForecaster::new(sys.clone(), s)))?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn outcome_specs_parse() {
+        let r = parse_outcome("success").unwrap();
+        assert_eq!(
+            (r.metric.as_str(), r.thresholds.len(), r.threshold),
+            ("success", 0, None)
+        );
+        let r = parse_outcome("time_to_goal=15").unwrap();
+        assert_eq!((r.thresholds.clone(), r.threshold), (vec![], Some(15.0)));
+        let r = parse_outcome("distance=20:30:40@30").unwrap();
+        assert_eq!(
+            (r.thresholds.clone(), r.threshold),
+            (vec![20.0, 30.0, 40.0], Some(30.0))
+        );
+        let r = parse_outcome("raw:battery_left=20").unwrap();
+        assert_eq!(r.form, GoaForm::Raw);
+        assert!(parse_outcome("x=abc").is_err());
+        assert!(parse_outcome("").is_err());
+    }
+}
