@@ -1,54 +1,480 @@
-//! Command-line entry points of `pwm`.
+//! Command-line entry points of `pwm`: `alpaca pwm train`, `alpaca pwm eval`,
+//! `alpaca forecast` and `alpaca bench forecast`.
 
-/// Arguments of the `PwmTrain` command (placeholder until implemented).
+use std::io::{BufRead, IsTerminal, Write};
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use serde::Deserialize;
+
+use super::{
+    EvalConfig, ForecastLimits, ForecastOptions, Forecaster, ModelConfig, ModelKind, Threshold,
+    TrainConfig, artefact_name, checkpoint_dir, evaluate_calibration, generate_data,
+    resolve_app, train,
+};
+use crate::traj::{Scenario, Trajectory};
+
+fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    let pb = if std::io::stderr().is_terminal() {
+        indicatif::ProgressBar::new(len)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    if let Ok(style) = indicatif::ProgressStyle::with_template(
+        "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}",
+    ) {
+        pb.set_style(style);
+    }
+    pb.set_prefix(what.to_string());
+    pb
+}
+
+/// Arguments of `alpaca pwm train`.
 #[derive(Debug, clap::Args)]
 pub struct PwmTrainArgs {
-    /// Free-form arguments (placeholder).
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    pub rest: Vec<String>,
+    /// Application id (`pusher`, `uav`, or the toy `lingauss`).
+    #[arg(long)]
+    pub app: String,
+    /// Train on the stochastic simulator variant (writes `pwm-stochastic.*`).
+    #[arg(long)]
+    pub stochastic: bool,
+    /// Training episodes to simulate.
+    #[arg(long, default_value_t = 300)]
+    pub episodes: usize,
+    /// Fraction of episodes driven by the agent (the rest use random actions).
+    #[arg(long, default_value_t = 0.25)]
+    pub agent_fraction: f64,
+    /// Epochs of each phase (ensemble, VAE, baseline).
+    #[arg(long, default_value_t = 30)]
+    pub epochs: usize,
+    /// Mini-batch size (trajectories).
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    /// Learning rate (Adam).
+    #[arg(long, default_value_t = 2e-3)]
+    pub lr: f64,
+    /// Ensemble members.
+    #[arg(long, default_value_t = 5)]
+    pub members: i64,
+    /// GRU hidden size of each member.
+    #[arg(long, default_value_t = 128)]
+    pub hidden: i64,
+    /// KL weight β of the VAE.
+    #[arg(long, default_value_t = 1.0)]
+    pub beta: f64,
+    /// Free bits per latent dimension (nats).
+    #[arg(long, default_value_t = 0.05)]
+    pub free_bits: f64,
+    /// Seed of data generation and training.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Directory of trained artefacts (`<dir>/<app>/pwm*.{safetensors,json}`).
+    #[arg(long, default_value = "models")]
+    pub models: PathBuf,
+    /// Directory of checkpoints and cached training data.
+    #[arg(long, default_value = "data")]
+    pub data_dir: PathBuf,
+    /// Ignore an existing checkpoint and start over.
+    #[arg(long)]
+    pub fresh: bool,
+    /// libtorch threads.
+    #[arg(long, default_value_t = 2)]
+    pub threads: i32,
 }
 
-/// Runs the `PwmTrain` command.
-pub fn run_pwm_train(_args: PwmTrainArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`PwmTrain` is not implemented yet")
+/// Runs `alpaca pwm train`.
+pub fn run_pwm_train(a: PwmTrainArgs) -> anyhow::Result<()> {
+    tch::set_num_threads(a.threads.max(1));
+    tch::set_num_interop_threads(1);
+    let app = resolve_app(&a.app)?;
+    let ckpt = checkpoint_dir(&a.data_dir, &a.app, a.stochastic);
+    if a.fresh {
+        let _ = std::fs::remove_dir_all(&ckpt);
+    }
+    std::fs::create_dir_all(&ckpt).with_context(|| format!("creating {}", ckpt.display()))?;
+    let data_file = ckpt.join(format!("trajectories-{}-{}.jsonl", a.episodes, a.seed));
+    let data: Vec<Trajectory> = if let Ok(text) = std::fs::read_to_string(&data_file) {
+        text.lines()
+            .filter(|l| !l.trim().is_empty())
+            .map(serde_json::from_str)
+            .collect::<Result<_, _>>()
+            .with_context(|| format!("reading cached data {}", data_file.display()))?
+    } else {
+        eprintln!("simulating {} training episodes of `{}` …", a.episodes, a.app);
+        let d = generate_data(app.as_ref(), a.episodes, a.agent_fraction, a.stochastic, a.seed)?;
+        let mut f = std::io::BufWriter::new(std::fs::File::create(&data_file)?);
+        for t in &d {
+            serde_json::to_writer(&mut f, t)?;
+            writeln!(f)?;
+        }
+        d
+    };
+    let cfg = TrainConfig {
+        model: ModelConfig {
+            members: a.members,
+            hidden: a.hidden,
+            beta: a.beta,
+            free_bits: a.free_bits,
+            ..ModelConfig::default()
+        },
+        epochs: a.epochs,
+        batch: a.batch,
+        lr: a.lr,
+        seed: a.seed,
+        ..TrainConfig::default()
+    };
+    let pb = progress_bar((3 * a.epochs) as u64, &format!("pwm train {}", a.app));
+    let model = train(app.as_ref(), &data, &cfg, a.stochastic, Some(&ckpt), &mut |p| {
+        pb.set_position(p.done as u64);
+        pb.set_message(format!("{} {}/{} loss {:.4}", p.phase, p.epoch, p.epochs, p.loss));
+        if pb.is_hidden() {
+            eprintln!(
+                "{{\"event\":\"pwm_train_progress\",\"phase\":\"{}\",\"epoch\":{},\"epochs\":{},\"done\":{},\"total\":{},\"loss\":{:.6}}}",
+                p.phase, p.epoch, p.epochs, p.done, p.total, p.loss
+            );
+        }
+    })?;
+    pb.finish_and_clear();
+    let dir = a.models.join(&a.app);
+    let name = artefact_name(a.stochastic);
+    model.save(&dir, name)?;
+    let t = &model.meta.training;
+    println!(
+        "{}",
+        serde_json::json!({
+            "app": a.app,
+            "version": model.meta.version,
+            "artefact": dir.join(name).display().to_string(),
+            "trajectories": t.trajectories,
+            "transitions": t.transitions,
+            "wall_s": t.wall_s,
+            "ensemble_loss": [t.ensemble_loss.first(), t.ensemble_loss.last()],
+            "vae_loss": [t.vae_loss.first(), t.vae_loss.last()],
+            "vae_kl": t.vae_kl.last(),
+            "baseline_loss": [t.baseline_loss.first(), t.baseline_loss.last()],
+        })
+    );
+    Ok(())
 }
 
-/// Arguments of the `PwmEval` command (placeholder until implemented).
+/// Arguments of `alpaca pwm eval`.
 #[derive(Debug, clap::Args)]
 pub struct PwmEvalArgs {
-    /// Free-form arguments (placeholder).
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    pub rest: Vec<String>,
+    /// Application id.
+    #[arg(long)]
+    pub app: String,
+    /// Evaluate against the stochastic simulator (with the stochastic model).
+    #[arg(long)]
+    pub stochastic: bool,
+    /// Fresh scenarios.
+    #[arg(long, default_value_t = 50)]
+    pub scenarios: usize,
+    /// Forecast samples per scenario.
+    #[arg(long, default_value_t = 100)]
+    pub samples: usize,
+    /// Real rollouts per scenario.
+    #[arg(long, default_value_t = 50)]
+    pub rollouts: usize,
+    /// Seed of scenario sampling.
+    #[arg(long, default_value_t = 2024)]
+    pub seed: u64,
+    /// Directory of trained artefacts.
+    #[arg(long, default_value = "models")]
+    pub models: PathBuf,
+    /// Print the full report as one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// libtorch threads.
+    #[arg(long, default_value_t = 1)]
+    pub threads: i32,
 }
 
-/// Runs the `PwmEval` command.
-pub fn run_pwm_eval(_args: PwmEvalArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`PwmEval` is not implemented yet")
+/// Runs `alpaca pwm eval`.
+pub fn run_pwm_eval(a: PwmEvalArgs) -> anyhow::Result<()> {
+    tch::set_num_threads(a.threads.max(1));
+    tch::set_num_interop_threads(1);
+    let app = resolve_app(&a.app)?;
+    let fc = Forecaster::load_default(app, &a.models, a.stochastic)?;
+    let cfg = EvalConfig {
+        scenarios: a.scenarios,
+        samples: a.samples,
+        rollouts: a.rollouts,
+        stochastic: a.stochastic,
+        seed: a.seed,
+        bins: 10,
+    };
+    let pb = progress_bar(a.scenarios as u64, &format!("pwm eval {}", a.app));
+    let r = evaluate_calibration(&fc, &cfg, &mut |i, _| pb.set_position(i as u64))?;
+    pb.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+        return Ok(());
+    }
+    println!(
+        "Brier score of P(success), app `{}` ({}), {} scenarios × {} real rollouts, {} forecast samples",
+        r.app,
+        if a.stochastic { "stochastic" } else { "deterministic" },
+        r.scenarios,
+        r.rollouts,
+        r.samples
+    );
+    println!("model {}", r.model_version);
+    println!("{:<10} {:>8} {:>12}", "model", "brier", "calibration");
+    for m in &r.models {
+        println!(
+            "{:<10} {:>8.4} {:>12.4}",
+            serde_json::to_value(m.kind)?.as_str().unwrap_or("?"),
+            m.brier,
+            m.calibration
+        );
+    }
+    println!("irreducible part (mean f(1-f)): {:.4}", r.irreducible);
+    for m in &r.models {
+        println!(
+            "\nreliability ({}): bin  count  mean_forecast  mean_observed",
+            serde_json::to_value(m.kind)?.as_str().unwrap_or("?")
+        );
+        for b in &m.reliability {
+            let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
+            println!(
+                "  [{:.1},{:.1}{} {:>5}  {:>13}  {:>13}",
+                b.lo,
+                b.hi,
+                if b.hi >= 1.0 { "]" } else { ")" },
+                b.count,
+                f(b.mean_forecast),
+                f(b.mean_observed)
+            );
+        }
+    }
+    println!("{}", serde_json::json!({
+        "app": r.app,
+        "brier_vae": r.models[0].brier,
+        "brier_baseline": r.models[1].brier,
+        "brier_ensemble": r.models[2].brier,
+        "scenarios": r.scenarios,
+        "rollouts": r.rollouts,
+    }));
+    Ok(())
 }
 
-/// Arguments of the `Forecast` command (placeholder until implemented).
+/// Arguments of `alpaca forecast`.
 #[derive(Debug, clap::Args)]
 pub struct ForecastArgs {
-    /// Free-form arguments (placeholder).
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    pub rest: Vec<String>,
+    /// Application id.
+    #[arg(long)]
+    pub app: String,
+    /// JSON-lines file: one scenario per line, or `{"scenario": …, "history": {"states": …, "actions": …}}`.
+    #[arg(long)]
+    pub scenarios: PathBuf,
+    /// Samples per scenario.
+    #[arg(long, default_value_t = 100)]
+    pub samples: usize,
+    /// Steps to forecast (default: the application's horizon).
+    #[arg(long)]
+    pub horizon: Option<usize>,
+    /// Include the sampled trajectories in the output.
+    #[arg(long)]
+    pub trajectories: bool,
+    /// Model family: `vae`, `ensemble` or `baseline`.
+    #[arg(long, default_value = "vae")]
+    pub kind: String,
+    /// Outcome threshold(s), e.g. `time_to_goal<=15` (repeatable).
+    #[arg(long = "threshold")]
+    pub thresholds: Vec<String>,
+    /// Seed of the forecasts (scenario `i` uses seed + i).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Directory of trained artefacts.
+    #[arg(long, default_value = "models")]
+    pub models: PathBuf,
+    /// Largest accepted `--samples`.
+    #[arg(long, default_value_t = ForecastLimits::default().max_samples)]
+    pub max_samples: usize,
+    /// libtorch threads.
+    #[arg(long, default_value_t = 1)]
+    pub threads: i32,
 }
 
-/// Runs the `Forecast` command.
-pub fn run_forecast(_args: ForecastArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`Forecast` is not implemented yet")
+/// One input line of `alpaca forecast`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ForecastInput {
+    scenario: Scenario,
+    #[serde(default)]
+    history: Option<HistoryInput>,
 }
 
-/// Arguments of the `BenchForecast` command (placeholder until implemented).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HistoryInput {
+    states: Vec<Vec<f32>>,
+    #[serde(default)]
+    actions: Vec<Vec<f32>>,
+}
+
+/// Runs `alpaca forecast`.
+pub fn run_forecast(a: ForecastArgs) -> anyhow::Result<()> {
+    tch::set_num_threads(a.threads.max(1));
+    tch::set_num_interop_threads(1);
+    let kind: ModelKind = a.kind.parse().map_err(|e: String| anyhow::anyhow!("invalid kind: {e}"))?;
+    let thresholds: Vec<Threshold> = a
+        .thresholds
+        .iter()
+        .map(|t| t.parse().map_err(|e: String| anyhow::anyhow!("invalid threshold: {e}")))
+        .collect::<anyhow::Result<_>>()?;
+    let app = resolve_app(&a.app)?;
+    let limits = ForecastLimits {
+        max_samples: a.max_samples,
+        ..ForecastLimits::default()
+    };
+    let mut cache: [Option<Forecaster>; 2] = [None, None];
+    let file = std::fs::File::open(&a.scenarios)
+        .with_context(|| format!("opening {}", a.scenarios.display()))?;
+    let out = std::io::stdout();
+    let mut out = out.lock();
+    for (i, line) in std::io::BufReader::new(file).lines().enumerate() {
+        let line = line?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let input: ForecastInput = match serde_json::from_str::<ForecastInput>(&line) {
+            Ok(v) => v,
+            Err(e1) => match serde_json::from_str::<Scenario>(&line) {
+                Ok(s) => ForecastInput {
+                    scenario: s,
+                    history: None,
+                },
+                Err(e2) => bail!("line {}: invalid scenario: {e2} (as a request: {e1})", i + 1),
+            },
+        };
+        let slot = usize::from(input.scenario.stochastic);
+        if cache[slot].is_none() {
+            cache[slot] = Some(
+                Forecaster::load_default(app.clone(), &a.models, input.scenario.stochastic)?
+                    .with_limits(limits),
+            );
+        }
+        let Some(fc) = cache[slot].as_ref() else {
+            bail!("internal: forecaster cache");
+        };
+        let opts = ForecastOptions {
+            samples: a.samples,
+            horizon: a.horizon,
+            seed: a.seed.wrapping_add(i as u64),
+            kind,
+            thresholds: thresholds.clone(),
+        };
+        let history = input
+            .history
+            .as_ref()
+            .map(|h| (h.states.as_slice(), h.actions.as_slice()));
+        let f = fc
+            .forecast_with(&input.scenario, history, &opts)
+            .map_err(|e| anyhow::anyhow!("line {}: {e}", i + 1))?;
+        let mut v = f.report(a.trajectories);
+        if let Some(o) = v.as_object_mut() {
+            o.insert("line".into(), serde_json::json!(i + 1));
+        }
+        writeln!(out, "{v}")?;
+    }
+    Ok(())
+}
+
+/// Arguments of `alpaca bench forecast`.
 #[derive(Debug, clap::Args)]
 pub struct BenchForecastArgs {
-    /// Free-form arguments (placeholder).
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    pub rest: Vec<String>,
+    /// Sizes as SAMPLESxSTEPS, comma separated.
+    #[arg(long, default_value = "100x200,1000x200")]
+    pub sizes: String,
+    /// Timed repetitions per size (median reported).
+    #[arg(long, default_value_t = 7)]
+    pub reps: usize,
+    /// libtorch threads (the Python reference uses the same).
+    #[arg(long, default_value_t = 2)]
+    pub threads: i32,
+    /// Python interpreter with a full `torch==2.15.0` for the reference
+    /// (`scripts/bench_forecast.sh` creates `.venv-bench`).
+    #[arg(long, default_value = ".venv-bench/bin/python")]
+    pub python: PathBuf,
+    /// Skip the PyTorch-Python reference.
+    #[arg(long)]
+    pub no_python: bool,
 }
 
-/// Runs the `BenchForecast` command.
-pub fn run_bench_forecast(_args: BenchForecastArgs) -> anyhow::Result<()> {
-    anyhow::bail!("`BenchForecast` is not implemented yet")
+fn parse_sizes(s: &str) -> anyhow::Result<Vec<(usize, usize)>> {
+    s.split(',')
+        .map(|p| {
+            let (a, b) = p
+                .trim()
+                .split_once('x')
+                .with_context(|| format!("invalid size `{p}` (expected e.g. 100x200)"))?;
+            let n: usize = a.parse().with_context(|| format!("invalid samples in `{p}`"))?;
+            let t: usize = b.parse().with_context(|| format!("invalid steps in `{p}`"))?;
+            if n == 0 || t == 0 || n > 100_000 || t > 10_000 {
+                bail!("size `{p}` out of range");
+            }
+            Ok((n, t))
+        })
+        .collect()
 }
 
+/// Runs `alpaca bench forecast`: our rollout (ensemble = the reference's model; vae
+/// = ensemble + recurrent VAE) and, in the same run, the PyTorch-Python reference.
+pub fn run_bench_forecast(a: BenchForecastArgs) -> anyhow::Result<()> {
+    tch::set_num_threads(a.threads.max(1));
+    tch::set_num_interop_threads(1);
+    let sizes = parse_sizes(&a.sizes)?;
+    let mut py_rows: Vec<serde_json::Value> = Vec::new();
+    for &(n, t) in &sizes {
+        let ours = super::bench::run(ModelKind::Ensemble, n, t, a.reps);
+        println!("{}", serde_json::to_string(&ours)?);
+        let full = super::bench::run(ModelKind::Vae, n, t, a.reps);
+        println!("{}", serde_json::to_string(&full)?);
+        if a.no_python {
+            continue;
+        }
+        if !a.python.exists() {
+            eprintln!(
+                "bench: {} not found; run scripts/bench_forecast.sh to create it (skipping the Python reference)",
+                a.python.display()
+            );
+            continue;
+        }
+        let script = PathBuf::from("scripts/bench_forecast.py");
+        let output = std::process::Command::new(&a.python)
+            .arg(&script)
+            .args(["--samples", &n.to_string(), "--steps", &t.to_string()])
+            .args(["--reps", &a.reps.to_string(), "--threads", &a.threads.to_string()])
+            .output()
+            .with_context(|| format!("running {}", a.python.display()))?;
+        if !output.status.success() {
+            bail!(
+                "python reference failed: {}",
+                String::from_utf8_lossy(&output.stderr)
+            );
+        }
+        let text = String::from_utf8_lossy(&output.stdout);
+        let Some(row) = text.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()).last() else {
+            bail!("python reference printed no JSON: {text}");
+        };
+        println!("{row}");
+        let py_ms = row["median_ms"].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "{}",
+            serde_json::json!({
+                "comparison": format!("{n}x{t}"),
+                "python_ms": py_ms,
+                "rust_ensemble_ms": ours.median_ms,
+                "rust_vae_ms": full.median_ms,
+                "speedup_ensemble": py_ms / ours.median_ms,
+                "speedup_vae": py_ms / full.median_ms,
+            })
+        );
+        py_rows.push(row);
+    }
+    if tch::Cuda::is_available() {
+        eprintln!("bench: CUDA is available but this benchmark runs on the CPU only");
+    }
+    Ok(())
+}

@@ -1,5 +1,115 @@
-//! Probabilistic world models: GRU deep ensemble (epistemic), recurrent conditional VAE (aleatoric), Gaussian baseline, training and closed-loop forecasting.
+//! Probabilistic world models (report §4.3, §4.3.1): a GRU deep ensemble
+//! (epistemic uncertainty), a recurrent conditional VAE trained on the ensemble's
+//! residuals (aleatoric uncertainty, disentangled as in the report's ref. [1]), a
+//! Markovian Gaussian baseline (the report's Table 1 baseline), training,
+//! closed-loop Monte-Carlo forecasting and calibration evaluation.
 //!
-//! (Being built; see docs/ARCHITECTURE.md.)
+//! Application-agnostic: everything works from an [`Application`]'s [`Spec`],
+//! scenarios and trajectories.
+//!
+//! # Library API (for GOA / ET-GOA)
+//!
+//! ```no_run
+//! # fn demo(app: std::sync::Arc<dyn alpaca::app::Application>, sc: &alpaca::traj::Scenario)
+//! # -> Result<(), alpaca::pwm::PwmError> {
+//! use alpaca::pwm::{Forecaster, ForecastOptions, ModelKind};
+//! // models/<app>/pwm-stochastic.{safetensors,json} (falls back to models/<app>/pwm.*)
+//! let fc = Forecaster::load_default(app, std::path::Path::new("models"), true)?;
+//! // 100 samples from s_0, rest of the horizon, seed 7:
+//! let f = fc.forecast(sc, None, 100, None, 7)?;
+//! println!("P(success) = {}", f.p_success);
+//! // f.samples [N][T+1][S], f.tasks, f.actions, f.outcomes (one Outcome per sample),
+//! // f.summary.{mean,q05..q95,aleatoric_var,epistemic_var} [T+1][S].
+//! // Re-forecast online from an observed history (states one longer than actions),
+//! // with thresholds:
+//! # let (states, actions): (Vec<Vec<f32>>, Vec<Vec<f32>>) = (vec![], vec![]);
+//! let opts = ForecastOptions { samples: 200, thresholds: vec!["time_to_goal<=15".parse().unwrap()],
+//!                              ..Default::default() };
+//! let f = fc.forecast_with(sc, Some((&states, &actions)), &opts)?;
+//! let p = f.probabilities["time_to_goal<=15"];
+//! # let _ = (p, ModelKind::Vae); Ok(()) }
+//! ```
+//!
+//! A [`Forecaster`] is `Send` but not `Sync` (it owns libtorch tensors): own it on a
+//! worker thread (or behind a `Mutex`) and never call it on the async executor.
+//! Forecasts are deterministic for a seed and never read the scenario's seed or its
+//! hidden parameters (only the initial observation / observed history and the task).
+//!
+//! Start from [`Forecaster`], [`train()`], [`evaluate_calibration`] and the CLI in
+//! [`cli`]. Training artefacts: [`WorldModel`] with [`ModelMeta`]
+//! (`models/<app>/pwm[-stochastic].{safetensors,json}`).
 
 pub mod cli;
+mod data;
+mod eval;
+mod forecast;
+mod model;
+mod nn;
+mod train;
+pub mod toy;
+pub(crate) mod bench;
+
+use std::sync::Arc;
+
+pub use data::Normalizer;
+pub use eval::{CalibrationReport, EvalConfig, ReliabilityBin, evaluate_calibration};
+pub use forecast::{
+    AgentPool, CmpOp, Forecast, ForecastLimits, ForecastOptions, Forecaster, MetricSummary,
+    ModelKind, StepSummary, Threshold,
+};
+pub use model::{
+    FORMAT_VERSION, ModelConfig, ModelMeta, TrainSummary, WorldModel, artefact_name,
+    artefact_paths,
+};
+pub use train::{TrainConfig, TrainProgress, checkpoint_dir, generate_data, train};
+
+use crate::app::{AppError, Application};
+
+/// Errors of the world-model layer.
+#[derive(Debug, thiserror::Error)]
+pub enum PwmError {
+    /// A request field is invalid (field path, message).
+    #[error("invalid {0}: {1}")]
+    Invalid(String, String),
+    /// A trained artefact is missing, unreadable or does not fit the application.
+    #[error("model unavailable: {0}")]
+    Model(String),
+    /// The application failed (unknown app, simulator error …).
+    #[error("application: {0}")]
+    App(String),
+    /// File I/O.
+    #[error("i/o: {0}")]
+    Io(String),
+    /// A bug.
+    #[error("internal: {0}")]
+    Internal(String),
+}
+
+impl From<AppError> for PwmError {
+    fn from(e: AppError) -> Self {
+        match e {
+            AppError::InvalidField { field, message } => {
+                let field = if field.starts_with("params.") {
+                    format!("scenario.{field}")
+                } else {
+                    field
+                };
+                PwmError::Invalid(field, message)
+            }
+            AppError::Model(m) => PwmError::Model(m),
+            other => PwmError::App(other.to_string()),
+        }
+    }
+}
+
+/// Resolves an application id: the registry's applications, plus the built-in
+/// linear-Gaussian toy ([`toy::TOY_APP`]).
+pub fn resolve_app(id: &str) -> Result<Arc<dyn Application>, PwmError> {
+    if id == toy::TOY_APP {
+        return Ok(Arc::new(toy::LinearGaussian::new()));
+    }
+    crate::app::get(id).map_err(|e| PwmError::App(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests;
