@@ -9,8 +9,8 @@ use serde::Deserialize;
 
 use super::{
     EvalConfig, ForecastLimits, ForecastOptions, Forecaster, ModelConfig, ModelKind, Threshold,
-    TrainConfig, artefact_name, checkpoint_dir, evaluate_calibration, generate_data,
-    resolve_app, train,
+    TrainConfig, artefact_name, checkpoint_dir, evaluate_calibration, generate_data, resolve_app,
+    train,
 };
 use crate::traj::{Scenario, Trajectory};
 
@@ -100,8 +100,17 @@ pub fn run_pwm_train(a: PwmTrainArgs) -> anyhow::Result<()> {
             .collect::<Result<_, _>>()
             .with_context(|| format!("reading cached data {}", data_file.display()))?
     } else {
-        eprintln!("simulating {} training episodes of `{}` …", a.episodes, a.app);
-        let d = generate_data(app.as_ref(), a.episodes, a.agent_fraction, a.stochastic, a.seed)?;
+        eprintln!(
+            "simulating {} training episodes of `{}` …",
+            a.episodes, a.app
+        );
+        let d = generate_data(
+            app.as_ref(),
+            a.episodes,
+            a.agent_fraction,
+            a.stochastic,
+            a.seed,
+        )?;
         let mut f = std::io::BufWriter::new(std::fs::File::create(&data_file)?);
         for t in &d {
             serde_json::to_writer(&mut f, t)?;
@@ -124,16 +133,26 @@ pub fn run_pwm_train(a: PwmTrainArgs) -> anyhow::Result<()> {
         ..TrainConfig::default()
     };
     let pb = progress_bar((3 * a.epochs) as u64, &format!("pwm train {}", a.app));
-    let model = train(app.as_ref(), &data, &cfg, a.stochastic, Some(&ckpt), &mut |p| {
-        pb.set_position(p.done as u64);
-        pb.set_message(format!("{} {}/{} loss {:.4}", p.phase, p.epoch, p.epochs, p.loss));
-        if pb.is_hidden() {
-            eprintln!(
-                "{{\"event\":\"pwm_train_progress\",\"phase\":\"{}\",\"epoch\":{},\"epochs\":{},\"done\":{},\"total\":{},\"loss\":{:.6}}}",
-                p.phase, p.epoch, p.epochs, p.done, p.total, p.loss
-            );
-        }
-    })?;
+    let model = train(
+        app.as_ref(),
+        &data,
+        &cfg,
+        a.stochastic,
+        Some(&ckpt),
+        &mut |p| {
+            pb.set_position(p.done as u64);
+            pb.set_message(format!(
+                "{} {}/{} loss {:.4}",
+                p.phase, p.epoch, p.epochs, p.loss
+            ));
+            if pb.is_hidden() {
+                eprintln!(
+                    "{{\"event\":\"pwm_train_progress\",\"phase\":\"{}\",\"epoch\":{},\"epochs\":{},\"done\":{},\"total\":{},\"loss\":{:.6}}}",
+                    p.phase, p.epoch, p.epochs, p.done, p.total, p.loss
+                );
+            }
+        },
+    )?;
     pb.finish_and_clear();
     let dir = a.models.join(&a.app);
     let name = artefact_name(a.stochastic);
@@ -213,7 +232,11 @@ pub fn run_pwm_eval(a: PwmEvalArgs) -> anyhow::Result<()> {
     println!(
         "Brier score of P(success), app `{}` ({}), {} scenarios × {} real rollouts, {} forecast samples",
         r.app,
-        if a.stochastic { "stochastic" } else { "deterministic" },
+        if a.stochastic {
+            "stochastic"
+        } else {
+            "deterministic"
+        },
         r.scenarios,
         r.rollouts,
         r.samples
@@ -247,14 +270,17 @@ pub fn run_pwm_eval(a: PwmEvalArgs) -> anyhow::Result<()> {
             );
         }
     }
-    println!("{}", serde_json::json!({
-        "app": r.app,
-        "brier_vae": r.models[0].brier,
-        "brier_baseline": r.models[1].brier,
-        "brier_ensemble": r.models[2].brier,
-        "scenarios": r.scenarios,
-        "rollouts": r.rollouts,
-    }));
+    println!(
+        "{}",
+        serde_json::json!({
+            "app": r.app,
+            "brier_vae": r.models[0].brier,
+            "brier_baseline": r.models[1].brier,
+            "brier_ensemble": r.models[2].brier,
+            "scenarios": r.scenarios,
+            "rollouts": r.rollouts,
+        })
+    );
     Ok(())
 }
 
@@ -317,11 +343,17 @@ struct HistoryInput {
 pub fn run_forecast(a: ForecastArgs) -> anyhow::Result<()> {
     tch::set_num_threads(a.threads.max(1));
     tch::set_num_interop_threads(1);
-    let kind: ModelKind = a.kind.parse().map_err(|e: String| anyhow::anyhow!("invalid kind: {e}"))?;
+    let kind: ModelKind = a
+        .kind
+        .parse()
+        .map_err(|e: String| anyhow::anyhow!("invalid kind: {e}"))?;
     let thresholds: Vec<Threshold> = a
         .thresholds
         .iter()
-        .map(|t| t.parse().map_err(|e: String| anyhow::anyhow!("invalid threshold: {e}")))
+        .map(|t| {
+            t.parse()
+                .map_err(|e: String| anyhow::anyhow!("invalid threshold: {e}"))
+        })
         .collect::<anyhow::Result<_>>()?;
     let app = resolve_app(&a.app)?;
     let limits = ForecastLimits {
@@ -345,7 +377,10 @@ pub fn run_forecast(a: ForecastArgs) -> anyhow::Result<()> {
                     scenario: s,
                     history: None,
                 },
-                Err(e2) => bail!("line {}: invalid scenario: {e2} (as a request: {e1})", i + 1),
+                Err(e2) => bail!(
+                    "line {}: invalid scenario: {e2} (as a request: {e1})",
+                    i + 1
+                ),
             },
         };
         let slot = usize::from(input.scenario.stochastic);
@@ -409,8 +444,12 @@ fn parse_sizes(s: &str) -> anyhow::Result<Vec<(usize, usize)>> {
                 .trim()
                 .split_once('x')
                 .with_context(|| format!("invalid size `{p}` (expected e.g. 100x200)"))?;
-            let n: usize = a.parse().with_context(|| format!("invalid samples in `{p}`"))?;
-            let t: usize = b.parse().with_context(|| format!("invalid steps in `{p}`"))?;
+            let n: usize = a
+                .parse()
+                .with_context(|| format!("invalid samples in `{p}`"))?;
+            let t: usize = b
+                .parse()
+                .with_context(|| format!("invalid steps in `{p}`"))?;
             if n == 0 || t == 0 || n > 100_000 || t > 10_000 {
                 bail!("size `{p}` out of range");
             }
@@ -445,7 +484,12 @@ pub fn run_bench_forecast(a: BenchForecastArgs) -> anyhow::Result<()> {
         let output = std::process::Command::new(&a.python)
             .arg(&script)
             .args(["--samples", &n.to_string(), "--steps", &t.to_string()])
-            .args(["--reps", &a.reps.to_string(), "--threads", &a.threads.to_string()])
+            .args([
+                "--reps",
+                &a.reps.to_string(),
+                "--threads",
+                &a.threads.to_string(),
+            ])
             .output()
             .with_context(|| format!("running {}", a.python.display()))?;
         if !output.status.success() {
@@ -455,7 +499,11 @@ pub fn run_bench_forecast(a: BenchForecastArgs) -> anyhow::Result<()> {
             );
         }
         let text = String::from_utf8_lossy(&output.stdout);
-        let Some(row) = text.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()).last() else {
+        let Some(row) = text
+            .lines()
+            .rev()
+            .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        else {
             bail!("python reference printed no JSON: {text}");
         };
         println!("{row}");

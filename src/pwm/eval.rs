@@ -188,7 +188,11 @@ pub fn evaluate_calibration(
         progress(i + 1, cfg.scenarios);
     }
     let n = cfg.scenarios.max(1) as f64;
-    let irreducible = per.iter().map(|s| s.observed * (1.0 - s.observed)).sum::<f64>() / n;
+    let irreducible = per
+        .iter()
+        .map(|s| s.observed * (1.0 - s.observed))
+        .sum::<f64>()
+        / n;
     let models = kinds
         .iter()
         .enumerate()

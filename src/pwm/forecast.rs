@@ -38,6 +38,9 @@ use super::nn::{StackedGru, StackedLinear};
 use crate::app::{Agent, Application, BatchPolicy, Expectations, Observation};
 use crate::traj::{Outcome, Scenario, Spec};
 
+/// An observed history: `(states, actions)`, states one row longer than actions.
+pub type HistoryRef<'a> = (&'a [Vec<f32>], &'a [Vec<f32>]);
+
 /// Which model family generates the samples.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -58,7 +61,9 @@ impl FromStr for ModelKind {
             "vae" => Ok(Self::Vae),
             "ensemble" => Ok(Self::Ensemble),
             "baseline" => Ok(Self::Baseline),
-            _ => Err(format!("unknown model kind `{s}` (vae, ensemble, baseline)")),
+            _ => Err(format!(
+                "unknown model kind `{s}` (vae, ensemble, baseline)"
+            )),
         }
     }
 }
@@ -122,7 +127,12 @@ impl fmt::Display for Threshold {
 impl FromStr for Threshold {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        for (tok, op) in [("<=", CmpOp::Le), (">=", CmpOp::Ge), ("<", CmpOp::Lt), (">", CmpOp::Gt)] {
+        for (tok, op) in [
+            ("<=", CmpOp::Le),
+            (">=", CmpOp::Ge),
+            ("<", CmpOp::Lt),
+            (">", CmpOp::Gt),
+        ] {
             if let Some((m, v)) = s.split_once(tok) {
                 let metric = m.trim();
                 let value: f64 = v
@@ -354,10 +364,7 @@ impl Folded {
             let a = spec.action.len() as i64;
             let (dmu, dsd) = norm.d_tensors(); // [1,1,S]
             let ens_in = FoldedInput::new(&nets.ens.gru.w_ih, &nets.ens.gru.b_ih, norm, s, a);
-            let ens_out = lin(
-                &nets.ens.head.w * &dsd,
-                &nets.ens.head.b * &dsd + &dmu,
-            );
+            let ens_out = lin(&nets.ens.head.w * &dsd, &nets.ens.head.b * &dsd + &dmu);
             let dec_in = FoldedInput::new(&nets.vae.dec.w_ih, &nets.vae.dec.b_ih, norm, s, a);
             let ones = Tensor::ones([1, 1, s], (Kind::Float, tch::Device::Cpu));
             let scale2 = Tensor::cat(&[&dsd, &ones], -1);
@@ -375,10 +382,16 @@ impl Folded {
                 ens_out,
                 dec_in,
                 dec_gru: copy_gru(&nets.vae.dec),
-                dec_h1: lin(nets.vae.dec_h1.w.detach().copy(), nets.vae.dec_h1.b.detach().copy()),
+                dec_h1: lin(
+                    nets.vae.dec_h1.w.detach().copy(),
+                    nets.vae.dec_h1.b.detach().copy(),
+                ),
                 dec_h2,
                 base_in,
-                base_l2: lin(nets.base.l2.w.detach().copy(), nets.base.l2.b.detach().copy()),
+                base_l2: lin(
+                    nets.base.l2.w.detach().copy(),
+                    nets.base.l2.b.detach().copy(),
+                ),
                 base_l3,
                 d_std: dsd.view([1, 1, s]),
                 s,
@@ -429,7 +442,12 @@ pub(crate) struct Start<'a> {
 
 impl Rollouter {
     pub fn new(model: &WorldModel, spec: &Spec) -> Self {
-        let f = Folded::new(&model.nets, &model.meta.norm, spec, model.meta.config.latent);
+        let f = Folded::new(
+            &model.nets,
+            &model.meta.norm,
+            spec,
+            model.meta.config.latent,
+        );
         let lo: Vec<f32> = spec.action.iter().map(|d| d.low.min(d.high)).collect();
         let hi: Vec<f32> = spec.action.iter().map(|d| d.high.max(d.low)).collect();
         Self {
@@ -478,7 +496,10 @@ impl Rollouter {
                 Some(noise(&mut rng, horizon, nn, s_dim, Some(&f.d_std))),
                 Some(noise(&mut rng, horizon, nn, f.latent, None)),
             ),
-            ModelKind::Baseline => (Some(noise(&mut rng, horizon, nn, s_dim, Some(&f.d_std))), None),
+            ModelKind::Baseline => (
+                Some(noise(&mut rng, horizon, nn, s_dim, Some(&f.d_std))),
+                None,
+            ),
             ModelKind::Ensemble => (None, None),
         };
         // Warm up the recurrences on the observed history (same for every slot).
@@ -490,7 +511,9 @@ impl Rollouter {
         for t in 0..k {
             let s = Tensor::from_slice(&start.states[t]).view([1, 1, -1]);
             let a = Tensor::from_slice(&start.actions[t]).view([1, -1]);
-            let a = a.clamp_tensor(Some(&self.act_lo), Some(&self.act_hi)).view([1, 1, -1]);
+            let a = a
+                .clamp_tensor(Some(&self.act_lo), Some(&self.act_hi))
+                .view([1, 1, -1]);
             let se = s.expand([m, 1, -1], false).contiguous();
             let ae = a.expand([m, 1, -1], false).contiguous();
             h = f.ens_gru.cell(&f.ens_in.project(&ens_b, &se, &ae), &h);
@@ -501,7 +524,10 @@ impl Rollouter {
         let mut h = h.expand([m, g, hh], false).contiguous();
         let mut hd = hd.expand([1, nn, hv], false).contiguous();
         let s0 = start.states.last().map(Vec::as_slice).unwrap_or(&[]);
-        let mut s = Tensor::from_slice(s0).view([1, 1, -1]).expand([m, g, s_dim], false).contiguous();
+        let mut s = Tensor::from_slice(s0)
+            .view([1, 1, -1])
+            .expand([m, g, s_dim], false)
+            .contiguous();
         let states = Tensor::zeros([horizon as i64 + 1, nn, s_dim], fl);
         let actions = Tensor::zeros([horizon as i64, nn, a_dim], fl);
         states.get(0).copy_(&s.view([nn, s_dim]));
@@ -526,10 +552,9 @@ impl Rollouter {
                             .dec_h2
                             .forward(&f.dec_h1.forward(&Tensor::cat(&[&hd, &z], -1)).tanh());
                         let mu = o.narrow(2, 0, s_dim);
-                        let lv = o.narrow(2, s_dim, s_dim).clamp(
-                            super::model::LOGVAR_MIN,
-                            super::model::LOGVAR_MAX,
-                        );
+                        let lv = o
+                            .narrow(2, s_dim, s_dim)
+                            .clamp(super::model::LOGVAR_MIN, super::model::LOGVAR_MAX);
                         let r = mu + (lv * 0.5).exp() * es.get(t as i64).unsqueeze(0);
                         next += r.view([m, g, s_dim]);
                     }
@@ -544,10 +569,9 @@ impl Rollouter {
                             .relu(),
                     );
                     let mu = o.narrow(2, 0, s_dim);
-                    let lv = o.narrow(2, s_dim, s_dim).clamp(
-                        super::model::LOGVAR_MIN,
-                        super::model::LOGVAR_MAX,
-                    );
+                    let lv = o
+                        .narrow(2, s_dim, s_dim)
+                        .clamp(super::model::LOGVAR_MIN, super::model::LOGVAR_MAX);
                     let es = eps_s.as_ref().map(|e| e.get(t as i64).unsqueeze(0));
                     let mut d = mu;
                     if let Some(es) = es {
@@ -702,7 +726,11 @@ impl Forecaster {
     }
 
     /// Loads `dir/<name>.{safetensors,json}` for `app` (see [`super::artefact_name`]).
-    pub fn load(app: Arc<dyn Application>, dir: &std::path::Path, name: &str) -> Result<Self, PwmError> {
+    pub fn load(
+        app: Arc<dyn Application>,
+        dir: &std::path::Path,
+        name: &str,
+    ) -> Result<Self, PwmError> {
         let model = WorldModel::load(dir, name, app.spec())?;
         Self::new(app, model)
     }
@@ -759,7 +787,7 @@ impl Forecaster {
     pub fn forecast(
         &self,
         scenario: &Scenario,
-        history: Option<(&[Vec<f32>], &[Vec<f32>])>,
+        history: Option<HistoryRef<'_>>,
         n: usize,
         horizon: Option<usize>,
         seed: u64,
@@ -777,7 +805,7 @@ impl Forecaster {
     pub fn forecast_with(
         &self,
         scenario: &Scenario,
-        history: Option<(&[Vec<f32>], &[Vec<f32>])>,
+        history: Option<HistoryRef<'_>>,
         opts: &ForecastOptions,
     ) -> Result<Forecast, PwmError> {
         let spec = self.app.spec();
@@ -790,28 +818,51 @@ impl Forecaster {
         }
         for (k, v) in &scenario.params {
             if !v.is_finite() {
-                return Err(PwmError::Invalid(format!("scenario.params.{k}"), "must be finite".into()));
+                return Err(PwmError::Invalid(
+                    format!("scenario.params.{k}"),
+                    "must be finite".into(),
+                ));
             }
         }
-        self.app.validate_scenario(scenario).map_err(PwmError::from)?;
+        self.app
+            .validate_scenario(scenario)
+            .map_err(PwmError::from)?;
         if opts.samples == 0 || opts.samples > self.limits.max_samples {
             return Err(PwmError::Invalid(
                 "samples".into(),
                 format!("must be in 1..={}", self.limits.max_samples),
             ));
         }
-        let obs0 = self.app.initial_observation(scenario).map_err(PwmError::from)?;
-        check_rows(std::slice::from_ref(&obs0.state), sd, "initial_observation.state")?;
-        check_rows(std::slice::from_ref(&obs0.task), kd, "initial_observation.task")?;
+        let obs0 = self
+            .app
+            .initial_observation(scenario)
+            .map_err(PwmError::from)?;
+        check_rows(
+            std::slice::from_ref(&obs0.state),
+            sd,
+            "initial_observation.state",
+        )?;
+        check_rows(
+            std::slice::from_ref(&obs0.task),
+            kd,
+            "initial_observation.task",
+        )?;
         let (hs, ha): (Vec<Vec<f32>>, Vec<Vec<f32>>) = match history {
             Some((s, a)) => {
                 if s.is_empty() {
-                    return Err(PwmError::Invalid("history.states".into(), "must not be empty".into()));
+                    return Err(PwmError::Invalid(
+                        "history.states".into(),
+                        "must not be empty".into(),
+                    ));
                 }
                 if a.len() + 1 != s.len() {
                     return Err(PwmError::Invalid(
                         "history.actions".into(),
-                        format!("has {} rows, expected {} (one fewer than states)", a.len(), s.len() - 1),
+                        format!(
+                            "has {} rows, expected {} (one fewer than states)",
+                            a.len(),
+                            s.len() - 1
+                        ),
                     ));
                 }
                 check_rows(s, sd, "history.states")?;
@@ -822,9 +873,14 @@ impl Forecaster {
         };
         let k = ha.len();
         let max_h = self.limits.max_horizon_factor.max(1) * spec.horizon.max(1);
-        let horizon = opts.horizon.unwrap_or_else(|| spec.horizon.saturating_sub(k).max(1));
+        let horizon = opts
+            .horizon
+            .unwrap_or_else(|| spec.horizon.saturating_sub(k).max(1));
         if horizon == 0 || horizon > max_h {
-            return Err(PwmError::Invalid("horizon".into(), format!("must be in 1..={max_h}")));
+            return Err(PwmError::Invalid(
+                "horizon".into(),
+                format!("must be in 1..={max_h}"),
+            ));
         }
         let n = opts.samples;
         let start_obs = Observation {
@@ -837,7 +893,13 @@ impl Forecaster {
             Some(p) => p.as_ref(),
             None => {
                 let m = self.model.meta.config.members.max(1) as usize;
-                pool = AgentPool::new(self.app.as_ref(), "agent", scenario, &start_obs, n.div_ceil(m) * m)?;
+                pool = AgentPool::new(
+                    self.app.as_ref(),
+                    "agent",
+                    scenario,
+                    &start_obs,
+                    n.div_ceil(m) * m,
+                )?;
                 &pool
             }
         };
@@ -846,7 +908,9 @@ impl Forecaster {
             actions: &ha,
             task: &obs0.task,
         };
-        let ro = self.rollouter.run(policy, opts.kind, &start, n, horizon, opts.seed);
+        let ro = self
+            .rollouter
+            .run(policy, opts.kind, &start, n, horizon, opts.seed);
         self.assemble(scenario, &hs, &obs0.task, opts, ro, n, horizon)
     }
 
@@ -877,7 +941,9 @@ impl Forecaster {
             vec![Vec::new(); n]
         };
         if samples.len() != n {
-            return Err(PwmError::Internal("forecast tensor conversion failed".into()));
+            return Err(PwmError::Internal(
+                "forecast tensor conversion failed".into(),
+            ));
         }
         let task_rows = vec![task.to_vec(); horizon + 1];
         let k = hs.len() - 1;

@@ -39,27 +39,26 @@
 //! [`cli`]. Training artefacts: [`WorldModel`] with [`ModelMeta`]
 //! (`models/<app>/pwm[-stochastic].{safetensors,json}`).
 
+pub(crate) mod bench;
 pub mod cli;
 mod data;
 mod eval;
 mod forecast;
 mod model;
 mod nn;
-mod train;
 pub mod toy;
-pub(crate) mod bench;
+mod train;
 
 use std::sync::Arc;
 
 pub use data::Normalizer;
 pub use eval::{CalibrationReport, EvalConfig, ReliabilityBin, evaluate_calibration};
 pub use forecast::{
-    AgentPool, CmpOp, Forecast, ForecastLimits, ForecastOptions, Forecaster, MetricSummary,
-    ModelKind, StepSummary, Threshold,
+    AgentPool, CmpOp, Forecast, ForecastLimits, ForecastOptions, Forecaster, HistoryRef,
+    MetricSummary, ModelKind, StepSummary, Threshold,
 };
 pub use model::{
-    FORMAT_VERSION, ModelConfig, ModelMeta, TrainSummary, WorldModel, artefact_name,
-    artefact_paths,
+    FORMAT_VERSION, ModelConfig, ModelMeta, TrainSummary, WorldModel, artefact_name, artefact_paths,
 };
 pub use train::{TrainConfig, TrainProgress, checkpoint_dir, generate_data, train};
 

@@ -192,13 +192,10 @@ impl Nets {
 
     /// Baseline: `[1, B, I]` normalised input → (mean, logvar) of normalised Δ.
     pub fn baseline(&self, x: &Tensor) -> (Tensor, Tensor) {
-        let o = self.base.l3.forward(
-            &self
-                .base
-                .l2
-                .forward(&self.base.l1.forward(x).relu())
-                .relu(),
-        );
+        let o = self
+            .base
+            .l3
+            .forward(&self.base.l2.forward(&self.base.l1.forward(x).relu()).relu());
         let c = o.chunk(2, -1);
         (c[0].shallow_clone(), c[1].clamp(LOGVAR_MIN, LOGVAR_MAX))
     }
@@ -228,7 +225,8 @@ pub fn artefact_name(stochastic: bool) -> &'static str {
 impl WorldModel {
     /// Writes `dir/<name>.safetensors` and `dir/<name>.json` (directories created).
     pub fn save(&self, dir: &Path, name: &str) -> Result<(), PwmError> {
-        std::fs::create_dir_all(dir).map_err(|e| PwmError::Io(format!("{}: {e}", dir.display())))?;
+        std::fs::create_dir_all(dir)
+            .map_err(|e| PwmError::Io(format!("{}: {e}", dir.display())))?;
         let (w, j) = artefact_paths(dir, name);
         self.nets
             .vs

@@ -37,8 +37,15 @@ fn trained_dir() -> &'static PathBuf {
         tch::set_num_threads(1);
         let app = app();
         let data = generate_data(app.as_ref(), 160, 0.25, true, 11).expect("data");
-        let model = train(app.as_ref(), &data, &small_config(25), true, None, &mut |_| {})
-            .expect("train");
+        let model = train(
+            app.as_ref(),
+            &data,
+            &small_config(25),
+            true,
+            None,
+            &mut |_| {},
+        )
+        .expect("train");
         let dir = tempfile::tempdir().expect("tempdir").keep();
         model.save(&dir, "pwm-stochastic").expect("save");
         dir
@@ -72,8 +79,16 @@ fn forecast_shapes_and_determinism_under_a_fixed_seed() {
     let sc = scenario(-0.5, 0.0, 0.6);
     let a = fc.forecast(&sc, None, 23, Some(15), 9).unwrap();
     assert_eq!(a.samples.len(), 23);
-    assert!(a.samples.iter().all(|s| s.len() == 16 && s.iter().all(|r| r.len() == 2)));
-    assert!(a.actions.iter().all(|s| s.len() == 15 && s.iter().all(|r| r.len() == 1)));
+    assert!(
+        a.samples
+            .iter()
+            .all(|s| s.len() == 16 && s.iter().all(|r| r.len() == 2))
+    );
+    assert!(
+        a.actions
+            .iter()
+            .all(|s| s.len() == 15 && s.iter().all(|r| r.len() == 1))
+    );
     assert!(a.tasks.iter().all(|s| s.len() == 16));
     assert_eq!(a.outcomes.len(), 23);
     assert_eq!(a.members.len(), 23);
@@ -90,7 +105,9 @@ fn forecast_shapes_and_determinism_under_a_fixed_seed() {
 #[test]
 fn forecast_ignores_the_scenario_seed_and_hidden_parameters() {
     let fc = forecaster();
-    let a = fc.forecast(&scenario(0.2, 0.1, -0.3), None, 10, Some(10), 4).unwrap();
+    let a = fc
+        .forecast(&scenario(0.2, 0.1, -0.3), None, 10, Some(10), 4)
+        .unwrap();
     let mut sc = scenario(0.2, 0.1, -0.3);
     sc.seed = 999;
     sc.params.insert("noise_std".into(), 0.5);
@@ -101,12 +118,17 @@ fn forecast_ignores_the_scenario_seed_and_hidden_parameters() {
 #[test]
 fn variance_split_adds_up_to_the_total_variance() {
     let fc = forecaster();
-    let f = fc.forecast(&scenario(0.0, 0.0, 0.5), None, 50, Some(12), 3).unwrap();
+    let f = fc
+        .forecast(&scenario(0.0, 0.0, 0.5), None, 50, Some(12), 3)
+        .unwrap();
     for t in 0..=12 {
         for d in 0..2 {
             let tot = f.summary.std[t][d].powi(2);
             let sum = f.summary.aleatoric_var[t][d] + f.summary.epistemic_var[t][d];
-            assert!((tot - sum).abs() <= 1e-5 + 1e-3 * tot, "t={t} d={d}: {tot} vs {sum}");
+            assert!(
+                (tot - sum).abs() <= 1e-5 + 1e-3 * tot,
+                "t={t} d={d}: {tot} vs {sum}"
+            );
         }
     }
 }
@@ -121,8 +143,16 @@ fn training_loss_decreases_on_a_small_synthetic_system() {
     let m = train(app.as_ref(), &data, &cfg, false, None, &mut |_| {}).unwrap();
     let t = &m.meta.training;
     assert_eq!(t.ensemble_loss.len(), 6);
-    assert!(t.ensemble_loss[5] < 0.5 * t.ensemble_loss[0], "{:?}", t.ensemble_loss);
-    assert!(t.baseline_loss[5] < t.baseline_loss[0], "{:?}", t.baseline_loss);
+    assert!(
+        t.ensemble_loss[5] < 0.5 * t.ensemble_loss[0],
+        "{:?}",
+        t.ensemble_loss
+    );
+    assert!(
+        t.baseline_loss[5] < t.baseline_loss[0],
+        "{:?}",
+        t.baseline_loss
+    );
     assert!(t.vae_loss[5] < t.vae_loss[0], "{:?}", t.vae_loss);
 }
 
@@ -130,7 +160,9 @@ fn training_loss_decreases_on_a_small_synthetic_system() {
 fn aleatoric_variance_matches_the_true_noise() {
     let fc = forecaster();
     // One step from a known state: s_1 = A s_0 + B u + ε, Var ε = σ² per dimension.
-    let f = fc.forecast(&scenario(0.0, 0.0, 0.5), None, 2000, Some(1), 1).unwrap();
+    let f = fc
+        .forecast(&scenario(0.0, 0.0, 0.5), None, 2000, Some(1), 1)
+        .unwrap();
     let truth = (NOISE * NOISE) as f32;
     for d in 0..2 {
         let alea = f.summary.aleatoric_var[1][d];
@@ -146,8 +178,12 @@ fn aleatoric_variance_matches_the_true_noise() {
 fn epistemic_variance_grows_away_from_the_training_data() {
     let fc = forecaster();
     let epi = |p0: f64, v0: f64| {
-        let f = fc.forecast(&scenario(p0, v0, 0.0), None, 200, Some(5), 2).unwrap();
-        (1..=5).map(|t| f.summary.epistemic_var[t][0] + f.summary.epistemic_var[t][1]).sum::<f32>()
+        let f = fc
+            .forecast(&scenario(p0, v0, 0.0), None, 200, Some(5), 2)
+            .unwrap();
+        (1..=5)
+            .map(|t| f.summary.epistemic_var[t][0] + f.summary.epistemic_var[t][1])
+            .sum::<f32>()
     };
     let inside = epi(0.3, 0.0);
     let outside = epi(8.0, 4.0);
@@ -174,7 +210,9 @@ fn reforecast_from_history_starts_at_the_last_observed_state() {
     let sc = scenario(0.0, 0.0, 0.8);
     let states = vec![vec![0.0, 0.0], vec![0.01, 0.1], vec![0.03, 0.2]];
     let actions = vec![vec![1.0], vec![1.0]];
-    let f = fc.forecast(&sc, Some((&states, &actions)), 8, None, 1).unwrap();
+    let f = fc
+        .forecast(&sc, Some((&states, &actions)), 8, None, 1)
+        .unwrap();
     assert_eq!(f.start_step, 2);
     assert_eq!(f.horizon, 40 - 2);
     assert!(f.samples.iter().all(|s| s[0] == vec![0.03, 0.2]));
@@ -183,7 +221,10 @@ fn reforecast_from_history_starts_at_the_last_observed_state() {
 fn invalid_field(r: Result<Forecast, PwmError>) -> String {
     match r {
         Err(PwmError::Invalid(field, _)) => field,
-        other => panic!("expected an invalid-field error, got {:?}", other.map(|f| f.horizon)),
+        other => panic!(
+            "expected an invalid-field error, got {:?}",
+            other.map(|f| f.horizon)
+        ),
     }
 }
 
@@ -191,13 +232,25 @@ fn invalid_field(r: Result<Forecast, PwmError>) -> String {
 fn bad_input_is_rejected_naming_the_field() {
     let fc = forecaster();
     let sc = scenario(0.0, 0.0, 0.5);
-    assert_eq!(invalid_field(fc.forecast(&sc, None, 10, Some(0), 1)), "horizon");
-    assert_eq!(invalid_field(fc.forecast(&sc, None, 10, Some(100_000), 1)), "horizon");
+    assert_eq!(
+        invalid_field(fc.forecast(&sc, None, 10, Some(0), 1)),
+        "horizon"
+    );
+    assert_eq!(
+        invalid_field(fc.forecast(&sc, None, 10, Some(100_000), 1)),
+        "horizon"
+    );
     assert_eq!(invalid_field(fc.forecast(&sc, None, 0, None, 1)), "samples");
-    assert_eq!(invalid_field(fc.forecast(&sc, None, 1_000_000, None, 1)), "samples");
+    assert_eq!(
+        invalid_field(fc.forecast(&sc, None, 1_000_000, None, 1)),
+        "samples"
+    );
     let mut bad = sc.clone();
     bad.params.insert("p0".into(), f64::NAN);
-    assert_eq!(invalid_field(fc.forecast(&bad, None, 10, None, 1)), "scenario.params.p0");
+    assert_eq!(
+        invalid_field(fc.forecast(&bad, None, 10, None, 1)),
+        "scenario.params.p0"
+    );
     let states = vec![vec![0.0, 0.0, 1.0]];
     assert_eq!(
         invalid_field(fc.forecast(&sc, Some((&states, &[])), 10, None, 1)),
@@ -211,7 +264,10 @@ fn bad_input_is_rejected_naming_the_field() {
     );
     let mut other = sc.clone();
     other.app = "pusher".into();
-    assert_eq!(invalid_field(fc.forecast(&other, None, 10, None, 1)), "scenario.app");
+    assert_eq!(
+        invalid_field(fc.forecast(&other, None, 10, None, 1)),
+        "scenario.app"
+    );
 }
 
 #[test]
@@ -227,7 +283,9 @@ fn thresholds_parse_and_count_samples() {
         thresholds: vec![th.clone(), "time_to_goal>1000".parse().unwrap()],
         ..Default::default()
     };
-    let f = fc.forecast_with(&scenario(0.0, 0.0, 0.5), None, &opts).unwrap();
+    let f = fc
+        .forecast_with(&scenario(0.0, 0.0, 0.5), None, &opts)
+        .unwrap();
     let want = f.outcomes.iter().filter(|o| th.holds(o)).count() as f64 / 40.0;
     assert_eq!(f.probabilities["time_to_goal<=1.5"], want);
     assert_eq!(f.probabilities["time_to_goal>1000"], 0.0);

@@ -18,7 +18,9 @@ use crate::app::{
     Agent, AppError, Application, BatchPolicy, Expectations, Observation, OutcomeMetric, Scene,
     Simulator, StepResult,
 };
-use crate::traj::{Dim, Interval, NamedCondition, Outcome, Scenario, ScenarioRange, Spec, Trajectory};
+use crate::traj::{
+    Dim, Interval, NamedCondition, Outcome, Scenario, ScenarioRange, Spec, Trajectory,
+};
 
 /// Id of the toy application.
 pub const TOY_APP: &str = "lingauss";
@@ -200,7 +202,7 @@ impl Application for LinearGaussian {
         let r = self.default_range().overlay(range);
         let mut params = BTreeMap::new();
         for (k, iv) in &r.params {
-            if !(iv.min <= iv.max) {
+            if iv.min.partial_cmp(&iv.max).is_none_or(|o| o.is_gt()) {
                 return Err(AppError::field(format!("range.{k}"), "min must be <= max"));
             }
             let u: f64 = rng.random();
@@ -295,7 +297,13 @@ impl Application for LinearGaussian {
             .states
             .iter()
             .enumerate()
-            .map(|(i, s)| format!("{},{}", i * 5, 100.0 - 40.0 * s.first().copied().unwrap_or(0.0)))
+            .map(|(i, s)| {
+                format!(
+                    "{},{}",
+                    i * 5,
+                    100.0 - 40.0 * s.first().copied().unwrap_or(0.0)
+                )
+            })
             .collect();
         format!(
             "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"220\" height=\"200\"><polyline fill=\"none\" stroke=\"black\" points=\"{}\"/></svg>",

@@ -35,7 +35,9 @@ use tch::{Kind, Tensor, nn, nn::OptimizerConfig};
 
 use super::PwmError;
 use super::data::{Dataset, Normalizer, check_trajectory};
-use super::model::{LOGVAR_MAX, LOGVAR_MIN, ModelConfig, ModelMeta, Nets, TrainSummary, WorldModel};
+use super::model::{
+    LOGVAR_MAX, LOGVAR_MIN, ModelConfig, ModelMeta, Nets, TrainSummary, WorldModel,
+};
 use crate::app::{Application, EpisodeRequest, Expectations, run_episodes_parallel};
 use crate::traj::Trajectory;
 
@@ -159,7 +161,10 @@ pub fn train(
             .map_err(|m| PwmError::Invalid(format!("trajectories[{i}]"), m))?;
     }
     if trajs.iter().all(Trajectory::is_empty) {
-        return Err(PwmError::Invalid("trajectories".into(), "no transitions".into()));
+        return Err(PwmError::Invalid(
+            "trajectories".into(),
+            "no transitions".into(),
+        ));
     }
     let started = Instant::now();
     let norm = Normalizer::fit(spec, trajs);
@@ -180,7 +185,8 @@ pub fn train(
         ..Default::default()
     };
     let mut done = 0usize;
-    let ckpt_paths = checkpoint.map(|d| (d.join("checkpoint.safetensors"), d.join("checkpoint.json")));
+    let ckpt_paths =
+        checkpoint.map(|d| (d.join("checkpoint.safetensors"), d.join("checkpoint.json")));
     if let Some((w, j)) = &ckpt_paths
         && let Ok(text) = std::fs::read_to_string(j)
         && let Ok(c) = serde_json::from_str::<Checkpoint>(&text)
@@ -219,7 +225,8 @@ pub fn train(
         let mut opt = nn::Adam::default()
             .build(&nets.vs, cfg.lr)
             .map_err(|e| PwmError::Internal(e.to_string()))?;
-        for epoch in done..cfg.epochs {
+        let first = done;
+        for epoch in first..cfg.epochs {
             let perms: Vec<Vec<i64>> = (0..m)
                 .map(|k| {
                     let mut r = ChaCha8Rng::seed_from_u64(
@@ -242,8 +249,10 @@ pub fn train(
                 let h = nets.ens.gru.seq(&x);
                 let pred = nets.ens.head.forward_seq(&h);
                 let se = (pred - y).square().sum_dim_intlist(-1, true, Kind::Float);
-                let per_member = (se * &mk).sum_dim_intlist([1i64, 2, 3].as_slice(), false, Kind::Float)
-                    / mk.sum_dim_intlist([1i64, 2, 3].as_slice(), false, Kind::Float).clamp_min(1.0);
+                let per_member =
+                    (se * &mk).sum_dim_intlist([1i64, 2, 3].as_slice(), false, Kind::Float)
+                        / mk.sum_dim_intlist([1i64, 2, 3].as_slice(), false, Kind::Float)
+                            .clamp_min(1.0);
                 let loss = per_member.mean(Kind::Float);
                 opt.backward_step_clip_norm(&loss, 1.0);
                 tot += loss.double_value(&[]);
@@ -270,8 +279,14 @@ pub fn train(
         for bi in 0..nb {
             let lo = (bi * b) as i64;
             let hi = (((bi + 1) * b).min(n)) as i64;
-            let x = ds.x.narrow(0, lo, hi - lo).unsqueeze(0).expand([m as i64, -1, -1, -1], false);
-            let pred = nets.ens.head.forward_seq(&nets.ens.gru.seq(&x.contiguous()));
+            let x =
+                ds.x.narrow(0, lo, hi - lo)
+                    .unsqueeze(0)
+                    .expand([m as i64, -1, -1, -1], false);
+            let pred = nets
+                .ens
+                .head
+                .forward_seq(&nets.ens.gru.seq(&x.contiguous()));
             let mean = pred.mean_dim(0, false, Kind::Float);
             let var = pred.var_dim(0, false, false);
             rs.push(ds.y.narrow(0, lo, hi - lo) - mean);
@@ -287,7 +302,8 @@ pub fn train(
             .build(&nets.vs, cfg.lr)
             .map_err(|e| PwmError::Internal(e.to_string()))?;
         let fb = cfg.model.free_bits;
-        for epoch in (done - e)..e {
+        let first = done - e;
+        for epoch in first..e {
             let warm = (cfg.warmup * e as f64).max(1.0);
             let beta = cfg.model.beta * ((epoch as f64 + 1.0) / warm).min(1.0);
             let mut r = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xa11ce ^ (epoch as u64 + 1));
@@ -311,9 +327,10 @@ pub fn train(
                 let hd = nets.vae.dec.seq(&x);
                 let (mu, lv) = vae_head_seq(&nets, &hd, &z);
                 let var = lv.exp() + ev;
-                let nll = (((rr - mu).square() / &var) + var.log() + (2.0 * std::f64::consts::PI).ln())
-                    .sum_dim_intlist(-1, true, Kind::Float)
-                    * 0.5;
+                let nll =
+                    (((rr - mu).square() / &var) + var.log() + (2.0 * std::f64::consts::PI).ln())
+                        .sum_dim_intlist(-1, true, Kind::Float)
+                        * 0.5;
                 let nll = masked_mean(&nll, &mk);
                 let kl = (mu_q.square() + lv_q.exp() - 1.0 - &lv_q) * 0.5;
                 let kl_d = (&kl * &mk).sum_dim_intlist([0i64, 1, 2].as_slice(), false, Kind::Float)
@@ -345,7 +362,8 @@ pub fn train(
         let mut opt = nn::Adam::default()
             .build(&nets.vs, cfg.lr)
             .map_err(|e| PwmError::Internal(e.to_string()))?;
-        for epoch in (done - 2 * e)..e {
+        let first = done - 2 * e;
+        for epoch in first..e {
             let mut r = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xba5e ^ (epoch as u64 + 1));
             let mut p: Vec<i64> = (0..n as i64).collect();
             p.shuffle(&mut r);
@@ -360,9 +378,10 @@ pub fn train(
                 let (mu, lv) = nets.baseline(&x.reshape([1, sz[1] * sz[2], sz[3]]));
                 let mu = mu.view([1, sz[1], sz[2], -1]);
                 let lv = lv.view([1, sz[1], sz[2], -1]);
-                let nll = (((y - mu).square() / lv.exp()) + &lv + (2.0 * std::f64::consts::PI).ln())
-                    .sum_dim_intlist(-1, true, Kind::Float)
-                    * 0.5;
+                let nll =
+                    (((y - mu).square() / lv.exp()) + &lv + (2.0 * std::f64::consts::PI).ln())
+                        .sum_dim_intlist(-1, true, Kind::Float)
+                        * 0.5;
                 let loss = masked_mean(&nll, &mk);
                 opt.backward_step_clip_norm(&loss, 1.0);
                 tot += loss.double_value(&[]);
@@ -391,7 +410,11 @@ pub fn train(
         version: format!(
             "{}-{}-{created_unix}",
             spec.app,
-            if stochastic { "stochastic" } else { "deterministic" }
+            if stochastic {
+                "stochastic"
+            } else {
+                "deterministic"
+            }
         ),
         spec: spec.clone(),
         stochastic,
@@ -416,8 +439,9 @@ fn vae_head_seq(nets: &Nets, h: &Tensor, z: &Tensor) -> (Tensor, Tensor) {
 
 /// Default directory of training checkpoints and cached data for an app/variant.
 pub fn checkpoint_dir(data_dir: &Path, app: &str, stochastic: bool) -> PathBuf {
-    data_dir
-        .join("pwm")
-        .join(app)
-        .join(if stochastic { "stochastic" } else { "deterministic" })
+    data_dir.join("pwm").join(app).join(if stochastic {
+        "stochastic"
+    } else {
+        "deterministic"
+    })
 }
