@@ -70,7 +70,8 @@ pub struct AssessArgs {
     /// Application id (`pusher`, `uav`).
     #[arg(long)]
     pub app: String,
-    /// A scenario as JSON (one object), or JSON lines with one scenario per line.
+    /// A scenario as JSON (one object), or JSON lines with one scenario (or a trajectory
+    /// with a `scenario` field) per line.
     #[arg(long, value_name = "FILE")]
     pub scenario: PathBuf,
     /// Outcomes, comma-separated: `metric` (pass/fail), `metric=T` (threshold T) or
@@ -150,10 +151,19 @@ fn read_scenarios(path: &PathBuf) -> anyhow::Result<Vec<Scenario>> {
         if line.trim().is_empty() {
             continue;
         }
-        out.push(
-            serde_json::from_str::<Scenario>(&line)
-                .with_context(|| format!("{} line {}: not a scenario", path.display(), i + 1))?,
-        );
+        let v: serde_json::Value = serde_json::from_str(&line)
+            .with_context(|| format!("{} line {}: not JSON", path.display(), i + 1))?;
+        let v = match v.get("scenario") {
+            Some(s) => s.clone(),
+            None => v,
+        };
+        out.push(serde_json::from_value::<Scenario>(v).with_context(|| {
+            format!(
+                "{} line {}: not a scenario (or a trajectory with one)",
+                path.display(),
+                i + 1
+            )
+        })?);
     }
     if out.is_empty() {
         bail!("{}: no scenario found", path.display());

@@ -318,7 +318,7 @@ pub struct OutcomeAssessment {
     pub n: usize,
     /// Partial moments and score.
     pub goa: Goa,
-    /// Bootstrap interval of the GOA score.
+    /// Interval of the GOA score: 2·(interval of p) − 1 for two bins, else a percentile bootstrap.
     pub goa_ci: [f64; 2],
     /// Label of the score.
     pub label: Label,
@@ -435,10 +435,16 @@ fn assess_one(
     }
     let n = values.len();
     let goa = score_of(&values, r)?;
-    let goa_ci = bootstrap_goa(&values, r, cfg).unwrap_or([goa.score, goa.score]);
     let k = values.iter().filter(|v| r.acceptable(**v)).count();
     let p = k as f64 / n as f64;
     let p_ci = stats::proportion_ci(k, n, cfg.confidence, cfg.interval);
+    // Two ordinal bins: GOA = 2p − 1 exactly, so its interval is the proportion's;
+    // otherwise a percentile bootstrap.
+    let goa_ci = if r.form == GoaForm::Ordinal && r.bins() == 2 {
+        [2.0 * p_ci[0] - 1.0, 2.0 * p_ci[1] - 1.0]
+    } else {
+        bootstrap_goa(&values, r, cfg).unwrap_or([goa.score, goa.score])
+    };
     let (mean, mean_ci, range) = if r.metric.binary {
         (None, None, None)
     } else {
@@ -513,8 +519,17 @@ pub fn fmt_num(v: f64) -> String {
     }
 }
 
+/// Whether a description opens with an -ing word ("reaching a goal"), which reads
+/// "confident in …"; a clause ("the ball reaches …") reads "confident that …".
+fn gerund(description: &str) -> bool {
+    description
+        .split_whitespace()
+        .next()
+        .is_some_and(|w| w.len() > 4 && w.ends_with("ing"))
+}
+
 fn with_unit(v: f64, unit: &str) -> String {
-    if unit.is_empty() {
+    if unit.is_empty() || unit == "1" {
         fmt_num(v)
     } else {
         format!("{} {unit}", fmt_num(v))
@@ -530,11 +545,17 @@ fn statements(o: &OutcomeAssessment, confidence: f64) -> Vec<String> {
     let c = pct(confidence);
     let [lo, hi] = o.p_acceptable_ci;
     let ci = format!("{c}% CI {}–{}%, n={}", pct(lo), pct(hi), o.n);
+    let unit = if o.unit.is_empty() || o.unit == "1" {
+        String::new()
+    } else {
+        format!(" {}", o.unit)
+    };
     let mut s = Vec::new();
     if o.binary {
         s.push(format!(
-            "{}% confident in {} ({ci})",
+            "{}% confident {} {} ({ci})",
             pct(o.p_acceptable),
+            if gerund(&o.description) { "in" } else { "that" },
             o.description
         ));
     } else if let Some(t) = o.threshold {
@@ -551,11 +572,6 @@ fn statements(o: &OutcomeAssessment, confidence: f64) -> Vec<String> {
         ));
     }
     if let (Some([a, b]), Some(m)) = (o.mean_ci, o.mean) {
-        let unit = if o.unit.is_empty() {
-            String::new()
-        } else {
-            format!(" {}", o.unit)
-        };
         s.push(format!(
             "Expected {}: {}–{}{unit} ({c}% CI, n={}; mean {})",
             o.description,
