@@ -171,6 +171,8 @@ enum Part {
 enum SlotSource {
     /// A scene element by index.
     Base(usize),
+    /// The element carrying role `role` in each scene (`first` in the first scene).
+    Role { role: String, first: usize },
     /// The member of `members` closest to (or furthest from) slot `reference`.
     Ranked {
         members: Vec<usize>,
@@ -184,6 +186,17 @@ struct Slot {
     name: String,
     source: SlotSource,
     group: Option<usize>,
+    /// Physical object the slot belongs to (its name without `center`/`edge`/`surface`):
+    /// `ball center` and `ball edge` are one object.
+    object: String,
+}
+
+/// The object key of a name: the words `center`, `edge` and `surface` removed.
+fn object_key(name: &str) -> String {
+    name.split(' ')
+        .filter(|w| !matches!(*w, "center" | "centre" | "edge" | "surface"))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 #[derive(Clone, Debug)]
@@ -319,6 +332,7 @@ impl FeatureSchema {
                 name: e.name.clone(),
                 source: SlotSource::Base(i),
                 group: None,
+                object: object_key(&e.name),
             })
             .collect();
         let mut roles: Vec<(String, Vec<usize>)> = Vec::new();
@@ -335,8 +349,12 @@ impl FeatureSchema {
             if members.len() == 1 {
                 if !seen.contains(role.as_str()) {
                     slots.push(Slot {
+                        object: object_key(&role),
+                        source: SlotSource::Role {
+                            role: role.clone(),
+                            first: members[0],
+                        },
                         name: role,
-                        source: SlotSource::Base(members[0]),
                         group: None,
                     });
                 }
@@ -359,6 +377,7 @@ impl FeatureSchema {
                     for closest in [true, false] {
                         let word = if closest { "closest to" } else { "furthest from" };
                         slots.push(Slot {
+                            object: object_key(&format!("{role} {word} {}", scene.elements[r].name)),
                             name: format!("{role}\u{0} {word} {}", scene.elements[r].name),
                             source: SlotSource::Ranked {
                                 members: members.clone(),
@@ -376,9 +395,10 @@ impl FeatureSchema {
         // group mixing kinds takes the parts its members share, checked per scene).
         let mut views = Vec::new();
         let mut view_names = Vec::new();
+        let taken: std::collections::HashSet<String> = slots.iter().map(|s| s.name.clone()).collect();
         for (si, s) in slots.iter().enumerate() {
             let geom = match &s.source {
-                SlotSource::Base(i) => &scene.elements[*i].geom,
+                SlotSource::Base(i) | SlotSource::Role { first: i, .. } => &scene.elements[*i].geom,
                 SlotSource::Ranked { members, .. } => &scene.elements[members[0]].geom,
             };
             if let SlotSource::Ranked { members, .. } = &s.source
@@ -395,15 +415,31 @@ impl FeatureSchema {
                 ));
             }
             for &(part, suffix) in parts_of(geom) {
+                // `ball edge` (a circle) names its curve `ball edge` and its centre
+                // `ball center`; a centre that exists as an element already is skipped.
+                let (base, suffix) = match s.name.split_once('\u{0}') {
+                    Some((role, rest)) => (format!("{role}{suffix}{rest}"), ""),
+                    None => {
+                        let trimmed = ["edge", "surface"]
+                            .iter()
+                            .find_map(|w| s.name.strip_suffix(&format!(" {w}")));
+                        match (trimmed, part) {
+                            (Some(_), Part::Whole) => (s.name.clone(), ""),
+                            (Some(t), Part::Center) => (format!("{t} center"), ""),
+                            (None, _) => (s.name.clone(), suffix),
+                        }
+                    }
+                };
+                let name = format!("{base}{suffix}");
+                if part == Part::Center && taken.contains(&name) {
+                    continue;
+                }
                 views.push(View {
                     slot: si,
                     part,
                     point: matches!(geom, Geom::Point { .. }) || part == Part::Center,
                 });
-                view_names.push(match s.name.split_once('\u{0}') {
-                    Some((role, rest)) => format!("{role}{suffix}{rest}"),
-                    None => format!("{}{suffix}", s.name),
-                });
+                view_names.push(name);
             }
         }
         let slot_names: Vec<String> = slots.iter().map(|s| s.name.replace('\u{0}', "")).collect();
@@ -458,7 +494,7 @@ impl FeatureSchema {
         for a in 0..views.len() {
             for b in a + 1..views.len() {
                 let (sa, sb) = (views[a].slot, views[b].slot);
-                if sa == sb || same_group(sa, sb) || same_source(&slots, sa, sb) {
+                if slots[sa].object == slots[sb].object || same_group(sa, sb) || same_source(&slots, sa, sb) {
                     continue;
                 }
                 let d = distances.len();
@@ -475,7 +511,12 @@ impl FeatureSchema {
             for a in 0..views.len() {
                 for b in a + 1..views.len() {
                     let (sa, sb) = (views[a].slot, views[b].slot);
-                    if !views[a].point || !views[b].point || sa == sb || same_group(sa, sb) || same_source(&slots, sa, sb) {
+                    if !views[a].point
+                        || !views[b].point
+                        || slots[sa].object == slots[sb].object
+                        || same_group(sa, sb)
+                        || same_source(&slots, sa, sb)
+                    {
                         continue;
                     }
                     let (na, nb) = (&view_names[a], &view_names[b]);
@@ -488,7 +529,7 @@ impl FeatureSchema {
             let directional: Vec<usize> = (0..slots.len())
                 .filter(|&si| {
                     let geom = match &slots[si].source {
-                        SlotSource::Base(i) => &scene.elements[*i].geom,
+                        SlotSource::Base(i) | SlotSource::Role { first: i, .. } => &scene.elements[*i].geom,
                         SlotSource::Ranked { members, .. } => &scene.elements[members[0]].geom,
                     };
                     matches!(geom, Geom::Segment { .. } | Geom::Vector { .. })
@@ -523,10 +564,11 @@ impl FeatureSchema {
                 .iter()
                 .map(|&(a, b)| format!("Distance({}, {})", view_names[a], view_names[b]))
                 .collect();
+            let obj = |v: usize| slots[views[v].slot].object.as_str();
             for i in 0..distances.len() {
-                let (a1, b1) = (views[distances[i].0].slot, views[distances[i].1].slot);
+                let (a1, b1) = (obj(distances[i].0), obj(distances[i].1));
                 for j in i + 1..distances.len() {
-                    let (a2, b2) = (views[distances[j].0].slot, views[distances[j].1].slot);
+                    let (a2, b2) = (obj(distances[j].0), obj(distances[j].1));
                     let shares = a1 == a2 || a1 == b2 || b1 == a2 || b1 == b2;
                     if cfg.comparisons == Comparisons::Anchored && !shares {
                         continue;
@@ -600,6 +642,20 @@ impl FeatureSchema {
                 .iter()
                 .zip(&self.observables)
                 .all(|(o, n)| &o.name == n);
+        let roles_ok = self.slots.iter().all(|s| match &s.source {
+            SlotSource::Role { role, first } => scene
+                .elements
+                .iter()
+                .find(|e| e.roles.iter().any(|r| r == role))
+                .is_some_and(|e| kind_tag(&e.geom) == self.layout[*first].1),
+            _ => true,
+        });
+        if !roles_ok {
+            return Err(ConditionsError::field(
+                format!("scenes[{index}]"),
+                "a role of the first scene is missing (or on an element of another kind)",
+            ));
+        }
         if same {
             Ok(())
         } else {
@@ -615,6 +671,11 @@ impl FeatureSchema {
         for s in &self.slots {
             out.push(match &s.source {
                 SlotSource::Base(i) => *i,
+                SlotSource::Role { role, first } => scene
+                    .elements
+                    .iter()
+                    .position(|e| e.roles.iter().any(|r| r == role))
+                    .unwrap_or(*first),
                 SlotSource::Ranked {
                     members,
                     reference,
@@ -1150,6 +1211,52 @@ mod tests {
             let j = names.iter().position(|n| *n == info.name).unwrap();
             assert_eq!(m.value(k, 77) as f32, vals[j] as f32, "{}", info.name);
         }
+    }
+
+    /// A Pusher-style scene: `ball center`/`ball edge` as separate elements and the
+    /// role `wall closest to ball` moving between walls from scene to scene.
+    fn role_scene(ball_y: f64) -> Scene {
+        let closest_north = ball_y > 0.0;
+        let wall = |n: &str, y: f64, closest: bool| {
+            let roles: &[&str] = if closest { &["wall closest to ball"] } else { &[] };
+            el(n, roles, Geom::Segment { a: [-1.0, y, 0.0], b: [1.0, y, 0.0] })
+        };
+        Scene {
+            elements: vec![
+                el("origin", &[], Geom::Point { p: [0.0; 3] }),
+                el("ball center", &[], Geom::Point { p: [0.0, ball_y, 0.0] }),
+                el("ball edge", &[], Geom::Circle { center: [0.0, ball_y, 0.0], radius: 0.1 }),
+                wall("north wall", 1.0, closest_north),
+                wall("south wall", -1.0, !closest_north),
+            ],
+            observables: vec![],
+        }
+    }
+
+    #[test]
+    fn per_scene_roles_and_split_circle_names() {
+        let cfg = FeatureConfig::default();
+        let a = role_scene(0.5);
+        let b = role_scene(-0.7);
+        let schema = FeatureSchema::new(&a, &cfg).unwrap();
+        let names = schema.names();
+        assert!(!names.iter().any(|n| n.contains("edge center")), "{names:?}");
+        // Centre and edge of the ball are one object: no distance between them.
+        assert!(!names.contains(&"Distance(ball center, ball edge)"));
+        let at = |s: &Scene, n: &str| {
+            let v = schema.values(s).unwrap();
+            v[names.iter().position(|x| *x == n).unwrap_or_else(|| panic!("{n}"))]
+        };
+        let n = "Distance(origin, wall closest to ball)";
+        assert!((at(&a, n) - 1.0).abs() < 1e-9);
+        assert!((at(&b, n) - 1.0).abs() < 1e-9);
+        let n = "Distance(ball edge, wall closest to ball)";
+        assert!((at(&a, n) - 0.4).abs() < 1e-6, "{}", at(&a, n));
+        assert!((at(&b, n) - 0.2).abs() < 1e-6, "{}", at(&b, n));
+        // The role must exist in every scene.
+        let mut c = role_scene(0.5);
+        c.elements[3].roles.clear();
+        assert!(FeatureMatrix::from_scenes(&[a, c], &cfg).is_err());
     }
 
     #[test]

@@ -433,7 +433,7 @@ impl Fitter<'_> {
             .into_par_iter()
             .with_min_len(32)
             .map_init(
-                || vec![0.0f64; 257 * 3.max(self.classes.map_or(0, |c| c.1))],
+                || vec![0.0f64; 260 * 3.max(self.classes.map_or(0, |c| c.1))],
                 |buf, f| self.eval_feature(f, idx, &masks, &parent, buf),
             )
             .reduce(|| None, better)
@@ -502,8 +502,11 @@ impl Fitter<'_> {
         match self.m.columns[f] {
             Column::Binary(b) => {
                 let col = self.m.binary.column(b);
-                // Statistics of the samples whose bit is 0 (the left child).
-                let mut ones = vec![0.0f64; k_stats];
+                // Statistics of the samples whose bit is 1, then of the left child (bit 0),
+                // in the caller's scratch buffer (no allocation per feature).
+                let (ones, rest) = buf.split_at_mut(k_stats);
+                let left = &mut rest[..k_stats];
+                ones.iter_mut().for_each(|x| *x = 0.0);
                 if !masks.is_empty() {
                     for (c, mask) in masks.iter().enumerate() {
                         ones[c] = col
@@ -531,8 +534,10 @@ impl Fitter<'_> {
                         }
                     }
                 }
-                let left: Vec<f64> = parent.iter().zip(&ones).map(|(p, o)| p - o).collect();
-                self.score(&left, parent).map(|gain| Candidate { gain, feature: f, k: 0 })
+                for j in 0..k_stats {
+                    left[j] = parent[j] - ones[j];
+                }
+                self.score(left, parent).map(|gain| Candidate { gain, feature: f, k: 0 })
             }
             Column::Continuous(c) => {
                 let binned = self.binned[c].as_ref()?;
@@ -541,7 +546,7 @@ impl Fitter<'_> {
                     return None;
                 }
                 let nb = nt + 1;
-                let hist = &mut buf[..nb * k_stats];
+                let (hist, rest) = buf.split_at_mut(nb * k_stats);
                 hist.iter_mut().for_each(|x| *x = 0.0);
                 let bins = &binned.bins;
                 if let Some((y, _)) = self.classes {
@@ -560,7 +565,8 @@ impl Fitter<'_> {
                         hist[o + 2] += x * x;
                     }
                 }
-                let mut left = vec![0.0f64; k_stats];
+                let left = &mut rest[..k_stats];
+                left.iter_mut().for_each(|x| *x = 0.0);
                 let mut best: Option<Candidate> = None;
                 for k in 0..nt {
                     let mut any = false;
@@ -572,7 +578,7 @@ impl Fitter<'_> {
                     if !any {
                         continue;
                     }
-                    if let Some(gain) = self.score(&left, parent)
+                    if let Some(gain) = self.score(left, parent)
                         && best.is_none_or(|b| gain > b.gain)
                     {
                         best = Some(Candidate { gain, feature: f, k });
