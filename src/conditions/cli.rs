@@ -69,7 +69,13 @@ pub struct InputArgs {
 }
 
 impl InputArgs {
-    fn load(&self) -> anyhow::Result<(Vec<serde_json::Value>, Vec<crate::app::Scene>, FeatureConfig)> {
+    fn load(
+        &self,
+    ) -> anyhow::Result<(
+        Vec<serde_json::Value>,
+        Vec<crate::app::Scene>,
+        FeatureConfig,
+    )> {
         let app = self.app.as_deref().map(crate::app::get).transpose()?;
         let lines = dataset::read_episodes(&self.episodes)?;
         let scenes = dataset::scenes(app.as_deref(), &lines)?;
@@ -194,7 +200,8 @@ fn run_tree(a: TreeArgs) -> anyhow::Result<()> {
     };
     let analysis = dataset::analyse(&scenes, &lines, &opts)?;
     if let Some(path) = &a.svg {
-        std::fs::write(path, tree_svg(&analysis.tree)).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, tree_svg(&analysis.tree))
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     println!("{}", serde_json::to_string_pretty(&analysis)?);
     Ok(())
@@ -269,7 +276,11 @@ pub fn run_bench_trees(a: BenchTreesArgs) -> anyhow::Result<()> {
     let tree: Tree = pool.install(|| Tree::fit(&m, &train, &target, None, &params))?;
     let fit_s = t0.elapsed().as_secs_f64();
     let acc = tree.accuracy(&m, &test, &target);
-    let root = tree.nodes.first().and_then(|n| n.split.as_ref()).map(|s| s.name.clone());
+    let root = tree
+        .nodes
+        .first()
+        .and_then(|n| n.split.as_ref())
+        .map(|s| s.name.clone());
     println!(
         "{}",
         serde_json::to_string(&json!({
@@ -321,7 +332,12 @@ fn write_bench_npy(
     // Binary part as packed little-endian words per column (B × 8W bytes).
     let b = m.binary.len();
     let w = m.binary.words_per_column;
-    let bits: Vec<u8> = m.binary.words.iter().flat_map(|x| x.to_le_bytes()).collect();
+    let bits: Vec<u8> = m
+        .binary
+        .words
+        .iter()
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
     write("bin_packed.npy", "|u1", format!("({b}, {})", 8 * w), &bits)?;
     let super::Target::Classes { y, .. } = target else {
         anyhow::bail!("benchmark target must be classes")

@@ -27,12 +27,18 @@ pub fn read_episodes(path: &Path) -> Result<Vec<Value>, ConditionsError> {
             continue;
         }
         let v: Value = serde_json::from_str(&line).map_err(|e| {
-            ConditionsError::field("episodes", format!("{} line {}: {e}", path.display(), i + 1))
+            ConditionsError::field(
+                "episodes",
+                format!("{} line {}: {e}", path.display(), i + 1),
+            )
         })?;
         out.push(v);
     }
     if out.is_empty() {
-        return Err(ConditionsError::field("episodes", format!("{}: no episodes", path.display())));
+        return Err(ConditionsError::field(
+            "episodes",
+            format!("{}: no episodes", path.display()),
+        ));
     }
     Ok(out)
 }
@@ -41,7 +47,10 @@ pub fn read_episodes(path: &Path) -> Result<Vec<Value>, ConditionsError> {
 /// `app.scene(scenario)`. The scenario's observable parameters (hidden ones
 /// excluded) are appended as observables unless the scene already has one of that
 /// name, so applications with sparse scenes still yield their task parameters.
-pub fn scenes(app: Option<&dyn Application>, lines: &[Value]) -> Result<Vec<Scene>, ConditionsError> {
+pub fn scenes(
+    app: Option<&dyn Application>,
+    lines: &[Value],
+) -> Result<Vec<Scene>, ConditionsError> {
     lines
         .iter()
         .enumerate()
@@ -53,8 +62,9 @@ pub fn scenes(app: Option<&dyn Application>, lines: &[Value]) -> Result<Vec<Scen
                 None => None,
             };
             let mut scene = match (v.get("scene"), app, &scenario) {
-                (Some(s), _, _) => serde_json::from_value::<Scene>(s.clone())
-                    .map_err(|e| ConditionsError::field(format!("episodes[{i}].scene"), e.to_string()))?,
+                (Some(s), _, _) => serde_json::from_value::<Scene>(s.clone()).map_err(|e| {
+                    ConditionsError::field(format!("episodes[{i}].scene"), e.to_string())
+                })?,
                 (None, Some(app), Some(sc)) => {
                     if sc.app != app.spec().app {
                         return Err(ConditionsError::field(
@@ -71,13 +81,20 @@ pub fn scenes(app: Option<&dyn Application>, lines: &[Value]) -> Result<Vec<Scen
                     ));
                 }
                 (None, Some(_), None) => {
-                    return Err(ConditionsError::field(format!("episodes[{i}].scenario"), "missing"));
+                    return Err(ConditionsError::field(
+                        format!("episodes[{i}].scenario"),
+                        "missing",
+                    ));
                 }
             };
             if let Some(sc) = &scenario {
                 for (name, value) in sc.observable_params() {
                     if !scene.observables.iter().any(|o| o.name == name) {
-                        scene.observables.push(Observable { name, unit: String::new(), value });
+                        scene.observables.push(Observable {
+                            name,
+                            unit: String::new(),
+                            value,
+                        });
                     }
                 }
             }
@@ -94,13 +111,21 @@ fn lookup<'a>(v: &'a Value, path: &str) -> Option<&'a Value> {
 /// (`outcome.metrics.<name>`), or a dotted JSON path (`outcome.reason`,
 /// `scenario.params.ball_radius`, `strategy`). Booleans and strings give classes,
 /// numbers give values; `classify` forces classes for numbers.
-pub fn resolve_label(lines: &[Value], label: &str, classify: bool) -> Result<Target, ConditionsError> {
+pub fn resolve_label(
+    lines: &[Value],
+    label: &str,
+    classify: bool,
+) -> Result<Target, ConditionsError> {
     if label.trim().is_empty() {
         return Err(ConditionsError::field("label", "must not be empty"));
     }
     let path = if label == "success" {
         "outcome.success".to_string()
-    } else if lines.first().and_then(|v| lookup(v, &format!("outcome.metrics.{label}"))).is_some() {
+    } else if lines
+        .first()
+        .and_then(|v| lookup(v, &format!("outcome.metrics.{label}")))
+        .is_some()
+    {
         format!("outcome.metrics.{label}")
     } else {
         label.to_string()
@@ -118,11 +143,19 @@ pub fn resolve_label(lines: &[Value], label: &str, classify: bool) -> Result<Tar
     let all_numbers = raw.iter().all(Value::is_number);
     if all_numbers && !classify {
         let y: Vec<f64> = raw.iter().filter_map(Value::as_f64).collect();
-        return Ok(Target::Values { label: label.into(), unit: String::new(), y });
+        return Ok(Target::Values {
+            label: label.into(),
+            unit: String::new(),
+            y,
+        });
     }
     let as_text = |x: &Value| match x {
         Value::String(s) => Some(s.clone()),
-        Value::Bool(b) => Some(if *b { label.to_string() } else { format!("not {label}") }),
+        Value::Bool(b) => Some(if *b {
+            label.to_string()
+        } else {
+            format!("not {label}")
+        }),
         Value::Number(n) => Some(n.to_string()),
         _ => None,
     };
@@ -131,7 +164,10 @@ pub fn resolve_label(lines: &[Value], label: &str, classify: bool) -> Result<Tar
         .enumerate()
         .map(|(i, x)| {
             as_text(x).ok_or_else(|| {
-                ConditionsError::field("label", format!("`{label}` of episode {i} is not a bool, string or number"))
+                ConditionsError::field(
+                    "label",
+                    format!("`{label}` of episode {i} is not a bool, string or number"),
+                )
             })
         })
         .collect::<Result<_, _>>()?;
@@ -143,9 +179,18 @@ pub fn resolve_label(lines: &[Value], label: &str, classify: bool) -> Result<Tar
         }
         n
     } else {
-        texts.iter().cloned().collect::<BTreeSet<_>>().into_iter().collect()
+        texts
+            .iter()
+            .cloned()
+            .collect::<BTreeSet<_>>()
+            .into_iter()
+            .collect()
     };
-    let index: BTreeMap<&str, u32> = names.iter().enumerate().map(|(i, n)| (n.as_str(), i as u32)).collect();
+    let index: BTreeMap<&str, u32> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (n.as_str(), i as u32))
+        .collect();
     let y = texts
         .iter()
         .map(|t| {
@@ -157,7 +202,11 @@ pub fn resolve_label(lines: &[Value], label: &str, classify: bool) -> Result<Tar
             index.get(t).copied().unwrap_or(0)
         })
         .collect();
-    Ok(Target::Classes { label: label.into(), names, y })
+    Ok(Target::Classes {
+        label: label.into(),
+        names,
+        y,
+    })
 }
 
 /// The performance measure summarised in each leaf: `success` or an outcome metric
@@ -165,7 +214,11 @@ pub fn resolve_label(lines: &[Value], label: &str, classify: bool) -> Result<Tar
 pub fn resolve_performance(lines: &[Value], name: &str) -> Result<Performance, ConditionsError> {
     let path = if name == "success" {
         "outcome.success".to_string()
-    } else if lines.first().and_then(|v| lookup(v, &format!("outcome.metrics.{name}"))).is_some() {
+    } else if lines
+        .first()
+        .and_then(|v| lookup(v, &format!("outcome.metrics.{name}")))
+        .is_some()
+    {
         format!("outcome.metrics.{name}")
     } else {
         name.to_string()
@@ -173,22 +226,40 @@ pub fn resolve_performance(lines: &[Value], name: &str) -> Result<Performance, C
     let mut values = Vec::with_capacity(lines.len());
     let mut binary = true;
     for (i, v) in lines.iter().enumerate() {
-        let x = lookup(v, &path)
-            .ok_or_else(|| ConditionsError::field("performance", format!("`{name}` does not exist in episode {i}")))?;
+        let x = lookup(v, &path).ok_or_else(|| {
+            ConditionsError::field(
+                "performance",
+                format!("`{name}` does not exist in episode {i}"),
+            )
+        })?;
         values.push(match x {
             Value::Bool(b) => f64::from(u8::from(*b)),
             Value::Number(n) => {
                 binary = false;
                 n.as_f64().unwrap_or(f64::NAN)
             }
-            _ => return Err(ConditionsError::field("performance", format!("`{name}` is not a bool or number"))),
+            _ => {
+                return Err(ConditionsError::field(
+                    "performance",
+                    format!("`{name}` is not a bool or number"),
+                ));
+            }
         });
     }
-    Ok(Performance { name: name.into(), unit: String::new(), binary, values })
+    Ok(Performance {
+        name: name.into(),
+        unit: String::new(),
+        binary,
+        values,
+    })
 }
 
 /// A deterministic shuffled split: `(train, test)` sample indices.
-pub fn split_train_test(n: usize, test_fraction: f64, seed: u64) -> Result<(Vec<usize>, Vec<usize>), ConditionsError> {
+pub fn split_train_test(
+    n: usize,
+    test_fraction: f64,
+    seed: u64,
+) -> Result<(Vec<usize>, Vec<usize>), ConditionsError> {
     if !(0.0..1.0).contains(&test_fraction) {
         return Err(ConditionsError::field("test_fraction", "must be in [0, 1)"));
     }
@@ -314,7 +385,11 @@ pub struct Analysis {
 }
 
 /// Features → split → tree → statements → held-out scores, for scenes aligned with `lines`.
-pub fn analyse(scenes: &[Scene], lines: &[Value], opts: &AnalysisOptions) -> Result<Analysis, ConditionsError> {
+pub fn analyse(
+    scenes: &[Scene],
+    lines: &[Value],
+    opts: &AnalysisOptions,
+) -> Result<Analysis, ConditionsError> {
     opts.params.validate()?;
     if scenes.is_empty() {
         return Err(ConditionsError::field("episodes", "no episodes"));
@@ -335,13 +410,20 @@ pub fn analyse(scenes: &[Scene], lines: &[Value], opts: &AnalysisOptions) -> Res
     let (m, _schema) = FeatureMatrix::from_scenes(scenes, &opts.features)?;
     let feat_s = t0.elapsed().as_secs_f64();
     if m.n_features() == 0 {
-        return Err(ConditionsError::field("episodes", "every feature is constant: nothing to split on"));
+        return Err(ConditionsError::field(
+            "episodes",
+            "every feature is constant: nothing to split on",
+        ));
     }
     let (train, test) = split_train_test(m.n_samples, opts.test_fraction, opts.seed)?;
     if train.len() < opts.params.min_samples_leaf {
         return Err(ConditionsError::field(
             "min_leaf",
-            format!("{} training samples are fewer than the leaf minimum {}", train.len(), opts.params.min_samples_leaf),
+            format!(
+                "{} training samples are fewer than the leaf minimum {}",
+                train.len(),
+                opts.params.min_samples_leaf
+            ),
         ));
     }
     let mut params = opts.params.clone();
@@ -359,14 +441,30 @@ pub fn analyse(scenes: &[Scene], lines: &[Value], opts: &AnalysisOptions) -> Res
             for &s in &train {
                 counts[y[s] as usize] += 1;
             }
-            let maj = counts.iter().enumerate().max_by_key(|c| c.1).map_or(0, |c| c.0) as u32;
+            let maj = counts
+                .iter()
+                .enumerate()
+                .max_by_key(|c| c.1)
+                .map_or(0, |c| c.0) as u32;
             let base = (!test.is_empty())
                 .then(|| test.iter().filter(|&&s| y[s] == maj).count() as f64 / test.len() as f64);
-            HeldOut { n: test.len(), accuracy: tree.accuracy(&m, &test, &target), majority_baseline: base, r2: None, rmse: None }
+            HeldOut {
+                n: test.len(),
+                accuracy: tree.accuracy(&m, &test, &target),
+                majority_baseline: base,
+                r2: None,
+                rmse: None,
+            }
         }
         Target::Values { .. } => {
             let sc = tree.regression_scores(&m, &test, &target);
-            HeldOut { n: test.len(), accuracy: None, majority_baseline: None, r2: sc.map(|s| s.0), rmse: sc.map(|s| s.1) }
+            HeldOut {
+                n: test.len(),
+                accuracy: None,
+                majority_baseline: None,
+                r2: sc.map(|s| s.0),
+                rmse: sc.map(|s| s.1),
+            }
         }
     };
     Ok(Analysis {
@@ -400,12 +498,17 @@ mod tests {
             }
             t => panic!("{t:?}"),
         }
-        assert!(matches!(resolve_label(&lines, "time", false).unwrap(), Target::Values { .. }));
+        assert!(matches!(
+            resolve_label(&lines, "time", false).unwrap(),
+            Target::Values { .. }
+        ));
         match resolve_label(&lines, "outcome.reason", false).unwrap() {
             Target::Classes { names, .. } => assert_eq!(names, vec!["success", "timeout"]),
             t => panic!("{t:?}"),
         }
-        let e = resolve_label(&lines, "nope", false).unwrap_err().to_string();
+        let e = resolve_label(&lines, "nope", false)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("label") && e.contains("nope"), "{e}");
         let (tr, te) = split_train_test(100, 0.25, 3).unwrap();
         assert_eq!((tr.len(), te.len()), (75, 25));

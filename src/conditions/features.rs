@@ -371,13 +371,21 @@ impl FeatureSchema {
             let n_base = scene.elements.len();
             for (gi, (role, members)) in groups.iter().enumerate() {
                 for r in 0..n_base {
-                    if members.contains(&r) || matches!(scene.elements[r].geom, Geom::Vector { .. }) {
+                    if members.contains(&r) || matches!(scene.elements[r].geom, Geom::Vector { .. })
+                    {
                         continue;
                     }
                     for closest in [true, false] {
-                        let word = if closest { "closest to" } else { "furthest from" };
+                        let word = if closest {
+                            "closest to"
+                        } else {
+                            "furthest from"
+                        };
                         slots.push(Slot {
-                            object: object_key(&format!("{role} {word} {}", scene.elements[r].name)),
+                            object: object_key(&format!(
+                                "{role} {word} {}",
+                                scene.elements[r].name
+                            )),
                             name: format!("{role}\u{0} {word} {}", scene.elements[r].name),
                             source: SlotSource::Ranked {
                                 members: members.clone(),
@@ -395,7 +403,8 @@ impl FeatureSchema {
         // group mixing kinds takes the parts its members share, checked per scene).
         let mut views = Vec::new();
         let mut view_names = Vec::new();
-        let taken: std::collections::HashSet<String> = slots.iter().map(|s| s.name.clone()).collect();
+        let taken: std::collections::HashSet<String> =
+            slots.iter().map(|s| s.name.clone()).collect();
         for (si, s) in slots.iter().enumerate() {
             let geom = match &s.source {
                 SlotSource::Base(i) | SlotSource::Role { first: i, .. } => &scene.elements[*i].geom,
@@ -448,26 +457,44 @@ impl FeatureSchema {
         let mut cont_info = Vec::new();
         for (i, o) in scene.observables.iter().enumerate() {
             continuous.push(Cont::Observable(i));
-            cont_info.push(FeatureInfo::continuous(&o.name, &o.unit, FeatureKind::Observable));
+            cont_info.push(FeatureInfo::continuous(
+                &o.name,
+                &o.unit,
+                FeatureKind::Observable,
+            ));
         }
         for (si, s) in slots.iter().enumerate() {
             if !matches!(s.source, SlotSource::Base(_)) {
                 continue;
             }
-            let SlotSource::Base(i) = s.source else { continue };
+            let SlotSource::Base(i) = s.source else {
+                continue;
+            };
             let name = &slot_names[si];
             match scene.elements[i].geom {
                 Geom::Circle { .. } | Geom::Sphere { .. } => {
                     continuous.push(Cont::Radius(si));
-                    cont_info.push(FeatureInfo::continuous(format!("Radius({name})"), "m", FeatureKind::Size));
+                    cont_info.push(FeatureInfo::continuous(
+                        format!("Radius({name})"),
+                        "m",
+                        FeatureKind::Size,
+                    ));
                 }
                 Geom::Segment { .. } => {
                     continuous.push(Cont::Length(si));
-                    cont_info.push(FeatureInfo::continuous(format!("Length({name})"), "m", FeatureKind::Size));
+                    cont_info.push(FeatureInfo::continuous(
+                        format!("Length({name})"),
+                        "m",
+                        FeatureKind::Size,
+                    ));
                 }
                 Geom::Vector { .. } => {
                     continuous.push(Cont::Magnitude(si));
-                    cont_info.push(FeatureInfo::continuous(format!("Magnitude({name})"), "", FeatureKind::Size));
+                    cont_info.push(FeatureInfo::continuous(
+                        format!("Magnitude({name})"),
+                        "",
+                        FeatureKind::Size,
+                    ));
                 }
                 _ => {}
             }
@@ -494,7 +521,10 @@ impl FeatureSchema {
         for a in 0..views.len() {
             for b in a + 1..views.len() {
                 let (sa, sb) = (views[a].slot, views[b].slot);
-                if slots[sa].object == slots[sb].object || same_group(sa, sb) || same_source(&slots, sa, sb) {
+                if slots[sa].object == slots[sb].object
+                    || same_group(sa, sb)
+                    || same_source(&slots, sa, sb)
+                {
                     continue;
                 }
                 let d = distances.len();
@@ -521,15 +551,25 @@ impl FeatureSchema {
                     }
                     let (na, nb) = (&view_names[a], &view_names[b]);
                     continuous.push(Cont::Bearing(a, b));
-                    cont_info.push(FeatureInfo::continuous(format!("AbsAngle({na}, {nb})"), "deg", FeatureKind::Angle));
+                    cont_info.push(FeatureInfo::continuous(
+                        format!("AbsAngle({na}, {nb})"),
+                        "deg",
+                        FeatureKind::Angle,
+                    ));
                     continuous.push(Cont::Elevation(a, b));
-                    cont_info.push(FeatureInfo::continuous(format!("Elevation({na}, {nb})"), "deg", FeatureKind::Angle));
+                    cont_info.push(FeatureInfo::continuous(
+                        format!("Elevation({na}, {nb})"),
+                        "deg",
+                        FeatureKind::Angle,
+                    ));
                 }
             }
             let directional: Vec<usize> = (0..slots.len())
                 .filter(|&si| {
                     let geom = match &slots[si].source {
-                        SlotSource::Base(i) | SlotSource::Role { first: i, .. } => &scene.elements[*i].geom,
+                        SlotSource::Base(i) | SlotSource::Role { first: i, .. } => {
+                            &scene.elements[*i].geom
+                        }
                         SlotSource::Ranked { members, .. } => &scene.elements[members[0]].geom,
                     };
                     matches!(geom, Geom::Segment { .. } | Geom::Vector { .. })
@@ -538,9 +578,17 @@ impl FeatureSchema {
             for &si in &directional {
                 let n = &slot_names[si];
                 continuous.push(Cont::Heading(si));
-                cont_info.push(FeatureInfo::continuous(format!("AbsAngle({n})"), "deg", FeatureKind::Angle));
+                cont_info.push(FeatureInfo::continuous(
+                    format!("AbsAngle({n})"),
+                    "deg",
+                    FeatureKind::Angle,
+                ));
                 continuous.push(Cont::Pitch(si));
-                cont_info.push(FeatureInfo::continuous(format!("Elevation({n})"), "deg", FeatureKind::Angle));
+                cont_info.push(FeatureInfo::continuous(
+                    format!("Elevation({n})"),
+                    "deg",
+                    FeatureKind::Angle,
+                ));
             }
             for (k, &a) in directional.iter().enumerate() {
                 for &b in &directional[k + 1..] {
@@ -686,7 +734,8 @@ impl FeatureSchema {
                     let mut best_d = f64::NAN;
                     for &m in members {
                         let d = g::distance(&scene.elements[m].geom, &rg).unwrap_or(f64::NAN);
-                        let better = best_d.is_nan() || if *closest { d < best_d } else { d > best_d };
+                        let better =
+                            best_d.is_nan() || if *closest { d < best_d } else { d > best_d };
                         if better && !d.is_nan() {
                             best = m;
                             best_d = d;
@@ -727,7 +776,9 @@ impl FeatureSchema {
                     Cont::Length(si) | Cont::Magnitude(si) => g::length(dir(si)),
                     Cont::Coord(vi, axis) => point_of(&view_geoms[vi])[axis],
                     Cont::Distance(d) => dists[d],
-                    Cont::Bearing(a, b) => g::bearing_deg(point_of(&view_geoms[a]), point_of(&view_geoms[b])),
+                    Cont::Bearing(a, b) => {
+                        g::bearing_deg(point_of(&view_geoms[a]), point_of(&view_geoms[b]))
+                    }
                     Cont::Elevation(a, b) => {
                         let (pa, pb) = (point_of(&view_geoms[a]), point_of(&view_geoms[b]));
                         g::elevation_deg([pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]])
@@ -782,7 +833,10 @@ impl BitColumns {
     }
     /// Number of columns.
     pub fn len(&self) -> usize {
-        self.words.len().checked_div(self.words_per_column).unwrap_or(0)
+        self.words
+            .len()
+            .checked_div(self.words_per_column)
+            .unwrap_or(0)
     }
     /// True when there are no columns.
     pub fn is_empty(&self) -> bool {
@@ -886,9 +940,9 @@ impl FeatureMatrix {
         scenes: &[Scene],
         cfg: &FeatureConfig,
     ) -> Result<(Self, FeatureSchema), ConditionsError> {
-        let first = scenes
-            .first()
-            .ok_or_else(|| ConditionsError::field("episodes", "no scenes: the data set is empty"))?;
+        let first = scenes.first().ok_or_else(|| {
+            ConditionsError::field("episodes", "no scenes: the data set is empty")
+        })?;
         let schema = FeatureSchema::new(first, cfg)?;
         scenes
             .par_iter()
@@ -940,13 +994,16 @@ impl FeatureMatrix {
             .collect();
         let w = n.div_ceil(64);
         let mut words = vec![0u64; n_bin * w];
-        words.par_chunks_mut(w.max(1)).enumerate().for_each(|(f, col)| {
-            if f < n_bin {
-                for (c, (_, ws)) in chunks.iter().enumerate() {
-                    col[c] = ws[f];
+        words
+            .par_chunks_mut(w.max(1))
+            .enumerate()
+            .for_each(|(f, col)| {
+                if f < n_bin {
+                    for (c, (_, ws)) in chunks.iter().enumerate() {
+                        col[c] = ws[f];
+                    }
                 }
-            }
-        });
+            });
         drop(chunks);
         let mut m = Self {
             n_samples: n,
@@ -982,7 +1039,12 @@ impl FeatureMatrix {
         Ok((m, schema))
     }
 
-    fn push_deduplicated(&mut self, schema: &FeatureSchema, continuous: Vec<Vec<f32>>, binary: &BitColumns) {
+    fn push_deduplicated(
+        &mut self,
+        schema: &FeatureSchema,
+        continuous: Vec<Vec<f32>>,
+        binary: &BitColumns,
+    ) {
         let n = self.n_samples;
         // Continuous: constant when every value has the same bits (NaN included).
         let hashes: Vec<Option<u64>> = continuous
@@ -1009,12 +1071,16 @@ impl FeatureMatrix {
             };
             let bucket = by_hash.entry(h).or_default();
             let dup = bucket.iter().copied().find(|&k| {
-                let Column::Continuous(c) = self.columns[k] else { return false };
+                let Column::Continuous(c) = self.columns[k] else {
+                    return false;
+                };
                 bits_equal(&self.continuous[c], &col)
             });
             match dup {
                 Some(k) => {
-                    self.features[k].aliases.push(schema.cont_info[f].name.clone());
+                    self.features[k]
+                        .aliases
+                        .push(schema.cont_info[f].name.clone());
                     self.dropped_duplicate += 1;
                 }
                 None => {
@@ -1027,7 +1093,6 @@ impl FeatureMatrix {
             kept_of_raw.push(Some(f));
         }
         let w = binary.words_per_column;
-        let tail_mask = if n % 64 == 0 { u64::MAX } else { (1u64 << (n % 64)) - 1 };
         let n_bin = schema.bin_info.len();
         let bin_hashes: Vec<Option<u64>> = (0..n_bin)
             .into_par_iter()
@@ -1055,12 +1120,16 @@ impl FeatureMatrix {
             let col = binary.column(f);
             let bucket = bin_by_hash.entry(h).or_default();
             let dup = bucket.iter().copied().find(|&k| {
-                let Column::Binary(c) = self.columns[k] else { return false };
+                let Column::Binary(c) = self.columns[k] else {
+                    return false;
+                };
                 out.column(c) == col
             });
             match dup {
                 Some(k) => {
-                    self.features[k].aliases.push(schema.bin_info[f].name.clone());
+                    self.features[k]
+                        .aliases
+                        .push(schema.bin_info[f].name.clone());
                     self.dropped_duplicate += 1;
                 }
                 None => {
@@ -1071,7 +1140,6 @@ impl FeatureMatrix {
                 }
             }
         }
-        let _ = tail_mask;
         self.binary = out;
     }
 
@@ -1093,7 +1161,11 @@ impl FeatureMatrix {
         self.features
             .iter()
             .position(|f| f.name == name)
-            .or_else(|| self.features.iter().position(|f| f.aliases.iter().any(|a| a == name)))
+            .or_else(|| {
+                self.features
+                    .iter()
+                    .position(|f| f.aliases.iter().any(|a| a == name))
+            })
     }
 
     /// Resident size of the columns in bytes (continuous `f32` + bit-packed binary).
@@ -1121,13 +1193,34 @@ mod tests {
 
     fn scene(ball: [f64; 2], radius: f64) -> Scene {
         let wall = |n: &str, a: [f64; 2], b: [f64; 2]| {
-            el(n, &["wall"], Geom::Segment { a: [a[0], a[1], 0.0], b: [b[0], b[1], 0.0] })
+            el(
+                n,
+                &["wall"],
+                Geom::Segment {
+                    a: [a[0], a[1], 0.0],
+                    b: [b[0], b[1], 0.0],
+                },
+            )
         };
         Scene {
             elements: vec![
                 el("origin", &[], Geom::Point { p: [0.0; 3] }),
-                el("ball", &[], Geom::Circle { center: [ball[0], ball[1], 0.0], radius }),
-                el("target", &[], Geom::Circle { center: [0.5, 0.5, 0.0], radius: 0.1 }),
+                el(
+                    "ball",
+                    &[],
+                    Geom::Circle {
+                        center: [ball[0], ball[1], 0.0],
+                        radius,
+                    },
+                ),
+                el(
+                    "target",
+                    &[],
+                    Geom::Circle {
+                        center: [0.5, 0.5, 0.0],
+                        radius: 0.1,
+                    },
+                ),
                 wall("north wall", [-1.0, 1.0], [1.0, 1.0]),
                 wall("south wall", [-1.0, -1.0], [1.0, -1.0]),
                 wall("east wall", [1.0, -1.0], [1.0, 1.0]),
@@ -1174,7 +1267,10 @@ mod tests {
         assert!((at("Distance(origin, wall closest to ball)") - 1.0).abs() < 1e-6);
         assert!((at("Distance(target center, wall furthest from ball)") - 1.5).abs() < 1e-6);
         assert!((at("AbsAngle(origin, ball center)") - 90.0).abs() < 1e-4);
-        assert_eq!(at("Distance(origin, ball center) < Distance(origin, ball edge)"), 0.0);
+        assert_eq!(
+            at("Distance(origin, ball center) < Distance(origin, ball edge)"),
+            0.0
+        );
     }
 
     #[test]
@@ -1188,14 +1284,24 @@ mod tests {
         let cfg = FeatureConfig::default();
         let (m, schema) = FeatureMatrix::from_scenes(&scenes, &cfg).unwrap();
         assert_eq!(m.generated, schema.names().len());
-        assert_eq!(m.generated, m.n_features() + m.dropped_constant + m.dropped_duplicate);
+        assert_eq!(
+            m.generated,
+            m.n_features() + m.dropped_constant + m.dropped_duplicate
+        );
         // Target is fixed: its coordinates are constant and dropped.
         assert!(m.find("X(target center)").is_none());
         // Radius(ball) equals ball mass / 10 only in value, not bits, so both stay;
         // `ball mass` comes first.
         assert!(m.find("ball mass").is_some());
         // Every dropped duplicate is findable by name, and equals its kept column.
-        let (full, _) = FeatureMatrix::from_scenes(&scenes, &FeatureConfig { dedup: false, ..cfg.clone() }).unwrap();
+        let (full, _) = FeatureMatrix::from_scenes(
+            &scenes,
+            &FeatureConfig {
+                dedup: false,
+                ..cfg.clone()
+            },
+        )
+        .unwrap();
         for (k, info) in m.features.iter().enumerate() {
             for alias in &info.aliases {
                 let j = full.find(alias).unwrap();
@@ -1218,14 +1324,38 @@ mod tests {
     fn role_scene(ball_y: f64) -> Scene {
         let closest_north = ball_y > 0.0;
         let wall = |n: &str, y: f64, closest: bool| {
-            let roles: &[&str] = if closest { &["wall closest to ball"] } else { &[] };
-            el(n, roles, Geom::Segment { a: [-1.0, y, 0.0], b: [1.0, y, 0.0] })
+            let roles: &[&str] = if closest {
+                &["wall closest to ball"]
+            } else {
+                &[]
+            };
+            el(
+                n,
+                roles,
+                Geom::Segment {
+                    a: [-1.0, y, 0.0],
+                    b: [1.0, y, 0.0],
+                },
+            )
         };
         Scene {
             elements: vec![
                 el("origin", &[], Geom::Point { p: [0.0; 3] }),
-                el("ball center", &[], Geom::Point { p: [0.0, ball_y, 0.0] }),
-                el("ball edge", &[], Geom::Circle { center: [0.0, ball_y, 0.0], radius: 0.1 }),
+                el(
+                    "ball center",
+                    &[],
+                    Geom::Point {
+                        p: [0.0, ball_y, 0.0],
+                    },
+                ),
+                el(
+                    "ball edge",
+                    &[],
+                    Geom::Circle {
+                        center: [0.0, ball_y, 0.0],
+                        radius: 0.1,
+                    },
+                ),
                 wall("north wall", 1.0, closest_north),
                 wall("south wall", -1.0, !closest_north),
             ],
@@ -1240,12 +1370,18 @@ mod tests {
         let b = role_scene(-0.7);
         let schema = FeatureSchema::new(&a, &cfg).unwrap();
         let names = schema.names();
-        assert!(!names.iter().any(|n| n.contains("edge center")), "{names:?}");
+        assert!(
+            !names.iter().any(|n| n.contains("edge center")),
+            "{names:?}"
+        );
         // Centre and edge of the ball are one object: no distance between them.
         assert!(!names.contains(&"Distance(ball center, ball edge)"));
         let at = |s: &Scene, n: &str| {
             let v = schema.values(s).unwrap();
-            v[names.iter().position(|x| *x == n).unwrap_or_else(|| panic!("{n}"))]
+            v[names
+                .iter()
+                .position(|x| *x == n)
+                .unwrap_or_else(|| panic!("{n}"))]
         };
         let n = "Distance(origin, wall closest to ball)";
         assert!((at(&a, n) - 1.0).abs() < 1e-9);
@@ -1263,7 +1399,8 @@ mod tests {
     fn layout_mismatch_is_an_error() {
         let mut b = scene([0.0, 0.0], 0.1);
         b.elements[1].name = "puck".into();
-        let err = FeatureMatrix::from_scenes(&[scene([0.0, 0.0], 0.1), b], &FeatureConfig::default());
+        let err =
+            FeatureMatrix::from_scenes(&[scene([0.0, 0.0], 0.1), b], &FeatureConfig::default());
         assert!(err.is_err());
         assert!(FeatureMatrix::from_scenes(&[], &FeatureConfig::default()).is_err());
     }

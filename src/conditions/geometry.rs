@@ -273,7 +273,11 @@ pub fn circle_plane(c: V3, r: f64, q: V3, n: V3) -> f64 {
     let u = scale(n, 1.0 / l);
     let mid = dot(sub(c, q), u);
     let spread = r * (u[0] * u[0] + u[1] * u[1]).sqrt();
-    if mid.abs() <= spread { 0.0 } else { mid.abs() - spread }
+    if mid.abs() <= spread {
+        0.0
+    } else {
+        mid.abs() - spread
+    }
 }
 
 /// Distance from a box to a plane: 0 when corners lie on both sides.
@@ -289,7 +293,11 @@ pub fn box_plane(c: V3, h: V3, yaw: f64, q: V3, n: V3) -> f64 {
         lo = lo.min(s);
         hi = hi.max(s);
     }
-    if lo <= 0.0 && hi >= 0.0 { 0.0 } else { lo.abs().min(hi.abs()) }
+    if lo <= 0.0 && hi >= 0.0 {
+        0.0
+    } else {
+        lo.abs().min(hi.abs())
+    }
 }
 
 /// Distance between two planes: 0 unless parallel.
@@ -351,7 +359,9 @@ pub fn distance(x: &Geom, y: &Geom) -> Option<f64> {
         (Segment { a, b }, Sphere { center, radius })
         | (Sphere { center, radius }, Segment { a, b }) => segment_round(*a, *b, *center, *radius),
         (Segment { a, b }, Box { center, half, yaw })
-        | (Box { center, half, yaw }, Segment { a, b }) => segment_box(*a, *b, *center, *half, *yaw),
+        | (Box { center, half, yaw }, Segment { a, b }) => {
+            segment_box(*a, *b, *center, *half, *yaw)
+        }
         (Segment { a, b }, Plane { point, normal })
         | (Plane { point, normal }, Segment { a, b }) => segment_plane(*a, *b, *point, *normal),
         (
@@ -381,16 +391,26 @@ pub fn distance(x: &Geom, y: &Geom) -> Option<f64> {
                 radius: r2,
             },
         ) => sphere_sphere(*c1, *r1, *c2, *r2),
-        (Sphere { center, radius }, Box { center: bc, half, yaw })
-        | (Box { center: bc, half, yaw }, Sphere { center, radius }) => {
+        (
+            Sphere { center, radius },
+            Box {
+                center: bc,
+                half,
+                yaw,
+            },
+        )
+        | (
+            Box {
+                center: bc,
+                half,
+                yaw,
+            },
+            Sphere { center, radius },
+        ) => {
             // Outside the box: distance to the solid box minus the radius; a sphere
             // that swallows the box or sits inside it is measured to the surface.
             let d = point_box(*center, *bc, *half, *yaw);
-            if d > 0.0 {
-                (d - radius).max(0.0)
-            } else {
-                0.0
-            }
+            if d > 0.0 { (d - radius).max(0.0) } else { 0.0 }
         }
         (Sphere { center, radius }, Plane { point, normal })
         | (Plane { point, normal }, Sphere { center, radius }) => {
@@ -492,17 +512,35 @@ mod tests {
     fn point_primitives_match_hand_values() {
         close(point_point([0.0, 0.0, 0.0], [3.0, 4.0, 0.0]), 5.0);
         // Projection inside the segment, then beyond each end.
-        close(point_segment([1.0, 2.0, 0.0], [0.0, 0.0, 0.0], [4.0, 0.0, 0.0]), 2.0);
-        close(point_segment([-3.0, 4.0, 0.0], [0.0, 0.0, 0.0], [4.0, 0.0, 0.0]), 5.0);
-        close(point_segment([7.0, 4.0, 0.0], [0.0, 0.0, 0.0], [4.0, 0.0, 0.0]), 5.0);
+        close(
+            point_segment([1.0, 2.0, 0.0], [0.0, 0.0, 0.0], [4.0, 0.0, 0.0]),
+            2.0,
+        );
+        close(
+            point_segment([-3.0, 4.0, 0.0], [0.0, 0.0, 0.0], [4.0, 0.0, 0.0]),
+            5.0,
+        );
+        close(
+            point_segment([7.0, 4.0, 0.0], [0.0, 0.0, 0.0], [4.0, 0.0, 0.0]),
+            5.0,
+        );
         // Circle edge: outside, inside, at the centre.
         close(point_circle([5.0, 0.0, 0.0], [0.0, 0.0, 0.0], 2.0), 3.0);
         close(point_circle([0.5, 0.0, 0.0], [0.0, 0.0, 0.0], 2.0), 1.5);
         close(point_circle([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 2.0), 2.0);
         // Box: inside 0, beside a face, beyond a corner, rotated by 45°.
-        close(point_box([0.5, 0.5, 0.0], [0.0; 3], [1.0, 1.0, 0.0], 0.0), 0.0);
-        close(point_box([3.0, 0.0, 0.0], [0.0; 3], [1.0, 1.0, 0.0], 0.0), 2.0);
-        close(point_box([4.0, 5.0, 0.0], [0.0; 3], [1.0, 1.0, 0.0], 0.0), 5.0);
+        close(
+            point_box([0.5, 0.5, 0.0], [0.0; 3], [1.0, 1.0, 0.0], 0.0),
+            0.0,
+        );
+        close(
+            point_box([3.0, 0.0, 0.0], [0.0; 3], [1.0, 1.0, 0.0], 0.0),
+            2.0,
+        );
+        close(
+            point_box([4.0, 5.0, 0.0], [0.0; 3], [1.0, 1.0, 0.0], 0.0),
+            5.0,
+        );
         let yaw = std::f64::consts::FRAC_PI_4;
         close(
             point_box([3.0, 0.0, 0.0], [0.0; 3], [1.0, 1.0, 0.0], yaw),
@@ -516,25 +554,54 @@ mod tests {
     fn segment_and_round_primitives_match_hand_values() {
         // Crossing segments, parallel segments, skew in 3-D.
         close(
-            segment_segment([-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 1.0, 0.0]),
+            segment_segment(
+                [-1.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [0.0, -1.0, 0.0],
+                [0.0, 1.0, 0.0],
+            ),
             0.0,
         );
         close(
-            segment_segment([0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [1.0, 3.0, 0.0], [5.0, 3.0, 0.0]),
+            segment_segment(
+                [0.0, 0.0, 0.0],
+                [2.0, 0.0, 0.0],
+                [1.0, 3.0, 0.0],
+                [5.0, 3.0, 0.0],
+            ),
             3.0,
         );
         close(
-            segment_segment([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [4.0, 4.0, 0.0], [4.0, 8.0, 0.0]),
+            segment_segment(
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [4.0, 4.0, 0.0],
+                [4.0, 8.0, 0.0],
+            ),
             5.0,
         );
         close(
-            segment_segment([-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, -1.0, 2.0], [0.0, 1.0, 2.0]),
+            segment_segment(
+                [-1.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [0.0, -1.0, 2.0],
+                [0.0, 1.0, 2.0],
+            ),
             2.0,
         );
         // Circle–circle: apart, one inside the other, crossing.
-        close(circle_circle_coplanar([0.0; 3], 1.0, [5.0, 0.0, 0.0], 2.0), 2.0);
-        close(circle_circle_coplanar([0.0; 3], 5.0, [1.0, 0.0, 0.0], 1.0), 3.0);
-        close(circle_circle_coplanar([0.0; 3], 2.0, [3.0, 0.0, 0.0], 2.0), 0.0);
+        close(
+            circle_circle_coplanar([0.0; 3], 1.0, [5.0, 0.0, 0.0], 2.0),
+            2.0,
+        );
+        close(
+            circle_circle_coplanar([0.0; 3], 5.0, [1.0, 0.0, 0.0], 1.0),
+            3.0,
+        );
+        close(
+            circle_circle_coplanar([0.0; 3], 2.0, [3.0, 0.0, 0.0], 2.0),
+            0.0,
+        );
         let c = Geom::Circle {
             center: [0.0; 3],
             radius: 1.0,
@@ -551,18 +618,36 @@ mod tests {
         };
         close(distance(&inner, &c).unwrap_or(f64::NAN), 0.5);
         close(sphere_sphere([0.0; 3], 1.0, [0.0, 0.0, 4.0], 1.0), 2.0);
-        close(circle_plane([0.0; 3], 1.0, [0.0, 3.0, 0.0], [0.0, 1.0, 0.0]), 2.0);
-        close(circle_plane([0.0, 0.0, 2.0], 1.0, [0.0; 3], [0.0, 0.0, 1.0]), 2.0);
-        close(segment_plane([0.0, -1.0, 0.0], [0.0, 1.0, 0.0], [0.0; 3], [0.0, 1.0, 0.0]), 0.0);
+        close(
+            circle_plane([0.0; 3], 1.0, [0.0, 3.0, 0.0], [0.0, 1.0, 0.0]),
+            2.0,
+        );
+        close(
+            circle_plane([0.0, 0.0, 2.0], 1.0, [0.0; 3], [0.0, 0.0, 1.0]),
+            2.0,
+        );
+        close(
+            segment_plane([0.0, -1.0, 0.0], [0.0, 1.0, 0.0], [0.0; 3], [0.0, 1.0, 0.0]),
+            0.0,
+        );
     }
 
     #[test]
     fn box_pairs_match_hand_values() {
         let h = [1.0, 1.0, 0.0];
-        close(segment_box([3.0, -5.0, 0.0], [3.0, 5.0, 0.0], [0.0; 3], h, 0.0), 2.0);
-        close(segment_box([-5.0, 0.0, 0.0], [5.0, 0.0, 0.0], [0.0; 3], h, 0.0), 0.0);
+        close(
+            segment_box([3.0, -5.0, 0.0], [3.0, 5.0, 0.0], [0.0; 3], h, 0.0),
+            2.0,
+        );
+        close(
+            segment_box([-5.0, 0.0, 0.0], [5.0, 0.0, 0.0], [0.0; 3], h, 0.0),
+            0.0,
+        );
         close(box_box([0.0; 3], h, 0.0, [5.0, 0.0, 0.0], h, 0.0), 3.0);
-        close(box_box([0.0; 3], [5.0, 5.0, 0.0], 0.0, [1.0, 0.0, 0.0], h, 0.0), 0.0);
+        close(
+            box_box([0.0; 3], [5.0, 5.0, 0.0], 0.0, [1.0, 0.0, 0.0], h, 0.0),
+            0.0,
+        );
         let b = Geom::Box {
             center: [0.0; 3],
             half: h,
@@ -580,8 +665,20 @@ mod tests {
             radius: 2.0,
         };
         close(distance(&sp, &b).unwrap_or(f64::NAN), 3.0);
-        close(box_plane([0.0; 3], h, 0.0, [3.0, 0.0, 0.0], [1.0, 0.0, 0.0]), 2.0);
-        assert!(distance(&b, &Geom::Vector { origin: [0.0; 3], v: [1.0, 0.0, 0.0] }).is_none());
+        close(
+            box_plane([0.0; 3], h, 0.0, [3.0, 0.0, 0.0], [1.0, 0.0, 0.0]),
+            2.0,
+        );
+        assert!(
+            distance(
+                &b,
+                &Geom::Vector {
+                    origin: [0.0; 3],
+                    v: [1.0, 0.0, 0.0]
+                }
+            )
+            .is_none()
+        );
     }
 
     #[test]
@@ -590,8 +687,14 @@ mod tests {
         close(bearing_deg([0.0; 3], [-1.0, 0.0, 0.0]), 180.0);
         close(bearing_deg([0.0; 3], [0.0, -2.0, 0.0]), -90.0);
         close(relative_heading_deg([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]), 90.0);
-        close(relative_heading_deg([0.0, 1.0, 0.0], [1.0, 0.0, 0.0]), -90.0);
-        close(relative_heading_deg([-1.0, 0.1, 0.0], [-1.0, -0.1, 0.0]), 2.0 * (0.1f64).atan().to_degrees());
+        close(
+            relative_heading_deg([0.0, 1.0, 0.0], [1.0, 0.0, 0.0]),
+            -90.0,
+        );
+        close(
+            relative_heading_deg([-1.0, 0.1, 0.0], [-1.0, -0.1, 0.0]),
+            2.0 * (0.1f64).atan().to_degrees(),
+        );
         close(angle_between_deg([1.0, 0.0, 0.0], [0.0, 0.0, 3.0]), 90.0);
         close(elevation_deg([1.0, 0.0, 1.0]), 45.0);
         close(wrap_deg(540.0), 180.0);

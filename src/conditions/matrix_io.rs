@@ -27,7 +27,12 @@ pub enum MatrixFormat {
 impl MatrixFormat {
     /// The format implied by a file extension (`.csv`, `.npy`, anything else binary).
     pub fn from_path(p: &Path) -> Self {
-        match p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        match p
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase)
+            .as_deref()
+        {
             Some("csv") => Self::Csv,
             Some("npy") => Self::Npy,
             _ => Self::Bin,
@@ -60,7 +65,11 @@ fn csv_field(s: &str) -> String {
 }
 
 /// Writes `m` to `path` in `format`.
-pub fn write_matrix(m: &FeatureMatrix, path: &Path, format: MatrixFormat) -> Result<(), ConditionsError> {
+pub fn write_matrix(
+    m: &FeatureMatrix,
+    path: &Path,
+    format: MatrixFormat,
+) -> Result<(), ConditionsError> {
     let f = std::fs::File::create(path).map_err(|e| io(e, path))?;
     let mut w = BufWriter::with_capacity(1 << 20, f);
     match format {
@@ -98,7 +107,8 @@ pub fn write_matrix(m: &FeatureMatrix, path: &Path, format: MatrixFormat) -> Res
             let json = serde_json::to_vec(&header).map_err(|e| io(e, path))?;
             w.write_all(MAGIC).map_err(|e| io(e, path))?;
             w.write_all(&1u32.to_le_bytes()).map_err(|e| io(e, path))?;
-            w.write_all(&(json.len() as u64).to_le_bytes()).map_err(|e| io(e, path))?;
+            w.write_all(&(json.len() as u64).to_le_bytes())
+                .map_err(|e| io(e, path))?;
             w.write_all(&json).map_err(|e| io(e, path))?;
             for col in &m.continuous {
                 for v in col {
@@ -122,7 +132,8 @@ pub fn write_matrix(m: &FeatureMatrix, path: &Path, format: MatrixFormat) -> Res
             }
             let names: Vec<&str> = m.features.iter().map(|f| f.name.as_str()).collect();
             let np = path.with_extension("names.json");
-            std::fs::write(&np, serde_json::to_vec(&names).map_err(|e| io(e, &np))?).map_err(|e| io(e, &np))?;
+            std::fs::write(&np, serde_json::to_vec(&names).map_err(|e| io(e, &np))?)
+                .map_err(|e| io(e, &np))?;
         }
     }
     w.flush().map_err(|e| io(e, path))
@@ -194,8 +205,14 @@ mod tests {
     #[test]
     fn binary_round_trip_and_csv_quotes_names() {
         let m = FeatureMatrix::from_columns(
-            vec![(FeatureInfo::continuous("Distance(a, b)", "m", FeatureKind::Distance), vec![0.5, 1.5, 2.5])],
-            vec![(FeatureInfo::binary("b", None, FeatureKind::Column), vec![true, false, true])],
+            vec![(
+                FeatureInfo::continuous("Distance(a, b)", "m", FeatureKind::Distance),
+                vec![0.5, 1.5, 2.5],
+            )],
+            vec![(
+                FeatureInfo::binary("b", None, FeatureKind::Column),
+                vec![true, false, true],
+            )],
         )
         .unwrap();
         let dir = std::env::temp_dir().join(format!("alpaca-cond-io-{}", std::process::id()));
@@ -209,7 +226,10 @@ mod tests {
         let csv = dir.join("m.csv");
         write_matrix(&m, &csv, MatrixFormat::from_path(&csv)).unwrap();
         let text = std::fs::read_to_string(&csv).unwrap();
-        assert_eq!(text, "sample,\"Distance(a, b)\",b\n0,0.5,1\n1,1.5,0\n2,2.5,1\n");
+        assert_eq!(
+            text,
+            "sample,\"Distance(a, b)\",b\n0,0.5,1\n1,1.5,0\n2,2.5,1\n"
+        );
         let npy = dir.join("m.npy");
         write_matrix(&m, &npy, MatrixFormat::from_path(&npy)).unwrap();
         let raw = std::fs::read(&npy).unwrap();

@@ -26,7 +26,9 @@ pub use matrix_io::{MatrixFormat, read_binary, write_matrix};
 pub use statements::{Condition, Statement, format_quantity};
 pub use svg::tree_svg;
 pub use synthetic::{SyntheticSpec, planted_matrix};
-pub use tree::{Criterion, LeafPerformance, Node, Performance, Split, Target, Tree, TreeParams, wilson};
+pub use tree::{
+    Criterion, LeafPerformance, Node, Performance, Split, Target, Tree, TreeParams, wilson,
+};
 
 /// Errors of the conditions module; `field` names the offending input.
 #[derive(Debug, thiserror::Error)]

@@ -110,7 +110,9 @@ impl Tree {
         path.reverse();
         let mut out: Vec<Condition> = Vec::new();
         for (p, left) in path {
-            let Some(s) = &self.nodes[p].split else { continue };
+            let Some(s) = &self.nodes[p].split else {
+                continue;
+            };
             let slot = match out.iter().position(|c| c.feature == s.feature) {
                 Some(i) => i,
                 None => {
@@ -133,7 +135,9 @@ impl Tree {
                 None => {
                     c.is = Some(!left);
                     c.text = if left {
-                        s.negation.clone().unwrap_or_else(|| format!("not {}", s.name))
+                        s.negation
+                            .clone()
+                            .unwrap_or_else(|| format!("not {}", s.name))
                     } else {
                         s.name.clone()
                     };
@@ -165,7 +169,11 @@ impl Tree {
                 let cond = if conditions.is_empty() {
                     "any scenario".to_string()
                 } else {
-                    conditions.iter().map(|c| c.text.as_str()).collect::<Vec<_>>().join(" and ")
+                    conditions
+                        .iter()
+                        .map(|c| c.text.as_str())
+                        .collect::<Vec<_>>()
+                        .join(" and ")
                 };
                 let perf = node.performance.as_ref();
                 let classification = self.task == "classification";
@@ -230,7 +238,11 @@ mod tests {
             depth,
             n,
             counts: vec![n - (mean * n as f64) as usize, (mean * n as f64) as usize],
-            prediction: if mean >= 0.5 { "success".into() } else { "failure".into() },
+            prediction: if mean >= 0.5 {
+                "success".into()
+            } else {
+                "failure".into()
+            },
             value: mean.max(1.0 - mean),
             impurity: 0.0,
             performance: Some(LeafPerformance {
@@ -246,7 +258,15 @@ mod tests {
         }
     }
 
-    fn split(id: usize, depth: usize, name: &str, unit: &str, t: Option<f64>, l: usize, r: usize) -> Node {
+    fn split(
+        id: usize,
+        depth: usize,
+        name: &str,
+        unit: &str,
+        t: Option<f64>,
+        l: usize,
+        r: usize,
+    ) -> Node {
         let mut n = leaf(id, depth, 300, 0.5);
         n.split = Some(Split {
             feature: name.len(),
@@ -269,7 +289,15 @@ mod tests {
             split(0, 0, "ball radius", "m", Some(0.03), 1, 6),
             split(1, 1, "ball radius", "m", Some(0.021), 2, 3),
             leaf(2, 2, 50, 0.9),
-            split(3, 2, "Distance(target center, ball center)", "m", Some(0.2), 4, 5),
+            split(
+                3,
+                2,
+                "Distance(target center, ball center)",
+                "m",
+                Some(0.2),
+                4,
+                5,
+            ),
             leaf(4, 3, 60, 0.5),
             leaf(5, 3, 143, 0.12),
             split(6, 1, "Distance(a, b) < Distance(c, d)", "", None, 7, 8),
@@ -286,7 +314,10 @@ mod tests {
         };
         let st = tree.statements();
         assert_eq!(st.len(), 5);
-        assert_eq!(st[0].text, "If ball radius < 2.1 cm then success 90% (n=50, 95% CI 85%–95%)");
+        assert_eq!(
+            st[0].text,
+            "If ball radius < 2.1 cm then success 90% (n=50, 95% CI 85%–95%)"
+        );
         assert_eq!(
             st[2].text,
             "If 2.1 cm <= ball radius < 3 cm and Distance(target center, ball center) >= 20 cm \

@@ -181,7 +181,13 @@ pub fn tree_svg(tree: &Tree) -> String {
                 let mut lines = vec![format!("{} (n={})", node.prediction, node.n)];
                 if let Some(p) = &node.performance {
                     lines.push(if p.binary {
-                        format!("{} {:.0}% [{:.0}–{:.0}%]", p.name, p.mean * 100.0, p.lo * 100.0, p.hi * 100.0)
+                        format!(
+                            "{} {:.0}% [{:.0}–{:.0}%]",
+                            p.name,
+                            p.mean * 100.0,
+                            p.lo * 100.0,
+                            p.hi * 100.0
+                        )
                     } else {
                         format!("{} {}", p.name, format_quantity(p.mean, &p.unit))
                     });

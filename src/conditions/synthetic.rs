@@ -40,10 +40,16 @@ impl SplitMix {
 /// Builds the matrix and its `planted` class target (`false`/`true`).
 pub fn planted_matrix(spec: &SyntheticSpec) -> Result<(FeatureMatrix, Target), ConditionsError> {
     if spec.continuous < 4 {
-        return Err(ConditionsError::field("continuous", "at least 4 continuous features (x3 is planted)"));
+        return Err(ConditionsError::field(
+            "continuous",
+            "at least 4 continuous features (x3 is planted)",
+        ));
     }
     if spec.binary < 18 {
-        return Err(ConditionsError::field("binary", "at least 18 binary features (b17 is planted)"));
+        return Err(ConditionsError::field(
+            "binary",
+            "at least 18 binary features (b17 is planted)",
+        ));
     }
     if spec.samples == 0 {
         return Err(ConditionsError::field("samples", "must be positive"));
@@ -53,13 +59,19 @@ pub fn planted_matrix(spec: &SyntheticSpec) -> Result<(FeatureMatrix, Target), C
     let cont: Vec<(FeatureInfo, Vec<f32>)> = (0..spec.continuous)
         .map(|f| {
             let col = (0..n).map(|_| rng.unit() as f32).collect();
-            (FeatureInfo::continuous(format!("x{f}"), "", FeatureKind::Column), col)
+            (
+                FeatureInfo::continuous(format!("x{f}"), "", FeatureKind::Column),
+                col,
+            )
         })
         .collect();
     let bin: Vec<(FeatureInfo, Vec<bool>)> = (0..spec.binary)
         .map(|f| {
             let col = (0..n).map(|_| rng.next() & 1 == 1).collect();
-            (FeatureInfo::binary(format!("b{f}"), None, FeatureKind::Column), col)
+            (
+                FeatureInfo::binary(format!("b{f}"), None, FeatureKind::Column),
+                col,
+            )
         })
         .collect();
     let y: Vec<u32> = (0..n)
@@ -87,11 +99,21 @@ mod tests {
 
     #[test]
     fn tree_recovers_planted_rule_with_exact_features() {
-        let spec = SyntheticSpec { samples: 2000, continuous: 40, binary: 400, noise: 0.0, seed: 7 };
+        let spec = SyntheticSpec {
+            samples: 2000,
+            continuous: 40,
+            binary: 400,
+            noise: 0.0,
+            seed: 7,
+        };
         let (m, target) = planted_matrix(&spec).unwrap();
         let rows: Vec<usize> = (0..1500).collect();
         let test: Vec<usize> = (1500..2000).collect();
-        let p = TreeParams { max_depth: 2, min_samples_leaf: 5, ..Default::default() };
+        let p = TreeParams {
+            max_depth: 2,
+            min_samples_leaf: 5,
+            ..Default::default()
+        };
         let tree = Tree::fit(&m, &rows, &target, None, &p).unwrap();
         let mut used: Vec<&str> = tree
             .nodes
@@ -121,7 +143,11 @@ mod tests {
         texts.sort();
         assert_eq!(texts, vec!["b17", "x3"]);
         assert!(yes[0].text.starts_with("If "), "{}", yes[0].text);
-        assert!(yes[0].text.contains("x3 < 0.39") || yes[0].text.contains("x3 < 0.4"), "{}", yes[0].text);
+        assert!(
+            yes[0].text.contains("x3 < 0.39") || yes[0].text.contains("x3 < 0.4"),
+            "{}",
+            yes[0].text
+        );
         assert!(yes[0].text.contains("b17"), "{}", yes[0].text);
     }
 }

@@ -20,8 +20,8 @@ use std::collections::BinaryHeap;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::features::{Column, FeatureMatrix};
 use super::ConditionsError;
+use super::features::{Column, FeatureMatrix};
 
 /// Split-quality criterion.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -157,7 +157,11 @@ impl LeafPerformance {
     fn of(p: &Performance, idx: &[u32]) -> Self {
         let n = idx.len();
         let vals = idx.iter().map(|&s| p.values[s as usize]);
-        let mean = if n == 0 { f64::NAN } else { vals.clone().sum::<f64>() / n as f64 };
+        let mean = if n == 0 {
+            f64::NAN
+        } else {
+            vals.clone().sum::<f64>() / n as f64
+        };
         let (lo, hi) = if n == 0 {
             (f64::NAN, f64::NAN)
         } else if p.binary {
@@ -353,6 +357,9 @@ fn class_impurity(counts: impl Iterator<Item = f64>, n: f64, criterion: Criterio
     }
 }
 
+/// A node while growing: its samples, depth and (once split) split and children.
+type RawNode = (Vec<u32>, usize, Option<(Candidate, usize, usize)>);
+
 struct Fitter<'a> {
     m: &'a FeatureMatrix,
     binned: Vec<Option<Binned>>,
@@ -401,7 +408,11 @@ impl Fitter<'_> {
                 let x = v[s as usize];
                 (a + x, b + x * x)
             });
-            if n > 0.0 { (s2 / n - (s1 / n).powi(2)).max(0.0) } else { 0.0 }
+            if n > 0.0 {
+                (s2 / n - (s1 / n).powi(2)).max(0.0)
+            } else {
+                0.0
+            }
         } else {
             0.0
         }
@@ -537,7 +548,11 @@ impl Fitter<'_> {
                 for j in 0..k_stats {
                     left[j] = parent[j] - ones[j];
                 }
-                self.score(left, parent).map(|gain| Candidate { gain, feature: f, k: 0 })
+                self.score(left, parent).map(|gain| Candidate {
+                    gain,
+                    feature: f,
+                    k: 0,
+                })
             }
             Column::Continuous(c) => {
                 let binned = self.binned[c].as_ref()?;
@@ -581,7 +596,11 @@ impl Fitter<'_> {
                     if let Some(gain) = self.score(left, parent)
                         && best.is_none_or(|b| gain > b.gain)
                     {
-                        best = Some(Candidate { gain, feature: f, k });
+                        best = Some(Candidate {
+                            gain,
+                            feature: f,
+                            k,
+                        });
                     }
                 }
                 best
@@ -614,7 +633,10 @@ impl Tree {
             return Err(ConditionsError::field("episodes", "no training samples"));
         }
         if target.len() != m.n_samples {
-            return Err(ConditionsError::field("label", "one label per sample is needed"));
+            return Err(ConditionsError::field(
+                "label",
+                "one label per sample is needed",
+            ));
         }
         if train.len() < params.min_samples_leaf {
             return Err(ConditionsError::field(
@@ -634,7 +656,11 @@ impl Tree {
                 if names.is_empty() || y.iter().any(|&c| c as usize >= names.len()) {
                     return Err(ConditionsError::field("label", "class index out of range"));
                 }
-                (Some((y.as_slice(), names.len())), None, params.criterion != Criterion::Mse)
+                (
+                    Some((y.as_slice(), names.len())),
+                    None,
+                    params.criterion != Criterion::Mse,
+                )
             }
             Target::Values { y, .. } => {
                 if train.iter().any(|&s| !y[s].is_finite()) {
@@ -663,27 +689,47 @@ impl Tree {
             params,
             n_train: train.len(),
         };
-        let mut raw: Vec<(Vec<u32>, usize, Option<(Candidate, usize, usize)>)> = Vec::new();
+        let mut raw: Vec<RawNode> = Vec::new();
         let mut heap = BinaryHeap::new();
-        let root_best = if params.max_depth > 0 { fitter.best_split(&rows) } else { None };
+        let root_best = if params.max_depth > 0 {
+            fitter.best_split(&rows)
+        } else {
+            None
+        };
         raw.push((rows.clone(), 0, None));
-        heap.push(Pending { id: 0, idx: rows, depth: 0, best: root_best });
+        heap.push(Pending {
+            id: 0,
+            idx: rows,
+            depth: 0,
+            best: root_best,
+        });
         let mut leaves = 1usize;
         while let Some(p) = heap.pop() {
             let Some(cand) = p.best else { continue };
             if params.max_leaves.is_some_and(|l| leaves >= l) {
                 break;
             }
-            let (l_idx, r_idx): (Vec<u32>, Vec<u32>) =
-                p.idx.iter().partition(|&&s| fitter.goes_left(&cand, s as usize));
+            let (l_idx, r_idx): (Vec<u32>, Vec<u32>) = p
+                .idx
+                .iter()
+                .partition(|&&s| fitter.goes_left(&cand, s as usize));
             let depth = p.depth + 1;
             let mut ids = [0usize; 2];
             for (j, child) in [l_idx, r_idx].into_iter().enumerate() {
                 let id = raw.len();
                 ids[j] = id;
-                let best = if depth < params.max_depth { fitter.best_split(&child) } else { None };
+                let best = if depth < params.max_depth {
+                    fitter.best_split(&child)
+                } else {
+                    None
+                };
                 raw.push((child.clone(), depth, None));
-                heap.push(Pending { id, idx: child, depth, best });
+                heap.push(Pending {
+                    id,
+                    idx: child,
+                    depth,
+                    best,
+                });
             }
             raw[p.id].2 = Some((cand, ids[0], ids[1]));
             leaves += 1;
@@ -717,11 +763,16 @@ impl Tree {
                         .enumerate()
                         .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
                         .unwrap_or((0, &0));
-                    let share = if idx.is_empty() { 0.0 } else { cnt as f64 / idx.len() as f64 };
+                    let share = if idx.is_empty() {
+                        0.0
+                    } else {
+                        cnt as f64 / idx.len() as f64
+                    };
                     (counts, names[best].clone(), share)
                 }
                 Target::Values { y, unit, .. } => {
-                    let mean = idx.iter().map(|&s| y[s as usize]).sum::<f64>() / idx.len().max(1) as f64;
+                    let mean =
+                        idx.iter().map(|&s| y[s as usize]).sum::<f64>() / idx.len().max(1) as f64;
                     (Vec::new(), super::format_quantity(mean, unit), mean)
                 }
             };
@@ -795,7 +846,11 @@ impl Tree {
 
     /// Leaf ids, in pre-order.
     pub fn leaves(&self) -> Vec<usize> {
-        self.nodes.iter().filter(|n| n.split.is_none()).map(|n| n.id).collect()
+        self.nodes
+            .iter()
+            .filter(|n| n.split.is_none())
+            .map(|n| n.id)
+            .collect()
     }
 
     /// Maximum depth reached.
@@ -805,7 +860,9 @@ impl Tree {
 
     /// Fraction of `rows` whose class the tree predicts (classification only).
     pub fn accuracy(&self, m: &FeatureMatrix, rows: &[usize], target: &Target) -> Option<f64> {
-        let Target::Classes { names, y, .. } = target else { return None };
+        let Target::Classes { names, y, .. } = target else {
+            return None;
+        };
         if rows.is_empty() {
             return None;
         }
@@ -820,8 +877,15 @@ impl Tree {
     }
 
     /// (R², RMSE) of a regression tree on `rows`.
-    pub fn regression_scores(&self, m: &FeatureMatrix, rows: &[usize], target: &Target) -> Option<(f64, f64)> {
-        let Target::Values { y, .. } = target else { return None };
+    pub fn regression_scores(
+        &self,
+        m: &FeatureMatrix,
+        rows: &[usize],
+        target: &Target,
+    ) -> Option<(f64, f64)> {
+        let Target::Values { y, .. } = target else {
+            return None;
+        };
         if rows.is_empty() {
             return None;
         }
@@ -853,15 +917,30 @@ mod tests {
     #[test]
     fn limits_are_validated() {
         let m = FeatureMatrix::from_columns(
-            vec![(FeatureInfo::continuous("x", "", FeatureKind::Column), vec![0.0, 1.0])],
+            vec![(
+                FeatureInfo::continuous("x", "", FeatureKind::Column),
+                vec![0.0, 1.0],
+            )],
             vec![],
         )
         .unwrap();
-        let t = Target::Classes { label: "y".into(), names: vec!["a".into(), "b".into()], y: vec![0, 1] };
-        let bad = TreeParams { max_depth: 0, ..Default::default() };
+        let t = Target::Classes {
+            label: "y".into(),
+            names: vec!["a".into(), "b".into()],
+            y: vec![0, 1],
+        };
+        let bad = TreeParams {
+            max_depth: 0,
+            ..Default::default()
+        };
         assert!(Tree::fit(&m, &[0, 1], &t, None, &bad).is_err());
-        let few = TreeParams { min_samples_leaf: 5, ..Default::default() };
-        let e = Tree::fit(&m, &[0, 1], &t, None, &few).unwrap_err().to_string();
+        let few = TreeParams {
+            min_samples_leaf: 5,
+            ..Default::default()
+        };
+        let e = Tree::fit(&m, &[0, 1], &t, None, &few)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("min_leaf"), "{e}");
         assert!(Tree::fit(&m, &[], &t, None, &TreeParams::default()).is_err());
     }
@@ -869,14 +948,26 @@ mod tests {
     #[test]
     fn regression_splits_at_the_step() {
         let xs: Vec<f32> = (0..200).map(|i| i as f32 / 200.0).collect();
-        let y: Vec<f64> = xs.iter().map(|&x| if x < 0.3 { 1.0 } else { 5.0 }).collect();
+        let y: Vec<f64> = xs
+            .iter()
+            .map(|&x| if x < 0.3 { 1.0 } else { 5.0 })
+            .collect();
         let m = FeatureMatrix::from_columns(
             vec![(FeatureInfo::continuous("x", "m", FeatureKind::Column), xs)],
             vec![],
         )
         .unwrap();
-        let t = Target::Values { label: "y".into(), unit: "s".into(), y };
-        let p = TreeParams { criterion: Criterion::Mse, max_depth: 1, min_samples_leaf: 5, ..Default::default() };
+        let t = Target::Values {
+            label: "y".into(),
+            unit: "s".into(),
+            y,
+        };
+        let p = TreeParams {
+            criterion: Criterion::Mse,
+            max_depth: 1,
+            min_samples_leaf: 5,
+            ..Default::default()
+        };
         let rows: Vec<usize> = (0..200).collect();
         let tree = Tree::fit(&m, &rows, &t, None, &p).unwrap();
         let s = tree.nodes[0].split.as_ref().unwrap();
