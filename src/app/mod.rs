@@ -238,6 +238,7 @@ pub fn registry() -> Vec<Arc<dyn Application>> {
     let apps: Vec<Arc<dyn Application>> = vec![
         // Applications register here, one line each.
         Arc::new(pusher::Pusher::new()),
+        Arc::new(uav::UavApp::new()),
     ];
     let mut apps = apps;
     apps.sort_by(|a, b| a.spec().app.cmp(&b.spec().app));
