@@ -5,13 +5,19 @@
 //! every module and how data flows between them.
 #![warn(missing_docs)]
 
+pub mod api;
 pub mod app;
 pub mod cli;
 pub mod competency;
 pub mod conditions;
+pub mod config;
+pub mod error;
+pub mod jobs;
 pub mod logic;
 pub mod pwm;
 pub mod server;
+pub mod store;
 pub mod strategy;
+pub mod telemetry;
 pub mod traj;
 pub mod vv;

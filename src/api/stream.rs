@@ -1,0 +1,475 @@
+//! The stream: a topic hub ([`StreamHub`]) and the websocket endpoint
+//! `WS /api/v1/stream` that lets clients subscribe to its topics.
+//!
+//! **Publishing** (from anywhere, sync, never blocks): `state.hub.publish("runs/42",
+//! "trajectory", json!({...}))`, or `ctx.publish(...)` inside a job. Topics in use:
+//! `jobs/{id}` (kinds `status`, `progress`), `runs/{id}`, `apps/{app}/assessments`.
+//! A topic nobody listens to costs nothing (events are dropped, not retained).
+//!
+//! **Protocol** (JSON text frames, every message an object tagged with `op`, in the
+//! spirit of rosbridge / Foxglove WebSocket; an optional `id` in a request is echoed
+//! in the reply):
+//!
+//! | client → server | server → client |
+//! |---|---|
+//! | `{"op":"subscribe","topic":"jobs/abc","id":1}` | `{"op":"status","level":"info","message":"subscribed","topic":"jobs/abc","id":1}` |
+//! | `{"op":"unsubscribe","topic":"jobs/abc"}` | `{"op":"status","level":"info","message":"unsubscribed",…}` |
+//! | `{"op":"ping","id":"x"}` | `{"op":"pong","id":"x"}` |
+//! | anything else | `{"op":"error","code":"bad_message","message":"…","id":…}` (socket stays open) |
+//! | | `{"op":"event","topic":"jobs/abc","kind":"progress","seq":7,"ts":"…","data":{…}}` |
+//! | | `{"op":"lagged","topic":"jobs/abc","missed":12}` — you were too slow; 12 events skipped |
+//!
+//! On connect the server sends `{"op":"status","level":"info","message":"connected",
+//! "protocol":"alpaca.stream.v1"}`.
+//!
+//! **Bounded fan-out**: each topic is a `tokio::sync::broadcast` ring of
+//! `stream.topic_buffer` events; each client has an outgoing queue of
+//! `stream.client_buffer` messages. A slow client never grows memory: it falls
+//! behind in the ring and receives a `lagged` message with the exact count it missed.
+//! **Keep-alive**: the server pings every `stream.ping_interval_secs` and closes
+//! (code 1001, with a reason) a client silent for 3 intervals.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use axum::extract::State;
+use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
+use axum::response::Response;
+use futures::{SinkExt, StreamExt};
+use parking_lot::Mutex;
+use serde_json::{Value, json};
+use tokio::sync::{broadcast, mpsc};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+use super::AppState;
+use crate::store::{now_micros, rfc3339};
+
+/// The name clients can check in the `connected` status.
+pub const PROTOCOL: &str = "alpaca.stream.v1";
+
+/// One published event, serialised once and shared by every subscriber.
+#[derive(Clone, Debug)]
+pub struct StreamEvent {
+    /// Topic it was published on.
+    pub topic: String,
+    /// Event kind (`progress`, `status`, `trajectory` …).
+    pub kind: String,
+    /// Hub-wide sequence number.
+    pub seq: u64,
+    /// The complete `{"op":"event",…}` message.
+    pub text: Utf8Bytes,
+}
+
+/// Topic → bounded broadcast ring. Cheap to clone.
+#[derive(Clone)]
+pub struct StreamHub {
+    inner: Arc<HubInner>,
+}
+
+struct HubInner {
+    topics: Mutex<HashMap<String, broadcast::Sender<Arc<StreamEvent>>>>,
+    topic_buffer: usize,
+    seq: AtomicU64,
+    published: AtomicU64,
+    delivered: AtomicU64,
+    lagged: AtomicU64,
+    clients: AtomicU64,
+    closing: tokio::sync::watch::Sender<bool>,
+}
+
+/// Counters for `/metrics`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct HubStats {
+    /// Events published (on any topic).
+    pub published: u64,
+    /// Events handed to a client's queue.
+    pub delivered: u64,
+    /// Events skipped by slow clients (sum of `lagged` counts).
+    pub lagged: u64,
+    /// Connected websocket clients.
+    pub clients: u64,
+    /// Topics with at least one subscriber.
+    pub topics: u64,
+}
+
+impl StreamHub {
+    /// A hub whose topics buffer `topic_buffer` events each.
+    pub fn new(topic_buffer: usize) -> Self {
+        StreamHub {
+            inner: Arc::new(HubInner {
+                topics: Mutex::new(HashMap::new()),
+                topic_buffer: topic_buffer.max(1),
+                seq: AtomicU64::new(0),
+                published: AtomicU64::new(0),
+                delivered: AtomicU64::new(0),
+                lagged: AtomicU64::new(0),
+                clients: AtomicU64::new(0),
+                closing: tokio::sync::watch::Sender::new(false),
+            }),
+        }
+    }
+
+    /// Publishes an event; returns how many subscribers it reached (0 when nobody
+    /// listens: the event is dropped). Never blocks; callable from any thread.
+    pub fn publish(&self, topic: &str, kind: &str, data: Value) -> usize {
+        let seq = self.inner.seq.fetch_add(1, Ordering::Relaxed) + 1;
+        self.inner.published.fetch_add(1, Ordering::Relaxed);
+        let mut topics = self.inner.topics.lock();
+        let Some(tx) = topics.get(topic) else {
+            return 0;
+        };
+        let msg = json!({
+            "op": "event", "topic": topic, "kind": kind, "seq": seq,
+            "ts": rfc3339(now_micros()), "data": data,
+        });
+        let ev = Arc::new(StreamEvent {
+            topic: topic.into(),
+            kind: kind.into(),
+            seq,
+            text: Utf8Bytes::from(msg.to_string()),
+        });
+        match tx.send(ev) {
+            Ok(n) => n,
+            Err(_) => {
+                topics.remove(topic);
+                0
+            }
+        }
+    }
+
+    /// A receiver of a topic's future events (for in-process consumers and tests).
+    pub fn subscribe(&self, topic: &str) -> broadcast::Receiver<Arc<StreamEvent>> {
+        let mut topics = self.inner.topics.lock();
+        if let Some(tx) = topics.get(topic) {
+            return tx.subscribe();
+        }
+        let (tx, rx) = broadcast::channel(self.inner.topic_buffer);
+        topics.insert(topic.to_string(), tx);
+        rx
+    }
+
+    /// Topics with subscribers, sorted, with their subscriber counts.
+    pub fn topics(&self) -> Vec<(String, usize)> {
+        let mut v: Vec<(String, usize)> = self
+            .inner
+            .topics
+            .lock()
+            .iter()
+            .map(|(k, tx)| (k.clone(), tx.receiver_count()))
+            .filter(|(_, n)| *n > 0)
+            .collect();
+        v.sort();
+        v
+    }
+
+    /// Closes every websocket client (code 1001, "server shutting down"); used at shutdown.
+    pub fn close_all(&self) {
+        self.inner.closing.send_replace(true);
+    }
+
+    /// Counters for `/metrics`.
+    pub fn stats(&self) -> HubStats {
+        HubStats {
+            published: self.inner.published.load(Ordering::Relaxed),
+            delivered: self.inner.delivered.load(Ordering::Relaxed),
+            lagged: self.inner.lagged.load(Ordering::Relaxed),
+            clients: self.inner.clients.load(Ordering::Relaxed),
+            topics: self.topics().len() as u64,
+        }
+    }
+}
+
+/// Checks a topic name: 1–200 characters of `A-Z a-z 0-9 _ - . / :`.
+pub fn validate_topic(topic: &str) -> Result<(), String> {
+    if topic.is_empty() || topic.len() > 200 {
+        return Err("topic must be 1 to 200 characters".into());
+    }
+    if let Some(c) = topic
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || "_-./:".contains(*c)))
+    {
+        return Err(format!(
+            "topic contains `{c}`; allowed: letters, digits and _ - . / :"
+        ));
+    }
+    Ok(())
+}
+
+/// Routes of this resource (`/stream`, nested under `/api/v1`).
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(stream))
+}
+
+/// Websocket stream of events (upgrade with `GET`; see the protocol in the docs page).
+#[utoipa::path(
+    get,
+    path = "/stream",
+    tag = "stream",
+    responses(
+        (status = 101, description = "Switching to the websocket protocol `alpaca.stream.v1`: JSON messages tagged with `op` (subscribe, unsubscribe, ping → status, event, lagged, pong, error)"),
+        (status = 400, description = "Not a websocket upgrade request", body = crate::error::ErrorBody),
+    )
+)]
+async fn stream(State(state): State<AppState>, ws: WebSocketUpgrade) -> Response {
+    let settings = state.settings.stream.clone();
+    ws.max_message_size(64 * 1024)
+        .max_frame_size(64 * 1024)
+        .on_upgrade(move |socket| client_session(socket, state.hub.clone(), settings))
+}
+
+async fn client_session(socket: WebSocket, hub: StreamHub, cfg: crate::config::StreamSettings) {
+    hub.inner.clients.fetch_add(1, Ordering::Relaxed);
+    let (mut sink, mut source) = socket.split();
+    let (out_tx, mut out_rx) = mpsc::channel::<Message>(cfg.client_buffer.max(1));
+    let writer = tokio::spawn(async move {
+        while let Some(msg) = out_rx.recv().await {
+            let closing = matches!(msg, Message::Close(_));
+            if sink.send(msg).await.is_err() || closing {
+                break;
+            }
+        }
+        let _ = sink.close().await;
+    });
+    let send = |v: Value| {
+        let tx = out_tx.clone();
+        async move {
+            tx.send(Message::Text(Utf8Bytes::from(v.to_string())))
+                .await
+                .is_ok()
+        }
+    };
+    send(json!({"op": "status", "level": "info", "message": "connected", "protocol": PROTOCOL}))
+        .await;
+
+    let mut subs: HashMap<String, tokio::task::JoinHandle<()>> = HashMap::new();
+    let interval = Duration::from_secs(cfg.ping_interval_secs.max(1));
+    let mut ticker = tokio::time::interval_at(tokio::time::Instant::now() + interval, interval);
+    let mut last_seen = Instant::now();
+    let mut closing = hub.inner.closing.subscribe();
+    loop {
+        if *closing.borrow_and_update() {
+            let _ = out_tx
+                .send(Message::Close(Some(CloseFrame {
+                    code: 1001,
+                    reason: Utf8Bytes::from_static("server shutting down"),
+                })))
+                .await;
+            break;
+        }
+        tokio::select! {
+            _ = closing.changed() => continue,
+            frame = source.next() => {
+                let Some(Ok(frame)) = frame else { break };
+                last_seen = Instant::now();
+                match frame {
+                    Message::Text(text) => {
+                        let reply = handle_client_message(text.as_str(), &hub, &out_tx, &mut subs, &cfg);
+                        if !send(reply).await { break; }
+                    }
+                    Message::Binary(_) => {
+                        let reply = error_msg("bad_message", "binary frames are not supported; send JSON text", None);
+                        if !send(reply).await { break; }
+                    }
+                    Message::Ping(_) | Message::Pong(_) => {}
+                    Message::Close(_) => break,
+                }
+            }
+            _ = ticker.tick() => {
+                if last_seen.elapsed() > interval * 3 {
+                    let _ = out_tx.send(Message::Close(Some(CloseFrame {
+                        code: 1001,
+                        reason: Utf8Bytes::from_static("no pong within 3 ping intervals"),
+                    }))).await;
+                    break;
+                }
+                if out_tx.send(Message::Ping(bytes::Bytes::from_static(b"alpaca"))).await.is_err() { break; }
+            }
+        }
+    }
+    for (_, task) in subs.drain() {
+        task.abort();
+    }
+    drop(out_tx);
+    let _ = tokio::time::timeout(Duration::from_secs(2), writer).await;
+    hub.inner.clients.fetch_sub(1, Ordering::Relaxed);
+}
+
+fn error_msg(code: &str, message: &str, id: Option<&Value>) -> Value {
+    let mut v = json!({"op": "error", "code": code, "message": message});
+    if let Some(id) = id {
+        v["id"] = id.clone();
+    }
+    v
+}
+
+fn status_msg(message: &str, topic: &str, id: Option<&Value>) -> Value {
+    let mut v = json!({"op": "status", "level": "info", "message": message, "topic": topic});
+    if let Some(id) = id {
+        v["id"] = id.clone();
+    }
+    v
+}
+
+fn handle_client_message(
+    text: &str,
+    hub: &StreamHub,
+    out_tx: &mpsc::Sender<Message>,
+    subs: &mut HashMap<String, tokio::task::JoinHandle<()>>,
+    cfg: &crate::config::StreamSettings,
+) -> Value {
+    let msg: Value = match serde_json::from_str(text) {
+        Ok(v) => v,
+        Err(e) => return error_msg("bad_message", &format!("not JSON: {e}"), None),
+    };
+    let Some(obj) = msg.as_object() else {
+        return error_msg(
+            "bad_message",
+            "expected a JSON object with an `op` field",
+            None,
+        );
+    };
+    let id = obj.get("id").filter(|v| !v.is_null());
+    if let Some(bad) = obj
+        .keys()
+        .find(|k| !matches!(k.as_str(), "op" | "id" | "topic"))
+    {
+        return error_msg(
+            "bad_message",
+            &format!("unknown field `{bad}` (expected op, topic, id)"),
+            id,
+        );
+    }
+    let Some(op) = obj.get("op").and_then(Value::as_str) else {
+        return error_msg("bad_message", "missing string field `op`", id);
+    };
+    let topic = || -> Result<String, Value> {
+        let t = obj.get("topic").and_then(Value::as_str).ok_or_else(|| {
+            error_msg(
+                "bad_message",
+                &format!("`{op}` needs a string field `topic`"),
+                id,
+            )
+        })?;
+        validate_topic(t).map_err(|m| error_msg("bad_topic", &m, id))?;
+        Ok(t.to_string())
+    };
+    match op {
+        "subscribe" => {
+            let topic = match topic() {
+                Ok(t) => t,
+                Err(e) => return e,
+            };
+            if subs.get(&topic).is_some_and(|t| !t.is_finished()) {
+                return status_msg("already subscribed", &topic, id);
+            }
+            if subs.len() >= cfg.max_subscriptions {
+                return error_msg(
+                    "too_many_subscriptions",
+                    &format!("at most {} subscriptions per client", cfg.max_subscriptions),
+                    id,
+                );
+            }
+            let rx = hub.subscribe(&topic);
+            let task = tokio::spawn(forward(rx, out_tx.clone(), topic.clone(), hub.clone()));
+            subs.insert(topic.clone(), task);
+            status_msg("subscribed", &topic, id)
+        }
+        "unsubscribe" => {
+            let topic = match topic() {
+                Ok(t) => t,
+                Err(e) => return e,
+            };
+            match subs.remove(&topic) {
+                Some(task) => {
+                    task.abort();
+                    status_msg("unsubscribed", &topic, id)
+                }
+                None => error_msg(
+                    "not_subscribed",
+                    &format!("not subscribed to `{topic}`"),
+                    id,
+                ),
+            }
+        }
+        "ping" => {
+            let mut v = json!({"op": "pong"});
+            if let Some(id) = id {
+                v["id"] = id.clone();
+            }
+            v
+        }
+        other => error_msg(
+            "bad_message",
+            &format!("unknown op `{other}` (expected subscribe, unsubscribe, ping)"),
+            id,
+        ),
+    }
+}
+
+async fn forward(
+    mut rx: broadcast::Receiver<Arc<StreamEvent>>,
+    out: mpsc::Sender<Message>,
+    topic: String,
+    hub: StreamHub,
+) {
+    loop {
+        let msg = match rx.recv().await {
+            Ok(ev) => {
+                hub.inner.delivered.fetch_add(1, Ordering::Relaxed);
+                Message::Text(ev.text.clone())
+            }
+            Err(broadcast::error::RecvError::Lagged(n)) => {
+                hub.inner.lagged.fetch_add(n, Ordering::Relaxed);
+                Message::Text(Utf8Bytes::from(
+                    json!({"op": "lagged", "topic": topic, "missed": n}).to_string(),
+                ))
+            }
+            Err(broadcast::error::RecvError::Closed) => break,
+        };
+        // Waits when the client's queue is full: the broadcast ring keeps the backlog
+        // (bounded) and reports what fell off as `lagged`.
+        if out.send(msg).await.is_err() {
+            break;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn hub_delivers_and_reports_lag() {
+        let hub = StreamHub::new(4);
+        assert_eq!(hub.publish("t", "k", json!(1)), 0, "nobody listening");
+        let mut rx = hub.subscribe("t");
+        for i in 0..10 {
+            hub.publish("t", "k", json!(i));
+        }
+        match rx.recv().await {
+            Err(broadcast::error::RecvError::Lagged(n)) => assert_eq!(n, 6),
+            other => panic!("expected lag, got {other:?}"),
+        }
+        let ev = rx.recv().await.unwrap();
+        let v: Value = serde_json::from_str(ev.text.as_str()).unwrap();
+        assert_eq!(
+            (v["op"].as_str(), v["data"].as_i64(), v["topic"].as_str()),
+            (Some("event"), Some(6), Some("t"))
+        );
+        drop(rx);
+        assert_eq!(hub.publish("t", "k", json!(0)), 0);
+        assert!(hub.topics().is_empty());
+    }
+
+    #[test]
+    fn topics_are_validated() {
+        assert!(validate_topic("jobs/123e4567-e89b").is_ok());
+        assert!(validate_topic("apps/pusher/assessments").is_ok());
+        assert!(validate_topic("").is_err());
+        assert!(validate_topic("a b").is_err());
+        assert!(validate_topic(&"x".repeat(201)).is_err());
+    }
+}

@@ -1,0 +1,255 @@
+//! Trajectories: scenario and outcome as JSON columns, the matrices as the protobuf
+//! payload (`Trajectory::payload_bytes`).
+
+use serde::Serialize;
+use sqlx::Row;
+use sqlx::sqlite::SqliteRow;
+
+use super::{Store, StoreError, StoreResult, new_id, now_micros, rfc3339};
+use crate::traj::{Outcome, Scenario, Trajectory};
+
+/// A trajectory without its matrices (for listings).
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct TrajectorySummary {
+    /// Store id.
+    pub id: String,
+    /// V&V run it belongs to, if any.
+    pub run_id: Option<String>,
+    /// Application id.
+    pub app: String,
+    /// Policy that produced it.
+    pub policy: String,
+    /// Scenario seed.
+    pub seed: u64,
+    /// How it ended.
+    pub outcome: Outcome,
+    /// When it was stored (RFC 3339).
+    pub created_at: String,
+}
+
+const FULL_COLUMNS: &str = "id, run_id, app, policy, scenario, outcome, payload";
+
+fn row_to_trajectory(row: &SqliteRow) -> StoreResult<Trajectory> {
+    let id: String = row.try_get("id")?;
+    let scenario: Scenario = serde_json::from_str(&row.try_get::<String, _>("scenario")?)?;
+    let outcome: Outcome = serde_json::from_str(&row.try_get::<String, _>("outcome")?)?;
+    let payload: Vec<u8> = row.try_get("payload")?;
+    Ok(Trajectory::from_payload(
+        Some(id),
+        row.try_get("app")?,
+        scenario,
+        row.try_get("policy")?,
+        outcome,
+        &payload,
+    )?)
+}
+
+impl Store {
+    /// Stores one trajectory (its `id`, when set, is kept) and returns its id.
+    #[tracing::instrument(skip(self, t), fields(app = %t.app))]
+    pub async fn insert_trajectory(
+        &self,
+        t: &Trajectory,
+        run_id: Option<&str>,
+    ) -> StoreResult<String> {
+        let mut conn = self.pool.acquire().await?;
+        insert_one(&mut conn, t, run_id).await
+    }
+
+    /// Stores many trajectories in one transaction (all or none); ids in order.
+    #[tracing::instrument(skip(self, ts), fields(n = ts.len()))]
+    pub async fn insert_trajectories(
+        &self,
+        ts: &[Trajectory],
+        run_id: Option<&str>,
+    ) -> StoreResult<Vec<String>> {
+        let mut tx = self.pool.begin().await?;
+        let mut ids = Vec::with_capacity(ts.len());
+        for t in ts {
+            ids.push(insert_one(&mut tx, t, run_id).await?);
+        }
+        tx.commit().await?;
+        Ok(ids)
+    }
+
+    /// One trajectory, or [`StoreError::NotFound`].
+    pub async fn get_trajectory(&self, id: &str) -> StoreResult<Trajectory> {
+        let row = sqlx::query(&format!(
+            "SELECT {FULL_COLUMNS} FROM trajectories WHERE id = $1"
+        ))
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or_else(|| StoreError::NotFound {
+            what: "trajectory",
+            id: id.into(),
+        })?;
+        row_to_trajectory(&row)
+    }
+
+    /// The run a trajectory belongs to (`None` when it has none), or NotFound.
+    pub async fn trajectory_run_id(&self, id: &str) -> StoreResult<Option<String>> {
+        let row = sqlx::query("SELECT run_id FROM trajectories WHERE id = $1")
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| StoreError::NotFound {
+                what: "trajectory",
+                id: id.into(),
+            })?;
+        Ok(row.try_get("run_id")?)
+    }
+
+    /// The `limit` most recent trajectories of an application, oldest first.
+    pub async fn list_trajectories(&self, app: &str, limit: usize) -> StoreResult<Vec<Trajectory>> {
+        let rows = sqlx::query(&format!(
+            "SELECT {FULL_COLUMNS} FROM (SELECT * FROM trajectories WHERE app = $1 \
+             ORDER BY created_at DESC LIMIT $2) AS recent ORDER BY created_at ASC"
+        ))
+        .bind(app)
+        .bind(limit.min(i64::MAX as usize) as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter().map(row_to_trajectory).collect()
+    }
+
+    /// All trajectories of a run, in insertion order.
+    pub async fn list_run_trajectories(&self, run_id: &str) -> StoreResult<Vec<Trajectory>> {
+        let rows = sqlx::query(&format!(
+            "SELECT {FULL_COLUMNS} FROM trajectories WHERE run_id = $1 ORDER BY created_at ASC"
+        ))
+        .bind(run_id)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter().map(row_to_trajectory).collect()
+    }
+
+    /// Summaries (no matrices) of the `limit` most recent trajectories, newest first;
+    /// `app`/`run_id` filter when given.
+    pub async fn list_trajectory_summaries(
+        &self,
+        app: Option<&str>,
+        run_id: Option<&str>,
+        limit: usize,
+    ) -> StoreResult<Vec<TrajectorySummary>> {
+        let rows = sqlx::query(
+            "SELECT id, run_id, app, policy, seed, outcome, created_at FROM trajectories \
+             WHERE ($1 IS NULL OR app = $1) AND ($2 IS NULL OR run_id = $2) \
+             ORDER BY created_at DESC LIMIT $3",
+        )
+        .bind(app)
+        .bind(run_id)
+        .bind(limit.min(i64::MAX as usize) as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(TrajectorySummary {
+                    id: r.try_get("id")?,
+                    run_id: r.try_get("run_id")?,
+                    app: r.try_get("app")?,
+                    policy: r.try_get("policy")?,
+                    seed: r.try_get::<i64, _>("seed")? as u64,
+                    outcome: serde_json::from_str(&r.try_get::<String, _>("outcome")?)?,
+                    created_at: rfc3339(r.try_get("created_at")?),
+                })
+            })
+            .collect()
+    }
+
+    /// Number of stored trajectories of an application.
+    pub async fn count_trajectories(&self, app: &str) -> StoreResult<i64> {
+        Ok(
+            sqlx::query_scalar("SELECT COUNT(*) FROM trajectories WHERE app = $1")
+                .bind(app)
+                .fetch_one(&self.pool)
+                .await?,
+        )
+    }
+}
+
+async fn insert_one(
+    conn: &mut sqlx::SqliteConnection,
+    t: &Trajectory,
+    run_id: Option<&str>,
+) -> StoreResult<String> {
+    let id = t.id.clone().unwrap_or_else(new_id);
+    sqlx::query(
+        "INSERT INTO trajectories (id, run_id, app, policy, seed, stochastic, success, steps, \
+         scenario, outcome, payload, created_at) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12)",
+    )
+    .bind(&id)
+    .bind(run_id)
+    .bind(&t.app)
+    .bind(&t.policy)
+    .bind(t.scenario.seed as i64)
+    .bind(t.scenario.stochastic)
+    .bind(t.outcome.success)
+    .bind(t.outcome.steps as i64)
+    .bind(serde_json::to_string(&t.scenario)?)
+    .bind(serde_json::to_string(&t.outcome)?)
+    .bind(t.payload_bytes())
+    .bind(now_micros())
+    .execute(&mut *conn)
+    .await?;
+    Ok(id)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_support::{sample_trajectory as sample, temp_store};
+    use super::*;
+
+    #[tokio::test]
+    async fn trajectories_round_trip_and_list_in_order() {
+        let (store, _dir) = temp_store().await;
+        let a = sample("toy", 1);
+        let id = store.insert_trajectory(&a, None).await.unwrap();
+        let back = store.get_trajectory(&id).await.unwrap();
+        assert_eq!(back.id.as_deref(), Some(id.as_str()));
+        assert_eq!(Trajectory { id: None, ..back }, a);
+
+        let batch: Vec<_> = (2..6).map(|s| sample("toy", s)).collect();
+        let ids = store.insert_trajectories(&batch, None).await.unwrap();
+        store
+            .insert_trajectory(&sample("other", 9), None)
+            .await
+            .unwrap();
+        let recent = store.list_trajectories("toy", 3).await.unwrap();
+        let seeds: Vec<u64> = recent.iter().map(|t| t.scenario.seed).collect();
+        assert_eq!(seeds, vec![3, 4, 5]);
+        assert_eq!(recent[2].id.as_deref(), Some(ids[3].as_str()));
+        assert_eq!(store.count_trajectories("toy").await.unwrap(), 5);
+        let sums = store
+            .list_trajectory_summaries(Some("other"), None, 10)
+            .await
+            .unwrap();
+        assert_eq!(sums.len(), 1);
+        assert_eq!(sums[0].seed, 9);
+        assert_eq!(
+            store
+                .list_trajectory_summaries(None, None, 100)
+                .await
+                .unwrap()
+                .len(),
+            6
+        );
+    }
+
+    #[tokio::test]
+    async fn missing_trajectory_is_not_found_and_bad_run_is_rejected() {
+        let (store, _dir) = temp_store().await;
+        assert!(matches!(
+            store.get_trajectory("nope").await,
+            Err(StoreError::NotFound { .. })
+        ));
+        // Foreign keys are enforced: an unknown run id fails and stores nothing.
+        assert!(
+            store
+                .insert_trajectory(&sample("toy", 1), Some("no-such-run"))
+                .await
+                .is_err()
+        );
+        assert_eq!(store.count_trajectories("toy").await.unwrap(), 0);
+    }
+}

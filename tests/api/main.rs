@@ -1,0 +1,12 @@
+//! The integration test binary: every module talks to a real server started by
+//! [`helpers::spawn_app`] (TLS on, random port, temp SQLite). Add your module here.
+
+mod helpers;
+
+mod auth;
+mod errors;
+mod health;
+mod jobs;
+mod openapi;
+mod stream;
+mod torch;
