@@ -336,6 +336,57 @@ pub struct BenchLogicArgs {
     pub props: String,
 }
 
+/// Ratio scalar / bit-parallel time of the `U` kernel (the learner's inner
+/// operation) on 2000 traces of length 64 with precomputed operands.
+fn kernel_speedup(seed: u64) -> f64 {
+    use rand::{Rng, SeedableRng, rngs::StdRng};
+    let mut rng = StdRng::seed_from_u64(seed);
+    let (n_traces, len, reps) = (2000usize, 64usize, 200usize);
+    let lens = vec![len; n_traces];
+    let layout = super::eval::Layout::new(&lens);
+    let a: Vec<u64> = (0..n_traces).map(|_| rng.random::<u64>()).collect();
+    let b: Vec<u64> = (0..n_traces)
+        .map(|_| rng.random::<u64>() & rng.random::<u64>())
+        .collect();
+    let sa: Vec<Vec<bool>> = a
+        .iter()
+        .map(|w| (0..len).map(|i| w >> i & 1 == 1).collect())
+        .collect();
+    let sb: Vec<Vec<bool>> = b
+        .iter()
+        .map(|w| (0..len).map(|i| w >> i & 1 == 1).collect())
+        .collect();
+    let mut out = layout.zeros();
+    let t0 = Instant::now();
+    for _ in 0..reps {
+        super::eval::until(&layout, std::hint::black_box(&a), &b, &mut out);
+    }
+    let t_bits = t0.elapsed().as_secs_f64();
+    let mut sout = vec![vec![false; len]; n_traces];
+    let t0 = Instant::now();
+    for _ in 0..reps {
+        for ((x, y), o) in std::hint::black_box(&sa)
+            .iter()
+            .zip(&sb)
+            .zip(sout.iter_mut())
+        {
+            let mut next = false;
+            for i in (0..len).rev() {
+                next = y[i] || (x[i] && next);
+                o[i] = next;
+            }
+        }
+    }
+    let t_scalar = t0.elapsed().as_secs_f64();
+    // Same answer.
+    let agree = (0..n_traces).all(|t| (0..len).all(|i| (out[t] >> i & 1 == 1) == sout[t][i]));
+    if !agree || t_bits <= 0.0 {
+        0.0
+    } else {
+        t_scalar / t_bits
+    }
+}
+
 /// Runs `alpaca bench logic`: generates pattern samples, learns, prints one JSON
 /// line per case and a summary line.
 pub fn run_bench_logic(args: BenchLogicArgs) -> anyhow::Result<()> {
@@ -360,6 +411,8 @@ pub fn run_bench_logic(args: BenchLogicArgs) -> anyhow::Result<()> {
     let mut n_ok = 0;
     let mut n_no_larger = 0;
     let mut worst: [f64; 3] = [0.0; 3];
+    // Baseline in the same run: bit-parallel vs scalar evaluation of the generating formulas.
+    let (mut t_bits, mut t_scalar) = (0.0f64, 0.0f64);
     let t_all = Instant::now();
     for &(n, lo, hi, class) in &sizes {
         for pat in Pattern::ALL {
@@ -376,6 +429,23 @@ pub fn run_bench_logic(args: BenchLogicArgs) -> anyhow::Result<()> {
                 };
                 let l = learn_binary(&sample, &cfg)?;
                 n_cases += 1;
+                let t0 = Instant::now();
+                let fast = check(&sample, &f)?;
+                t_bits += t0.elapsed().as_secs_f64();
+                let t0 = Instant::now();
+                let resolve = |n: &str| sample.var_index(n);
+                let slow: Vec<bool> = sample
+                    .all_traces()
+                    .iter()
+                    .map(|t| super::eval::eval_scalar(&f, t, &resolve)[0])
+                    .collect();
+                t_scalar += t0.elapsed().as_secs_f64();
+                if fast != slow {
+                    bail!(
+                        "bit-parallel and scalar evaluation disagree on {}",
+                        f.to_infix()
+                    );
+                }
                 let separates = l.errors == 0;
                 let no_larger = l.size <= f.size();
                 n_ok += separates as usize;
@@ -401,6 +471,9 @@ pub fn run_bench_logic(args: BenchLogicArgs) -> anyhow::Result<()> {
             "worst_seconds_small": worst[0], "worst_seconds_medium": worst[1],
             "worst_seconds_large": if args.quick { serde_json::Value::Null } else { json!(worst[2]) },
             "total_seconds": t_all.elapsed().as_secs_f64(),
+            "check_bit_parallel_seconds": t_bits, "check_scalar_seconds": t_scalar,
+            "check_speedup": if t_bits > 0.0 { t_scalar / t_bits } else { 0.0 },
+            "kernel_until_speedup": kernel_speedup(args.seed),
             "threads": rayon::current_num_threads(),
         })
     );

@@ -11,16 +11,18 @@
 //! | `G !p` | P never happens. |
 //! | `G p` | P always happens. |
 //! | `F p` | P eventually happens. |
-//! | `G p \| G !p` | Either p always happens or it never happens. |
+//! | `G p \| G !p`, `F p -> G p` | Either p always happens or it never happens. |
 //! | `G(p -> q)` | P is always accompanied by q. |
 //! | `G(p -> F q)` | Whenever p happens, eventually q happens. |
-//! | `G(p -> X q)` | Whenever p happens, q happens at the next step. |
+//! | `G(p -> X q)` | Whenever p happens, at the next step q happens. |
+//! | `G(p -> G q)` | Once p happens, from then on q always happens. |
 //! | `p U q` | P happens until q happens. |
 //! | `(!q U p) \| G !q`, `!(!p U q)` | Q never happens before p. |
 //! | `F p \| F q \| …` | Eventually p or q happens. |
 //! | `G F p`, `F G p` | P happens at the last step. |
 //!
-//! Anything else is rendered compositionally ("always, …", "eventually, …",
+//! A predicate reads as a state, not an event: `G(alt < 45)` → "The altitude
+//! is always below 45." Anything else is rendered compositionally ("always, …", "eventually, …",
 //! "if …, then …", "… until …").
 
 use std::collections::BTreeMap;
@@ -69,35 +71,88 @@ fn capitalize(s: &str) -> String {
     }
 }
 
-/// Noun phrase of a simple formula (atom, predicate, negated atom/predicate).
-fn noun(f: &Formula, d: &Descriptions) -> Option<String> {
-    match f {
-        Formula::Atom(a) => Some(d.noun(a)),
-        Formula::Pred {
-            var,
-            cmp,
-            threshold,
-        } => Some(format!(
-            "{} {} {}",
-            d.noun(var),
-            match cmp {
-                Cmp::Gt => "above",
-                Cmp::Lt => "below",
+/// A simple formula in sentence position: a proposition (an event that
+/// "happens"), a predicate (a quantity that "is below 45"), or a negated one.
+struct Simple {
+    /// Noun phrase of the variable.
+    subj: String,
+    /// `Some("below 45")` for a predicate.
+    rel: Option<String>,
+    /// Negated (`!p`).
+    neg: bool,
+}
+
+impl Simple {
+    fn of(f: &Formula, d: &Descriptions) -> Option<Simple> {
+        match f {
+            Formula::Atom(a) => Some(Simple {
+                subj: d.noun(a),
+                rel: None,
+                neg: false,
+            }),
+            Formula::Pred {
+                var,
+                cmp,
+                threshold,
+            } => Some(Simple {
+                subj: d.noun(var),
+                rel: Some(format!(
+                    "{} {}",
+                    match cmp {
+                        Cmp::Gt => "above",
+                        Cmp::Lt => "below",
+                    },
+                    fmt_threshold(*threshold)
+                )),
+                neg: false,
+            }),
+            Formula::Not(a) => match a.as_ref() {
+                Formula::Atom(_) | Formula::Pred { .. } => {
+                    Simple::of(a, d).map(|s| Simple { neg: true, ..s })
+                }
+                _ => None,
             },
-            fmt_threshold(*threshold)
-        )),
-        Formula::Not(a) => match a.as_ref() {
-            Formula::Atom(_) | Formula::Pred { .. } => {
-                noun(a, d).map(|n| format!("the absence of {n}"))
-            }
             _ => None,
-        },
-        _ => None,
+        }
+    }
+
+    /// "p happens" / "x is below 45" with an adverb ("always", "never", "eventually", "").
+    fn says(&self, adverb: &str) -> String {
+        let (adverb, neg) = match (adverb, self.neg) {
+            ("never", true) => ("always", false),
+            ("always", true) => ("never", false),
+            (a, n) => (a, n),
+        };
+        let adv = if adverb.is_empty() {
+            String::new()
+        } else {
+            format!("{adverb} ")
+        };
+        match (&self.rel, neg) {
+            (None, false) => format!("{} {adv}happens", self.subj),
+            (None, true) if adverb.is_empty() => format!("{} does not happen", self.subj),
+            (None, true) => format!("{} {adv}fails to happen", self.subj),
+            (Some(r), false) => format!("{} is {adv}{r}", self.subj),
+            (Some(r), true) => format!("{} is {adv}not {r}", self.subj),
+        }
+    }
+
+    /// Noun phrase: "a change in yaw", "the altitude below 45", "the absence of p".
+    fn noun(&self) -> String {
+        let base = match &self.rel {
+            None => self.subj.clone(),
+            Some(r) => format!("{} {r}", self.subj),
+        };
+        if self.neg {
+            format!("the absence of {base}")
+        } else {
+            base
+        }
     }
 }
 
-fn is_simple(f: &Formula) -> bool {
-    noun(f, &Descriptions::default()).is_some()
+fn simple(f: &Formula, d: &Descriptions) -> Option<Simple> {
+    Simple::of(f, d)
 }
 
 fn atomic(f: &Formula) -> bool {
@@ -129,140 +184,166 @@ fn list(items: &[String], conj: &str) -> String {
     }
 }
 
+/// "either p always happens or it never happens" for `p` atomic.
+fn either(p: &Formula, d: &Descriptions) -> Option<String> {
+    let s = simple(p, d)?;
+    if !atomic(p) {
+        return None;
+    }
+    Some(match &s.rel {
+        None => format!("either {} or it never happens", s.says("always")),
+        Some(r) => format!("either {} or it is never {r}", s.says("always")),
+    })
+}
+
 fn pattern(f: &Formula, d: &Descriptions) -> Option<String> {
     use Formula as L;
     match f {
         L::Globally(a) => match a.as_ref() {
-            L::Not(p) if atomic(p) => Some(format!("{} never happens", noun(p, d)?)),
-            p if is_simple(p) => Some(format!("{} always happens", noun(p, d)?)),
-            L::Implies(p, q) if is_simple(p) => match q.as_ref() {
-                q if is_simple(q) => Some(format!(
-                    "{} is always accompanied by {}",
-                    noun(p, d)?,
-                    noun(q, d)?
-                )),
-                L::Finally(q) if is_simple(q) => Some(format!(
-                    "whenever {} happens, eventually {} happens",
-                    noun(p, d)?,
-                    noun(q, d)?
-                )),
-                L::Next(q) if is_simple(q) => Some(format!(
-                    "whenever {} happens, {} happens at the next step",
-                    noun(p, d)?,
-                    noun(q, d)?
-                )),
-                L::Not(q) if atomic(q) => Some(format!(
-                    "{} is never accompanied by {}",
-                    noun(p, d)?,
-                    noun(q, d)?
-                )),
-                _ => None,
-            },
-            L::Finally(p) if is_simple(p) => {
-                Some(format!("{} happens at the last step", noun(p, d)?))
+            p if simple(p, d).is_some() => Some(simple(p, d)?.says("always")),
+            L::Implies(p, q) => {
+                let sp = simple(p, d)?;
+                match q.as_ref() {
+                    L::Finally(q) => Some(format!(
+                        "whenever {}, eventually {}",
+                        sp.says(""),
+                        simple(q, d)?.says("")
+                    )),
+                    L::Next(q) => Some(format!(
+                        "whenever {}, at the next step {}",
+                        sp.says(""),
+                        simple(q, d)?.says("")
+                    )),
+                    L::Globally(q) => Some(format!(
+                        "once {}, from then on {}",
+                        sp.says(""),
+                        simple(q, d)?.says("always")
+                    )),
+                    q => {
+                        let sq = simple(q, d)?;
+                        if sq.neg {
+                            let pos = Simple { neg: false, ..sq };
+                            Some(format!(
+                                "{} is never accompanied by {}",
+                                sp.noun(),
+                                pos.noun()
+                            ))
+                        } else {
+                            Some(format!(
+                                "{} is always accompanied by {}",
+                                sp.noun(),
+                                sq.noun()
+                            ))
+                        }
+                    }
+                }
             }
+            L::Finally(p) => Some(format!("{} at the last step", simple(p, d)?.says(""))),
             _ => None,
         },
         L::Finally(a) => match a.as_ref() {
-            p if is_simple(p) => Some(format!("{} eventually happens", noun(p, d)?)),
-            L::Globally(p) if is_simple(p) => {
-                Some(format!("{} happens at the last step", noun(p, d)?))
-            }
-            L::And(p, q) if is_simple(p) && is_simple(q) => Some(format!(
+            p if simple(p, d).is_some() => Some(simple(p, d)?.says("eventually")),
+            L::Globally(p) => Some(format!("{} at the last step", simple(p, d)?.says(""))),
+            L::And(p, q) => Some(format!(
                 "{} and {} eventually happen together",
-                noun(p, d)?,
-                noun(q, d)?
+                simple(p, d)?.noun(),
+                simple(q, d)?.noun()
             )),
             _ => None,
         },
         L::Or(a, b) => {
             // Either always p or never p.
             if let (L::Globally(x), L::Globally(y)) = (a.as_ref(), b.as_ref()) {
-                let (pos, neg) = match (x.as_ref(), y.as_ref()) {
-                    (p, L::Not(q)) if p == q.as_ref() => (Some(p), true),
-                    (L::Not(q), p) if p == q.as_ref() => (Some(p), true),
-                    _ => (None, false),
-                };
-                if let (Some(p), true) = (pos, neg)
-                    && is_simple(p)
-                {
-                    return Some(format!(
-                        "either {} always happens or it never happens",
-                        noun(p, d)?
-                    ));
+                match (x.as_ref(), y.as_ref()) {
+                    (p, L::Not(q)) | (L::Not(q), p) if p == q.as_ref() => return either(p, d),
+                    _ => {}
                 }
             }
             // Precedence: (!q U p) | G !q.
             if let (L::Until(nq, p), L::Globally(nq2)) = (a.as_ref(), b.as_ref())
-                && let (L::Not(q), true) = (nq.as_ref(), nq == nq2)
-                && is_simple(q)
-                && is_simple(p)
+                && let L::Not(q) = nq.as_ref()
+                && nq == nq2
             {
                 return Some(format!(
-                    "{} never happens before {}",
-                    noun(q, d)?,
-                    noun(p, d)?
+                    "{} before {}",
+                    simple(q, d)?.says("never"),
+                    simple(p, d)?.noun()
                 ));
             }
             // Disjunction of existence.
             let ds = disjuncts(f);
-            if ds.len() >= 2
-                && ds
-                    .iter()
-                    .all(|x| matches!(x, L::Finally(p) if is_simple(p)))
-            {
+            if ds.len() >= 2 {
                 let names: Option<Vec<String>> = ds
                     .iter()
                     .map(|x| match x {
-                        L::Finally(p) => noun(p, d),
+                        L::Finally(p) if atomic(p) => simple(p, d).map(|s| s.noun()),
                         _ => None,
                     })
                     .collect();
-                return Some(format!("eventually {} happens", list(&names?, "or")));
+                if let Some(names) = names {
+                    return Some(format!("eventually {} happens", list(&names, "or")));
+                }
             }
             None
         }
         L::And(a, b) => match (a.as_ref(), b.as_ref()) {
-            (L::Finally(p), L::Finally(q)) if is_simple(p) && is_simple(q) => Some(format!(
+            (L::Finally(p), L::Finally(q)) if atomic(p) && atomic(q) => Some(format!(
                 "both {} and {} eventually happen",
-                noun(p, d)?,
-                noun(q, d)?
+                simple(p, d)?.noun(),
+                simple(q, d)?.noun()
             )),
             _ => None,
         },
         L::Not(a) => match a.as_ref() {
             // Precedence: !(!p U q) — q does not come first.
             L::Until(np, q) => match np.as_ref() {
-                L::Not(p) if is_simple(p) && is_simple(q) => Some(format!(
-                    "{} never happens before {}",
-                    noun(q, d)?,
-                    noun(p, d)?
+                L::Not(p) => Some(format!(
+                    "{} before {}",
+                    simple(q, d)?.says("never"),
+                    simple(p, d)?.noun()
                 )),
                 _ => None,
             },
-            L::Finally(p) if is_simple(p) => Some(format!("{} never happens", noun(p, d)?)),
+            L::Finally(p) => Some(simple(p, d)?.says("never")),
             _ => None,
         },
-        L::Until(a, b) => match (a.as_ref(), b.as_ref()) {
-            (L::Not(p), q) if atomic(p) && is_simple(q) => Some(format!(
-                "{} does not happen until {} happens",
-                noun(p, d)?,
-                noun(q, d)?
-            )),
-            (p, q) if is_simple(p) && is_simple(q) => Some(format!(
-                "{} happens until {} happens",
-                noun(p, d)?,
-                noun(q, d)?
-            )),
-            _ => None,
+        L::Until(a, b) => {
+            let (sa, sb) = (simple(a, d)?, simple(b, d)?);
+            Some(format!("{} until {}", sa.says(""), sb.says("")))
+        }
+        L::Implies(p, q) => match (p.as_ref(), q.as_ref()) {
+            // F p -> G p: either always or never.
+            (L::Finally(x), L::Globally(y)) if x == y => either(x, d),
+            (L::Finally(x), y) if x.as_ref() == y => {
+                let s = simple(y, d)?;
+                Some(format!("if {}, it does so from the start", s.says("ever")))
+            }
+            (p, q) => {
+                let (sp, sq) = (simple(p, d)?, simple(q, d)?);
+                Some(format!(
+                    "if {} at the start, then {} too",
+                    sp.says(""),
+                    sq.says("")
+                ))
+            }
         },
-        L::Implies(p, q) if is_simple(p) && is_simple(q) => Some(format!(
-            "if {} happens at the start, so does {}",
-            noun(p, d)?,
-            noun(q, d)?
-        )),
         _ => None,
     }
+}
+
+/// Pushes a negation one level inwards for reading (`!(a -> b)` = `a & !b`,
+/// De Morgan, `!F a` = `G !a`, `!G a` = `F !a`, `!!a` = `a`); None if no rule applies.
+fn push_not(a: &Formula) -> Option<Formula> {
+    use Formula as L;
+    Some(match a {
+        L::Implies(x, y) => L::and((**x).clone(), L::not((**y).clone())),
+        L::And(x, y) => L::or(L::not((**x).clone()), L::not((**y).clone())),
+        L::Or(x, y) => L::and(L::not((**x).clone()), L::not((**y).clone())),
+        L::Finally(x) => L::globally(L::not((**x).clone())),
+        L::Globally(x) => L::finally(L::not((**x).clone())),
+        L::Not(x) => (**x).clone(),
+        _ => return None,
+    })
 }
 
 fn clause(f: &Formula, d: &Descriptions, top: bool) -> String {
@@ -270,6 +351,11 @@ fn clause(f: &Formula, d: &Descriptions, top: bool) -> String {
         return s;
     }
     use Formula as L;
+    if let L::Not(a) = f
+        && let Some(g) = push_not(a)
+    {
+        return clause(&g, d, top);
+    }
     let sub = |g: &Formula| clause(g, d, false);
     match f {
         L::True => {
@@ -280,20 +366,12 @@ fn clause(f: &Formula, d: &Descriptions, top: bool) -> String {
             }
         }
         L::False => "nothing satisfies this".into(),
-        L::Atom(_) | L::Pred { .. } => {
-            let n = noun(f, d).unwrap_or_default();
-            if top {
-                format!("{n} happens at the start")
-            } else {
-                format!("{n} happens")
-            }
+        L::Atom(_) | L::Pred { .. } | L::Not(_) if simple(f, d).is_some() => {
+            let c = simple(f, d).map(|s| s.says("")).unwrap_or_default();
+            if top { format!("{c} at the start") } else { c }
         }
-        L::Not(a) => match a.as_ref() {
-            L::Atom(_) | L::Pred { .. } => {
-                format!("{} does not happen", noun(a, d).unwrap_or_default())
-            }
-            _ => format!("it is not the case that {}", sub(a)),
-        },
+        L::Not(a) => format!("it is not the case that {}", sub(a)),
+        L::Atom(_) | L::Pred { .. } => String::new(),
         L::And(a, b) => format!("{} and {}", sub(a), sub(b)),
         L::Or(a, b) => format!("{} or {}", sub(a), sub(b)),
         L::Implies(a, b) => format!("if {}, then {}", sub(a), sub(b)),

@@ -368,3 +368,89 @@ pub fn holds_at_naive(
         }),
     }
 }
+
+/// Scalar baseline: the same semantics evaluated position by position with one
+/// `bool` per position (backward dynamic programming, O(n · |f|) per trace).
+/// Used by `alpaca bench logic` to measure the bit-parallel speed-up.
+pub fn eval_scalar(
+    f: &Formula,
+    trace: &Trace,
+    resolve: &dyn Fn(&str) -> Option<usize>,
+) -> Vec<bool> {
+    let n = trace.len();
+    match f {
+        Formula::True => vec![true; n],
+        Formula::False => vec![false; n],
+        Formula::Atom(a) => {
+            let v = resolve(a);
+            trace
+                .steps
+                .iter()
+                .map(|s| v.is_some_and(|v| s[v] != 0.0))
+                .collect()
+        }
+        Formula::Pred {
+            var,
+            cmp,
+            threshold,
+        } => {
+            let v = resolve(var);
+            trace
+                .steps
+                .iter()
+                .map(|s| {
+                    v.is_some_and(|v| match cmp {
+                        Cmp::Gt => s[v] > *threshold,
+                        Cmp::Lt => s[v] < *threshold,
+                    })
+                })
+                .collect()
+        }
+        Formula::Not(a) => eval_scalar(a, trace, resolve)
+            .into_iter()
+            .map(|x| !x)
+            .collect(),
+        Formula::And(a, b) | Formula::Or(a, b) | Formula::Implies(a, b) => {
+            let (x, y) = (
+                eval_scalar(a, trace, resolve),
+                eval_scalar(b, trace, resolve),
+            );
+            x.iter()
+                .zip(&y)
+                .map(|(&p, &q)| match f {
+                    Formula::And(..) => p && q,
+                    Formula::Or(..) => p || q,
+                    _ => !p || q,
+                })
+                .collect()
+        }
+        Formula::Next(a) => {
+            let x = eval_scalar(a, trace, resolve);
+            (0..n).map(|i| i + 1 < n && x[i + 1]).collect()
+        }
+        Formula::Finally(a) | Formula::Globally(a) => {
+            let x = eval_scalar(a, trace, resolve);
+            let g = matches!(f, Formula::Globally(_));
+            let mut out = vec![false; n];
+            let mut acc = g;
+            for i in (0..n).rev() {
+                acc = if g { acc && x[i] } else { acc || x[i] };
+                out[i] = acc;
+            }
+            out
+        }
+        Formula::Until(a, b) => {
+            let (x, y) = (
+                eval_scalar(a, trace, resolve),
+                eval_scalar(b, trace, resolve),
+            );
+            let mut out = vec![false; n];
+            let mut next = false;
+            for i in (0..n).rev() {
+                next = y[i] || (x[i] && next);
+                out[i] = next;
+            }
+            out
+        }
+    }
+}

@@ -6,13 +6,14 @@
 //! [`Problem`] (identical traces folded with weights, one leaf per proposition
 //! or predicate) and run the enumeration + set-cover engine of `search.rs`.
 //!
-//! SLTL thresholds are chosen from the data: for a numeric variable the
-//! candidates are midpoints between consecutive distinct observed values; the
-//! `thresholds` most useful ones are kept (half ranked by how well the simple
-//! formulas `F(x > c)`, `G(x > c)`, `F(x < c)`, `G(x < c)` separate the sample,
-//! half spread over quantiles), and after the search every threshold of the
-//! result is moved to the middle of the widest run of candidates that keep its
-//! classification (a maximum-margin choice).
+//! SLTL thresholds are chosen from the data: for a numeric variable, every
+//! midpoint between consecutive distinct per-trace minima, maxima and first
+//! values is scored by how well the simple formulas `F(x > c)`, `G(x > c)`,
+//! `F(x < c)`, `G(x < c)`, `x > c`, `x < c` separate the sample (exact, from the
+//! per-trace statistics); the best `thresholds / 2` are kept, the rest spread
+//! over the quantiles of all observed values. After the search every threshold
+//! of the result is moved to a round number near the middle of the widest run
+//! of value gaps that keeps its classification (a maximum-margin choice).
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -72,7 +73,7 @@ pub struct Learned {
     pub optimal: bool,
     /// Whether it is within the error budget (false: best effort).
     pub within_budget: bool,
-    /// Whether the time limit stopped the search.
+    /// Whether the time limit stopped or curtailed the search.
     pub timed_out: bool,
 }
 
@@ -181,53 +182,80 @@ fn midpoints(traces: &[&Trace], v: usize) -> Vec<f64> {
         .collect()
 }
 
-fn trace_errors(layout: &Layout, v: &[u64], f: &Folded) -> usize {
-    let holds = layout.holds(v);
-    holds
-        .iter()
-        .enumerate()
-        .map(|(t, &h)| {
-            if h != (t < f.npos) {
-                f.weights[t] as usize
-            } else {
-                0
-            }
-        })
-        .sum()
-}
-
 /// Chooses candidate thresholds for numeric variable `v` (see module docs).
-fn choose_thresholds(layout: &Layout, f: &Folded, v: usize, k: usize) -> Vec<f64> {
+///
+/// The simple formulas `F(x > c)`, `G(x > c)`, `F(x < c)`, `G(x < c)` and the
+/// atoms at position 0 only depend on each trace's minimum, maximum and first
+/// value, so every midpoint between consecutive distinct values of those
+/// statistics is scored exactly; the best half is kept, the other half is spread
+/// over the quantiles of all observed values.
+fn choose_thresholds(f: &Folded, v: usize, k: usize) -> Vec<f64> {
     let mids = midpoints(&f.traces, v);
     if mids.len() <= k {
         return mids;
     }
-    // Rank at most 256 evenly spaced candidates by separation of simple formulas.
-    let step = (mids.len() as f64 / 256.0).max(1.0);
-    let pool: Vec<f64> = (0..mids.len().min(256))
-        .map(|i| mids[((i as f64) * step) as usize])
+    let stats: Vec<(f64, f64, f64)> = f
+        .traces
+        .iter()
+        .map(|t| {
+            let first = t.steps[0][v];
+            let (mut lo, mut hi) = (first, first);
+            for s in &t.steps {
+                lo = lo.min(s[v]);
+                hi = hi.max(s[v]);
+            }
+            (lo, hi, first)
+        })
         .collect();
+    let mut keyvals: Vec<f64> = stats.iter().flat_map(|&(a, b, c)| [a, b, c]).collect();
+    keyvals.sort_by(f64::total_cmp);
+    keyvals.dedup();
+    let pool: Vec<f64> = keyvals
+        .windows(2)
+        .map(|w| w[0] + (w[1] - w[0]) / 2.0)
+        .collect();
+    let errors = |pred: &dyn Fn(&(f64, f64, f64)) -> bool| -> usize {
+        stats
+            .iter()
+            .enumerate()
+            .map(|(t, st)| {
+                if pred(st) != (t < f.npos) {
+                    f.weights[t] as usize
+                } else {
+                    0
+                }
+            })
+            .sum()
+    };
     let mut scored: Vec<(usize, f64)> = pool
         .iter()
         .map(|&c| {
-            let mut best = usize::MAX;
-            for cmp in [Cmp::Gt, Cmp::Lt] {
-                let a = match cmp {
-                    Cmp::Gt => eval::atom_bits(layout, &f.traces, v, |x| x > c),
-                    Cmp::Lt => eval::atom_bits(layout, &f.traces, v, |x| x < c),
-                };
-                let mut out = layout.zeros();
-                eval::finally(layout, &a, &mut out);
-                best = best.min(trace_errors(layout, &out, f));
-                eval::globally(layout, &a, &mut out);
-                best = best.min(trace_errors(layout, &out, f));
-                best = best.min(trace_errors(layout, &a, f));
-            }
+            let e = [
+                errors(&|s| s.1 > c), // F(x > c)
+                errors(&|s| s.0 > c), // G(x > c)
+                errors(&|s| s.0 < c), // F(x < c)
+                errors(&|s| s.1 < c), // G(x < c)
+                errors(&|s| s.2 > c),
+                errors(&|s| s.2 < c),
+            ];
+            let total: usize = f.weights.iter().map(|&w| w as usize).sum();
+            // Errors of a formula or of its negation (the search can negate).
+            let best = e
+                .iter()
+                .map(|&x| x.min(total - x))
+                .min()
+                .unwrap_or(usize::MAX);
             (best, c)
         })
         .collect();
     scored.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
-    let mut out: Vec<f64> = scored.iter().take(k.div_ceil(2)).map(|x| x.1).collect();
+    let mut out: Vec<f64> = Vec::new();
+    for &(_, c) in &scored {
+        if out.len() >= k.div_ceil(2) {
+            break;
+        }
+        out.push(c);
+    }
     let q = k - out.len();
     for i in 0..q {
         let c = mids[(((i as f64) + 0.5) / q as f64 * mids.len() as f64) as usize % mids.len()];
@@ -237,6 +265,30 @@ fn choose_thresholds(layout: &Layout, f: &Folded, v: usize, k: usize) -> Vec<f64
     }
     out.sort_by(f64::total_cmp);
     out
+}
+
+/// The number with the fewest significant digits in the middle half of
+/// `(lo, hi)`, nearest the centre (e.g. `(40.2, 50.1)` → 45, `(1.99, 3.01)` → 2.5).
+pub(crate) fn nice_between(lo: f64, hi: f64) -> f64 {
+    let centre = lo + (hi - lo) / 2.0;
+    if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater)
+        || !lo.is_finite()
+        || !hi.is_finite()
+    {
+        return centre;
+    }
+    let q = (hi - lo) / 4.0;
+    let (lo, hi) = (lo + q, hi - q);
+    for p in (-12i32..=12).rev() {
+        let unit = 10f64.powi(p);
+        let c = (centre / unit).round() * unit;
+        let digits = if p < 0 { (-p) as usize } else { 0 };
+        let c: f64 = format!("{c:.digits$}").parse().unwrap_or(c);
+        if c >= lo && c <= hi {
+            return c;
+        }
+    }
+    centre
 }
 
 fn check_labelled(sample: &Sample) -> Result<(), LearnError> {
@@ -293,7 +345,7 @@ pub(crate) fn prepare<'a>(
             if v.kind != VarKind::Numeric {
                 continue;
             }
-            for c in choose_thresholds(&layout, &folded, i, thresholds.max(1)) {
+            for c in choose_thresholds(&folded, i, thresholds.max(1)) {
                 for cmp in [Cmp::Gt, Cmp::Lt] {
                     let bits = match cmp {
                         Cmp::Gt => eval::atom_bits(&layout, &folded.traces, i, |x| x > c),
@@ -424,66 +476,47 @@ pub fn learn_signal(sample: &Sample, cfg: &LearnConfig) -> Result<Learned, Learn
     )
 }
 
-/// Moves each predicate threshold to the middle of the widest interval of
-/// observed-value midpoints that keeps the formula's errors (max margin).
+/// Moves each predicate threshold to a round number near the middle of the
+/// widest interval of observed values over which the formula's errors do not
+/// grow (a maximum-margin choice; at most 64 value gaps are explored each way).
 fn widen_thresholds(sample: &Sample, f: &Formula, pos: &[&Trace], neg: &[&Trace]) -> Formula {
     let all: Vec<&Trace> = pos.iter().chain(neg.iter()).copied().collect();
     let Ok((base, _)) = accuracy_on(sample, f, pos, neg) else {
         return f.clone();
     };
+    let ok = |g: &Formula| {
+        accuracy_on(sample, g, pos, neg)
+            .map(|(e, _)| e <= base)
+            .unwrap_or(false)
+    };
     let mut current = f.clone();
-    let npreds = count_preds(&current);
-    for k in 0..npreds {
+    for k in 0..count_preds(&current) {
         let Some((var, c)) = nth_pred(&current, k) else {
             break;
         };
         let Some(vi) = sample.var_index(&var) else {
             continue;
         };
-        let mut mids = midpoints(&all, vi);
-        if mids.len() > 512 {
-            continue;
-        }
-        mids.sort_by(f64::total_cmp);
-        let ok: Vec<bool> = mids
+        let mut vals: Vec<f64> = all
             .iter()
-            .map(|&m| {
-                let g = with_pred(&current, k, m);
-                accuracy_on(sample, &g, pos, neg)
-                    .map(|(e, _)| e <= base)
-                    .unwrap_or(false)
-            })
+            .flat_map(|t| t.steps.iter().map(move |s| s[vi]))
             .collect();
-        // The run of acceptable midpoints containing (or nearest to) c.
-        let Some(ci) = mids
-            .iter()
-            .position(|&m| m >= c)
-            .or(Some(mids.len().saturating_sub(1)))
-        else {
+        vals.sort_by(f64::total_cmp);
+        vals.dedup();
+        // The gap (vals[i], vals[i + 1]) that contains c.
+        let Some(i) = vals.windows(2).position(|w| w[0] < c && c < w[1]) else {
             continue;
         };
-        if mids.is_empty() || !ok[ci.min(mids.len() - 1)] {
-            continue;
-        }
-        let ci = ci.min(mids.len() - 1);
-        let (mut lo, mut hi) = (ci, ci);
-        while lo > 0 && ok[lo - 1] {
+        let gap = |j: usize| vals[j] + (vals[j + 1] - vals[j]) / 2.0;
+        let (mut lo, mut hi) = (i, i);
+        while lo > 0 && i - lo < 64 && ok(&with_pred(&current, k, gap(lo - 1))) {
             lo -= 1;
         }
-        while hi + 1 < mids.len() && ok[hi + 1] {
+        while hi + 2 < vals.len() && hi - i < 64 && ok(&with_pred(&current, k, gap(hi + 1))) {
             hi += 1;
         }
-        let mid = mids[(lo + hi) / 2];
-        let mid = if (lo + hi) % 2 == 1 {
-            (mids[(lo + hi) / 2] + mids[(lo + hi) / 2 + 1]) / 2.0
-        } else {
-            mid
-        };
-        let g = with_pred(&current, k, mid);
-        if accuracy_on(sample, &g, pos, neg)
-            .map(|(e, _)| e <= base)
-            .unwrap_or(false)
-        {
+        let g = with_pred(&current, k, nice_between(vals[lo], vals[hi + 1]));
+        if ok(&g) {
             current = g;
         }
     }

@@ -70,7 +70,8 @@ pub struct SearchResult {
     pub within_budget: bool,
     /// Whether the formula is proven smallest among those within the budget.
     pub optimal: bool,
-    /// Whether the deadline stopped the search.
+    /// Whether the time limit stopped or curtailed the search (the deadline
+    /// passed, or a level was left to the set-cover stage for lack of time).
     pub timed_out: bool,
     /// Largest size enumerated completely.
     pub complete_size: usize,
@@ -615,9 +616,13 @@ pub fn search(p: &Problem, cfg: &SearchConfig) -> SearchResult {
         let full_level =
             enumerating && complete_size == s - 1 && affordable(&st, s, cfg, ns_per_word, deadline);
         if !full_level {
+            if enumerating && !st.full {
+                // Enumeration stops for lack of time (not memory): the limit curtailed the search.
+                timed_out = true;
+            }
             enumerating = false;
             if let Some((f, e)) = cover_search(&st, s, allowed, cfg, deadline) {
-                return finish(&st, (Some(f), e, s), false, false, complete_size);
+                return finish(&st, (Some(f), e, s), false, timed_out, complete_size);
             }
             if Instant::now() >= deadline {
                 timed_out = true;

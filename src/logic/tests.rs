@@ -506,8 +506,26 @@ fn signal_learner_picks_thresholds_from_data() {
                 threshold,
             } => {
                 assert_eq!(var, "speed");
+                // Max margin: in the middle half of the gap between the negatives'
+                // largest value and the positives' smallest peak, and a round number.
+                let hi_neg = s
+                    .negatives
+                    .iter()
+                    .flat_map(|t| t.steps.iter().map(|x| x[0]))
+                    .fold(f64::MIN, f64::max);
+                let lo_peak = s
+                    .positives
+                    .iter()
+                    .map(|t| t.steps.iter().map(|x| x[0]).fold(f64::MIN, f64::max))
+                    .fold(f64::MAX, f64::min);
+                let q = (lo_peak - hi_neg) / 4.0;
                 assert!(
-                    *threshold > 2.0 && *threshold < 3.0,
+                    *threshold >= hi_neg + q && *threshold <= lo_peak - q,
+                    "threshold {threshold}"
+                );
+                assert_eq!(
+                    (threshold * 10.0).round(),
+                    threshold * 10.0,
                     "threshold {threshold}"
                 );
             }
@@ -667,6 +685,25 @@ fn english_patterns() {
         "Eventually x0, x1, or x2 happens."
     );
     assert!(!english(&p("X(x0 U (x1 & G x2))"), &d).is_empty());
+    let mut d2 = BTreeMap::new();
+    d2.insert("alt".to_string(), "the altitude".to_string());
+    let d2 = Descriptions(d2);
+    assert_eq!(
+        english(&p("G(alt < 45)"), &d2),
+        "The altitude is always below 45."
+    );
+    assert_eq!(
+        english(&p("F(alt > 100)"), &d2),
+        "The altitude is eventually above 100."
+    );
+    assert_eq!(
+        english(&p("G !(alt > 100)"), &d2),
+        "The altitude is never above 100."
+    );
+    assert_eq!(
+        english(&p("F glide -> G glide"), &d),
+        "Either gliding always happens or it never happens."
+    );
 }
 
 #[test]

@@ -13,7 +13,10 @@
 //!    satisfies several formulas or none goes to the nearest medoid among those
 //!    (or among all clusters);
 //! 4. repeat until the partition is stable; keep the round with the highest
-//!    score.
+//!    score (ties: the lower k-medoids cost); restart from several k-medoids
+//!    seeds and keep the best run;
+//! 5. learn the final formulas on the kept partition (exactly if possible,
+//!    else within `max_error`).
 //!
 //! The score is the mean normalised *homogeneity gain* of the cluster formulas:
 //! for cluster `c` with membership `Y` and formula `φ`, `IG = H(Y) − H(Y | φ)`
@@ -74,6 +77,9 @@ pub struct UnsupervisedConfig {
     pub timeout: Duration,
     /// Seed of the k-medoids initialisation.
     pub seed: u64,
+    /// Independent k-medoids initialisations (seeds `seed`, `seed + 1`, …); the
+    /// best-scoring run is kept.
+    pub restarts: usize,
     /// Operators allowed (None: the sample's list, else all).
     pub ops: Option<OpSet>,
 }
@@ -87,6 +93,7 @@ impl Default for UnsupervisedConfig {
             rounds: 8,
             timeout: Duration::from_secs(60),
             seed: 1,
+            restarts: 5,
             ops: None,
         }
     }
@@ -158,6 +165,16 @@ fn medoid(members: &[usize], d: &[Vec<f64>]) -> Option<usize> {
         let sb: f64 = members.iter().map(|&j| d[b][j]).sum();
         sa.total_cmp(&sb).then(a.cmp(&b))
     })
+}
+
+/// Sum of distances of every trace to its cluster's medoid.
+fn clustering_cost(labels: &[usize], k: usize, d: &[Vec<f64>]) -> f64 {
+    (0..k)
+        .map(|c| {
+            let members: Vec<usize> = (0..labels.len()).filter(|&i| labels[i] == c).collect();
+            medoid(&members, d).map_or(0.0, |m| members.iter().map(|&i| d[i][m]).sum())
+        })
+        .sum()
 }
 
 fn kmedoids(d: &[Vec<f64>], k: usize, rng: &mut StdRng) -> Vec<usize> {
@@ -241,9 +258,8 @@ pub fn learn_unsupervised(
                 .collect()
         })
         .collect();
-    let mut rng = StdRng::seed_from_u64(cfg.seed);
-    let mut labels = kmedoids(&d, cfg.k, &mut rng);
-    let per_call = cfg.timeout.as_secs_f64() / (cfg.rounds.max(1) * cfg.k) as f64;
+    let restarts = cfg.restarts.max(1);
+    let per_call = cfg.timeout.as_secs_f64() / (restarts * cfg.rounds.max(1) * cfg.k) as f64;
     let lcfg = LearnConfig {
         max_size: cfg.max_size,
         max_error: cfg.max_error,
@@ -254,95 +270,110 @@ pub fn learn_unsupervised(
     let desc = Descriptions::from_map(&sample.descriptions);
     let layout = Layout::of(&traces);
     let resolve = |nm: &str| sample.var_index(nm);
-    let mut best: Option<(f64, Vec<usize>, Vec<Formula>)> = None;
+    let mut best: Option<(f64, f64, Vec<usize>, Vec<Formula>)> = None;
     let mut rounds = 0;
-    for _round in 0..cfg.rounds.max(1) {
-        if start.elapsed() > cfg.timeout {
-            break;
-        }
-        rounds += 1;
-        // Learn one formula per cluster.
-        let mut formulas: Vec<Formula> = Vec::with_capacity(cfg.k);
-        for c in 0..cfg.k {
-            let pos: Vec<&Trace> = (0..n)
-                .filter(|&i| labels[i] == c)
-                .map(|i| traces[i])
-                .collect();
-            let neg: Vec<&Trace> = (0..n)
-                .filter(|&i| labels[i] != c)
-                .map(|i| traces[i])
-                .collect();
-            let f = if pos.is_empty() {
-                Formula::False
-            } else if neg.is_empty() {
-                Formula::True
-            } else {
-                learn_on(sample, &pos, &neg, &lcfg, signal, &desc)?.formula
-            };
-            formulas.push(f);
-        }
-        let sat: Vec<Vec<bool>> = formulas
-            .iter()
-            .map(|f| {
-                eval::eval_formula(f, &sample.vars, &resolve, &layout, &traces)
-                    .map(|v| layout.holds(&v))
-            })
-            .collect::<Result<_, _>>()?;
-        let score_of = |labels: &[usize]| -> f64 {
-            let mut s = 0.0;
-            for (c, sc) in sat.iter().enumerate() {
-                let member: Vec<bool> = labels.iter().map(|&l| l == c).collect();
-                let (ig, h) = homogeneity_gain(&member, sc);
-                s += if h > 0.0 { ig / h } else { 0.0 };
+    for restart in 0..restarts {
+        let mut rng = StdRng::seed_from_u64(cfg.seed.wrapping_add(restart as u64));
+        let mut labels = kmedoids(&d, cfg.k, &mut rng);
+        for _round in 0..cfg.rounds.max(1) {
+            if start.elapsed() > cfg.timeout {
+                break;
             }
-            s / cfg.k as f64
-        };
-        let s_now = score_of(&labels);
-        if best.as_ref().is_none_or(|(b, _, _)| s_now > *b) {
-            best = Some((s_now, labels.clone(), formulas.clone()));
-        }
-        // Reassign by formula satisfaction, ties by the nearest medoid.
-        let meds: Vec<Option<usize>> = (0..cfg.k)
-            .map(|c| medoid(&(0..n).filter(|&i| labels[i] == c).collect::<Vec<_>>(), &d))
-            .collect();
-        let near = |i: usize, cands: &[usize]| -> usize {
-            cands
+            rounds += 1;
+            // Learn one formula per cluster.
+            let mut formulas: Vec<Formula> = Vec::with_capacity(cfg.k);
+            for c in 0..cfg.k {
+                let pos: Vec<&Trace> = (0..n)
+                    .filter(|&i| labels[i] == c)
+                    .map(|i| traces[i])
+                    .collect();
+                let neg: Vec<&Trace> = (0..n)
+                    .filter(|&i| labels[i] != c)
+                    .map(|i| traces[i])
+                    .collect();
+                let f = if pos.is_empty() {
+                    Formula::False
+                } else if neg.is_empty() {
+                    Formula::True
+                } else {
+                    learn_on(sample, &pos, &neg, &lcfg, signal, &desc)?.formula
+                };
+                formulas.push(f);
+            }
+            let sat: Vec<Vec<bool>> = formulas
                 .iter()
-                .copied()
-                .min_by(|&a, &b| {
-                    let da = meds[a].map_or(f64::INFINITY, |m| d[i][m]);
-                    let db = meds[b].map_or(f64::INFINITY, |m| d[i][m]);
-                    da.total_cmp(&db).then(a.cmp(&b))
+                .map(|f| {
+                    eval::eval_formula(f, &sample.vars, &resolve, &layout, &traces)
+                        .map(|v| layout.holds(&v))
                 })
-                .unwrap_or(labels[i])
-        };
-        let all: Vec<usize> = (0..cfg.k).collect();
-        let new: Vec<usize> = (0..n)
-            .map(|i| {
-                let s: Vec<usize> = (0..cfg.k).filter(|&c| sat[c][i]).collect();
-                match s.len() {
-                    1 => s[0],
-                    0 => near(i, &all),
-                    _ => {
-                        if s.contains(&labels[i]) {
-                            labels[i]
-                        } else {
-                            near(i, &s)
+                .collect::<Result<_, _>>()?;
+            let score_of = |labels: &[usize]| -> f64 {
+                let mut s = 0.0;
+                for (c, sc) in sat.iter().enumerate() {
+                    let member: Vec<bool> = labels.iter().map(|&l| l == c).collect();
+                    let (ig, h) = homogeneity_gain(&member, sc);
+                    s += if h > 0.0 { ig / h } else { 0.0 };
+                }
+                s / cfg.k as f64
+            };
+            let s_now = score_of(&labels);
+            let cost = clustering_cost(&labels, cfg.k, &d);
+            // Higher score first; among equal scores the tighter partition (k-medoids cost).
+            if best.as_ref().is_none_or(|(b, bc, _, _)| {
+                s_now > *b + 1e-9 || ((s_now - *b).abs() <= 1e-9 && cost < *bc - 1e-12)
+            }) {
+                best = Some((s_now, cost, labels.clone(), formulas.clone()));
+            }
+            // Reassign by formula satisfaction, ties by the nearest medoid.
+            let meds: Vec<Option<usize>> = (0..cfg.k)
+                .map(|c| medoid(&(0..n).filter(|&i| labels[i] == c).collect::<Vec<_>>(), &d))
+                .collect();
+            let near = |i: usize, cands: &[usize]| -> usize {
+                cands
+                    .iter()
+                    .copied()
+                    .min_by(|&a, &b| {
+                        let da = meds[a].map_or(f64::INFINITY, |m| d[i][m]);
+                        let db = meds[b].map_or(f64::INFINITY, |m| d[i][m]);
+                        da.total_cmp(&db).then(a.cmp(&b))
+                    })
+                    .unwrap_or(labels[i])
+            };
+            let all: Vec<usize> = (0..cfg.k).collect();
+            let new: Vec<usize> = (0..n)
+                .map(|i| {
+                    let s: Vec<usize> = (0..cfg.k).filter(|&c| sat[c][i]).collect();
+                    match s.len() {
+                        1 => s[0],
+                        0 => near(i, &all),
+                        _ => {
+                            if s.contains(&labels[i]) {
+                                labels[i]
+                            } else {
+                                near(i, &s)
+                            }
+                        }
+                    }
+                })
+                .collect();
+            // Keep every cluster non-empty: a cluster that would empty keeps its members.
+            let mut new = new;
+            for c in 0..cfg.k {
+                if !new.contains(&c) {
+                    for i in 0..n {
+                        if labels[i] == c {
+                            new[i] = c;
                         }
                     }
                 }
-            })
-            .collect();
-        if new == labels {
-            break;
+            }
+            if new == labels {
+                break;
+            }
+            labels = new;
         }
-        // Keep every cluster non-empty.
-        if (0..cfg.k).any(|c| !new.contains(&c)) {
-            break;
-        }
-        labels = new;
     }
-    let Some((_, labels, _)) = best else {
+    let Some((_, _, labels, _)) = best else {
         return Err(LearnError::Empty);
     };
     // Final formulas on the chosen partition, with their figures.
