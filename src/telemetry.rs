@@ -42,3 +42,26 @@ where
     let span = tracing::Span::current();
     tokio::task::spawn_blocking(move || span.in_scope(f))
 }
+
+/// A progress bar for long CLI work (`len` steps): drawn on stderr when it is a
+/// terminal, hidden otherwise (logs, CI, pipes), so callers need no checks.
+///
+/// ```ignore
+/// let bar = alpaca::telemetry::progress_bar(n as u64, "simulating");
+/// for _ in 0..n { work(); bar.inc(1); }
+/// bar.finish_and_clear();
+/// ```
+pub fn progress_bar(len: u64, message: &str) -> indicatif::ProgressBar {
+    use std::io::IsTerminal;
+    if !std::io::stderr().is_terminal() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(len);
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} ({eta} left)")
+    {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_message(message.to_string());
+    bar
+}
