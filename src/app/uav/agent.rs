@@ -67,8 +67,10 @@ pub struct PlannerConfig {
 impl Default for PlannerConfig {
     fn default() -> Self {
         Self {
-            aileron: vec![-1.0, -0.5, 0.0, 0.5, 1.0],
-            elevator: vec![-0.3, 0.0, 0.3, 0.6],
+            aileron: vec![-1.0, -0.4, 0.0, 0.4, 1.0],
+            // The RotorS elevator is very effective (a full command shifts the trim
+            // angle of attack by ~0.7 rad): the useful range is small.
+            elevator: vec![-0.1, 0.0, 0.06, 0.12, 0.2],
             throttle: vec![0.0, 0.5, 1.0],
             rudder_coordination: 0.3,
             horizon: 10,
@@ -160,7 +162,7 @@ impl PlannerAgent {
             let a = if k < cfg.hold {
                 *cand
             } else {
-                [0.0, cand[1].min(0.3), 0.0, cand[3]]
+                [0.0, cand[1], 0.0, cand[3]]
             };
             let x: [f32; IN_DIM] = features(&s, &a);
             self.model.step_hidden(&x, &mut h);

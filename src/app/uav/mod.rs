@@ -41,6 +41,7 @@ mod pilot;
 mod render;
 mod scenario;
 mod sim;
+pub mod train;
 mod weather;
 pub mod world_model;
 
@@ -53,8 +54,8 @@ pub use world_model::WorldModel;
 use std::sync::{Arc, OnceLock};
 
 use crate::app::{
-    Agent, AppError, Application, Element, Geom, NamedCondition, Observable, Observation,
-    OutcomeMetric, Scene, Simulator,
+    Agent, AppError, Application, BatchPolicy, Element, Geom, NamedCondition, Observable,
+    Observation, OutcomeMetric, Scene, Simulator, TrainOptions,
 };
 use crate::traj::{Dim, Outcome, Scenario, ScenarioRange, Spec, Trajectory};
 
@@ -324,6 +325,17 @@ impl Application for UavApp {
                 format!("unknown policy `{other}` (agent, pilot, random)"),
             )),
         }
+    }
+
+    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
+        let p = self.model_path.with_file_name("batch_policy.json");
+        train::DistilledPolicy::load(&p)
+            .ok()
+            .map(|p| Box::new(p) as Box<dyn BatchPolicy>)
+    }
+
+    fn train_agent(&self, opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
+        train::train(opts, &self.model_path)
     }
 
     fn scene(&self, scenario: &Scenario) -> Scene {

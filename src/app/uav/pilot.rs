@@ -114,7 +114,8 @@ impl Agent for PilotAgent {
             for (k, o) in self.ou.iter_mut().enumerate() {
                 let n: f32 = StandardNormal.sample(&mut self.rng);
                 *o = 0.85 * *o + self.noise * 0.53 * n;
-                a[k] += *o;
+                // The elevator is ~7× more effective than its range suggests.
+                a[k] += *o * [1.0, 0.15, 0.5, 0.5][k];
             }
             a[0] = a[0].clamp(-1.0, 1.0);
             a[1] = a[1].clamp(-1.0, 1.0);

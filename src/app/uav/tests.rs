@@ -400,3 +400,77 @@ fn print_pilot_flight() {
         obs = r.obs;
     }
 }
+
+/// Flies the trained planner for `steps` steps; returns the true states.
+fn fly_agent(s: &Scenario, expect: &Expectations, steps: usize) -> Vec<Vec<f32>> {
+    let app = UavApp::new();
+    let mut agent = app.agent("agent").expect("the shipped world model loads");
+    let mut sim = UavSimulator::new();
+    let mut obs = sim.reset(s).unwrap();
+    agent.reset(s, &obs);
+    let mut out = vec![obs.state.clone()];
+    for _ in 0..steps {
+        let a = agent.act(&obs, expect);
+        let r = sim.step(&a);
+        out.push(r.obs.state.clone());
+        obs = r.obs;
+        if r.done.is_some() {
+            break;
+        }
+    }
+    out
+}
+
+#[test]
+fn strategy_hook_keep_altitude_change_small_is_followed() {
+    // A goal far above: the unconstrained agent climbs; "keep altitude change
+    // small" (score = −|vz|, a hand-written strategy) makes it climb less.
+    let mut s = base_scenario();
+    s.params.insert("goal0_bearing".into(), 0.0);
+    s.params.insert("goal0_alt".into(), 110.0);
+    s.params.insert("goal1_alt".into(), 110.0);
+    s.params.insert("start_alt".into(), 45.0);
+    let free = fly_agent(&s, &Expectations::default(), 40);
+    let strategy: crate::app::StrategyScore = Arc::new(|st: &[f32]| -st[idx::VZ].abs());
+    let keep = Expectations {
+        strategy: Some("keep altitude change small".into()),
+        strategy_score: Some(strategy),
+        weight: Some(5.0),
+        ..Default::default()
+    };
+    let kept = fly_agent(&s, &keep, 40);
+    let dz = |st: &[Vec<f32>]| (st.last().unwrap()[idx::Z] - st[0][idx::Z]).abs();
+    assert!(
+        dz(&kept) < dz(&free) - 2.0,
+        "altitude change with strategy {} vs without {}",
+        dz(&kept),
+        dz(&free)
+    );
+}
+
+#[test]
+fn min_speed_expectation_raises_the_ground_speed() {
+    // Strong headwind: the unconstrained agent flies slowly over the ground.
+    let mut s = base_scenario();
+    s.params.insert("goal0_bearing".into(), 0.0);
+    s.params.insert("goal0_alt".into(), 60.0);
+    s.params.insert("wind_speed".into(), 8.0);
+    s.params.insert("wind_from".into(), 0.0);
+    let min_speed = |st: &[Vec<f32>]| {
+        let tail = &st[10..];
+        tail.iter().map(|x| eval::ground_speed(x)).sum::<f32>() / tail.len() as f32
+    };
+    let free = fly_agent(&s, &Expectations::default(), 40);
+    let fast = Expectations {
+        min_speed: Some(20.0),
+        weight: Some(3.0),
+        ..Default::default()
+    };
+    let quick = fly_agent(&s, &fast, 40);
+    assert!(
+        min_speed(&quick) > min_speed(&free) + 0.5,
+        "mean ground speed with expectation {} vs without {}",
+        min_speed(&quick),
+        min_speed(&free)
+    );
+}

@@ -30,6 +30,8 @@ use super::pilot::wrap;
 pub const IN_DIM: usize = 18;
 /// Output dimension (state change).
 pub const OUT_DIM: usize = 13;
+/// Largest supported hidden size (stack buffers of the plain-Rust forward pass).
+pub const MAX_HIDDEN: usize = 128;
 
 /// Network inputs for a state and an action.
 pub fn features(s: &[f32], a: &[f32]) -> [f32; IN_DIM] {
@@ -169,6 +171,10 @@ impl WorldModel {
 
     fn check(&self) -> anyhow::Result<()> {
         let h = self.hidden;
+        anyhow::ensure!(
+            (1..=MAX_HIDDEN).contains(&h),
+            "world model hidden size {h} outside 1..={MAX_HIDDEN}"
+        );
         let shapes = [
             ("in_mean", self.in_mean.len(), IN_DIM),
             ("in_std", self.in_std.len(), IN_DIM),
@@ -210,8 +216,8 @@ impl WorldModel {
         for k in 0..IN_DIM {
             x[k] = (x_raw[k] - self.in_mean[k]) / self.in_std[k];
         }
-        let mut gi = vec![0.0f32; 3 * hs];
-        let mut gh = vec![0.0f32; 3 * hs];
+        let mut gi = [0.0f32; 3 * MAX_HIDDEN];
+        let mut gh = [0.0f32; 3 * MAX_HIDDEN];
         for j in 0..3 * hs {
             gi[j] = dot(&self.w_ih[j * IN_DIM..(j + 1) * IN_DIM], &x) + self.b_ih[j];
             gh[j] = dot(&self.w_hh[j * hs..(j + 1) * hs], h) + self.b_hh[j];
