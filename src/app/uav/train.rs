@@ -472,7 +472,7 @@ impl BatchPolicy for DistilledPolicy {
 }
 
 fn distil(
-    samples: &[(Vec<f32>, Vec<f32>, Vec<f32>)],
+    samples: &[Decision],
     epochs: usize,
     seed: u64,
 ) -> Result<DistilledPolicy, AppError> {
@@ -555,10 +555,13 @@ fn distil(
     })
 }
 
+/// One (state, task, action) decision of the planner.
+type Decision = (Vec<f32>, Vec<f32>, Vec<f32>);
+
 /// Records (state, task, action) of the planner on fresh episodes.
 struct Recorder {
     inner: PlannerAgent,
-    out: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)>,
+    out: Vec<Decision>,
 }
 
 impl Agent for Recorder {
@@ -664,7 +667,7 @@ pub fn train(opts: &TrainOptions, default_out: &Path) -> Result<serde_json::Valu
     let scen: Vec<_> = (0..(episodes / 3).max(8))
         .map(|_| scenario::sample(&mut rng, &ScenarioRange::default(), false))
         .collect::<Result<_, _>>()?;
-    let recs: Vec<(Vec<(Vec<f32>, Vec<f32>, Vec<f32>)>, bool)> = pool.install(|| {
+    let recs: Vec<(Vec<Decision>, bool)> = pool.install(|| {
         scen.par_iter()
             .map(|sc| {
                 let mut r = Recorder {
