@@ -12,7 +12,7 @@ use serde::Serialize;
 use tch::{Kind, Tensor};
 
 use super::data::Normalizer;
-use super::forecast::{ModelKind, Rollouter, Start};
+use super::forecast::{ModelKind, Precision, Rollouter, Start};
 use super::model::{FORMAT_VERSION, ModelConfig, ModelMeta, Nets, TrainSummary, WorldModel};
 use crate::app::BatchPolicy;
 use crate::traj::{Dim, Spec};
@@ -103,6 +103,8 @@ pub struct BenchRow {
     pub implementation: String,
     /// Model kind.
     pub kind: ModelKind,
+    /// Ensemble GRU arithmetic.
+    pub precision: Precision,
     /// Samples.
     pub samples: usize,
     /// Steps.
@@ -120,7 +122,13 @@ pub struct BenchRow {
 }
 
 /// Times the closed-loop rollout (`reps` repetitions after one warm-up).
-pub fn run(kind: ModelKind, samples: usize, steps: usize, reps: usize) -> BenchRow {
+pub fn run(
+    kind: ModelKind,
+    precision: Precision,
+    samples: usize,
+    steps: usize,
+    reps: usize,
+) -> BenchRow {
     let (model, spec) = bench_model();
     let ro = Rollouter::new(&model, &spec);
     let agent = MlpAgent::new(BENCH_S, BENCH_K, BENCH_A, 5);
@@ -131,11 +139,11 @@ pub fn run(kind: ModelKind, samples: usize, steps: usize, reps: usize) -> BenchR
         actions: &[],
         task: &task,
     };
-    let _ = ro.run(&agent, kind, &start, samples, steps.min(5), 0);
+    let _ = ro.run(&agent, kind, precision, &start, samples, steps.min(5), 0);
     let mut times = Vec::with_capacity(reps);
     for r in 0..reps.max(1) {
         let t0 = Instant::now();
-        let out = ro.run(&agent, kind, &start, samples, steps, r as u64);
+        let out = ro.run(&agent, kind, precision, &start, samples, steps, r as u64);
         // Touch the result so the work cannot be skipped.
         let _ = out.states.sum(Kind::Float).double_value(&[]);
         times.push(t0.elapsed().as_secs_f64() * 1e3);
@@ -145,6 +153,7 @@ pub fn run(kind: ModelKind, samples: usize, steps: usize, reps: usize) -> BenchR
     BenchRow {
         implementation: "rust".into(),
         kind,
+        precision,
         samples,
         steps,
         median_ms: median,

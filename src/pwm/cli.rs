@@ -8,9 +8,9 @@ use anyhow::{Context, bail};
 use serde::Deserialize;
 
 use super::{
-    EvalConfig, ForecastLimits, ForecastOptions, Forecaster, ModelConfig, ModelKind, Threshold,
-    TrainConfig, artefact_name, checkpoint_dir, evaluate_calibration, generate_data, resolve_app,
-    train,
+    EvalConfig, ForecastLimits, ForecastOptions, Forecaster, ModelConfig, ModelKind, Precision,
+    Threshold, TrainConfig, artefact_name, checkpoint_dir, evaluate_calibration, generate_data,
+    resolve_app, train,
 };
 use crate::traj::{Scenario, Trajectory};
 
@@ -200,6 +200,13 @@ pub struct PwmEvalArgs {
     /// Directory of trained artefacts.
     #[arg(long, default_value = "models")]
     pub models: PathBuf,
+    /// The agent in the real rollouts and in the forecasts (`agent`, or another
+    /// policy of the application such as `pilot`).
+    #[arg(long, default_value = "agent")]
+    pub policy: String,
+    /// Score this event instead of success, e.g. `time_to_goal<=15`.
+    #[arg(long)]
+    pub event: Option<String>,
     /// Print the full report as one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -221,6 +228,13 @@ pub fn run_pwm_eval(a: PwmEvalArgs) -> anyhow::Result<()> {
         stochastic: a.stochastic,
         seed: a.seed,
         bins: 10,
+        policy: a.policy.clone(),
+        event: a
+            .event
+            .as_deref()
+            .map(str::parse::<Threshold>)
+            .transpose()
+            .map_err(|e| anyhow::anyhow!("invalid --event: {e}"))?,
     };
     let pb = progress_bar(a.scenarios as u64, &format!("pwm eval {}", a.app));
     let r = evaluate_calibration(&fc, &cfg, &mut |i, _| pb.set_position(i as u64))?;
@@ -230,7 +244,8 @@ pub fn run_pwm_eval(a: PwmEvalArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     println!(
-        "Brier score of P(success), app `{}` ({}), {} scenarios × {} real rollouts, {} forecast samples",
+        "Brier score of P({}), app `{}` ({}), {} scenarios × {} real rollouts, {} forecast samples",
+        r.event,
         r.app,
         if a.stochastic {
             "stochastic"
@@ -305,6 +320,9 @@ pub struct ForecastArgs {
     /// Model family: `vae`, `ensemble` or `baseline`.
     #[arg(long, default_value = "vae")]
     pub kind: String,
+    /// The agent in the loop (default: the application's trained agent).
+    #[arg(long)]
+    pub policy: Option<String>,
     /// Outcome threshold(s), e.g. `time_to_goal<=15` (repeatable).
     #[arg(long = "threshold")]
     pub thresholds: Vec<String>,
@@ -399,6 +417,8 @@ pub fn run_forecast(a: ForecastArgs) -> anyhow::Result<()> {
             seed: a.seed.wrapping_add(i as u64),
             kind,
             thresholds: thresholds.clone(),
+            policy: a.policy.clone(),
+            ..Default::default()
         };
         let history = input
             .history
@@ -466,10 +486,32 @@ pub fn run_bench_forecast(a: BenchForecastArgs) -> anyhow::Result<()> {
     let sizes = parse_sizes(&a.sizes)?;
     let mut py_rows: Vec<serde_json::Value> = Vec::new();
     for &(n, t) in &sizes {
-        let ours = super::bench::run(ModelKind::Ensemble, n, t, a.reps);
-        println!("{}", serde_json::to_string(&ours)?);
-        let full = super::bench::run(ModelKind::Vae, n, t, a.reps);
-        println!("{}", serde_json::to_string(&full)?);
+        let mut ours = vec![super::bench::run(
+            ModelKind::Ensemble,
+            Precision::F32,
+            n,
+            t,
+            a.reps,
+        )];
+        if super::cpu_has_bf16() {
+            ours.push(super::bench::run(
+                ModelKind::Ensemble,
+                Precision::Bf16,
+                n,
+                t,
+                a.reps,
+            ));
+        }
+        ours.push(super::bench::run(
+            ModelKind::Vae,
+            Precision::Auto,
+            n,
+            t,
+            a.reps,
+        ));
+        for r in &ours {
+            println!("{}", serde_json::to_string(r)?);
+        }
         if a.no_python {
             continue;
         }
@@ -508,17 +550,19 @@ pub fn run_bench_forecast(a: BenchForecastArgs) -> anyhow::Result<()> {
         };
         println!("{row}");
         let py_ms = row["median_ms"].as_f64().unwrap_or(f64::NAN);
-        println!(
-            "{}",
-            serde_json::json!({
-                "comparison": format!("{n}x{t}"),
-                "python_ms": py_ms,
-                "rust_ensemble_ms": ours.median_ms,
-                "rust_vae_ms": full.median_ms,
-                "speedup_ensemble": py_ms / ours.median_ms,
-                "speedup_vae": py_ms / full.median_ms,
-            })
-        );
+        let mut cmp = serde_json::json!({
+            "comparison": format!("{n}x{t}"),
+            "python_ms": py_ms,
+        });
+        for r in &ours {
+            let key = format!(
+                "speedup_{}_{}",
+                serde_json::to_value(r.kind)?.as_str().unwrap_or("?"),
+                serde_json::to_value(r.precision)?.as_str().unwrap_or("?")
+            );
+            cmp[key] = serde_json::json!(py_ms / r.median_ms);
+        }
+        println!("{cmp}");
         py_rows.push(row);
     }
     if tch::Cuda::is_available() {

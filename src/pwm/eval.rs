@@ -29,6 +29,12 @@ pub struct EvalConfig {
     pub seed: u64,
     /// Reliability-table bins.
     pub bins: usize,
+    /// The event scored: success when `None`, else this threshold (e.g.
+    /// `time_to_goal<=1.2`).
+    pub event: Option<super::forecast::Threshold>,
+    /// The agent, in the real rollouts and in the forecasts' loop (`agent` = the
+    /// application's trained agent).
+    pub policy: String,
 }
 
 impl Default for EvalConfig {
@@ -40,6 +46,8 @@ impl Default for EvalConfig {
             stochastic: true,
             seed: 2024,
             bins: 10,
+            event: None,
+            policy: "agent".into(),
         }
     }
 }
@@ -86,6 +94,8 @@ pub struct ScenarioScore {
 pub struct CalibrationReport {
     /// Application id.
     pub app: String,
+    /// The event scored (`success` or a threshold).
+    pub event: String,
     /// World-model version.
     pub model_version: String,
     /// Scenarios evaluated.
@@ -150,14 +160,19 @@ pub fn evaluate_calibration(
                 s.seed = sc.seed.wrapping_add(1 + j as u64 * 7919);
                 EpisodeRequest {
                     scenario: s,
-                    policy: "agent".into(),
+                    policy: cfg.policy.clone(),
                     expectations: Expectations::default(),
                 }
             })
             .collect();
         let outs: Vec<bool> = run_episodes_parallel(app.as_ref(), &reqs)
             .into_iter()
-            .map(|r| r.map(|t| t.outcome.success))
+            .map(|r| {
+                r.map(|t| match &cfg.event {
+                    Some(th) => th.holds(&t.outcome),
+                    None => t.outcome.success,
+                })
+            })
             .collect::<Result<_, _>>()
             .map_err(PwmError::from)?;
         let n_ok = outs.iter().filter(|&&o| o).count() as f64;
@@ -170,8 +185,17 @@ pub fn evaluate_calibration(
                 seed: cfg.seed.wrapping_add(i as u64),
                 kind: *kind,
                 thresholds: Vec::new(),
+                policy: (cfg.policy != "agent").then(|| cfg.policy.clone()),
+                ..Default::default()
             };
-            let p = fc.forecast_with(&sc, None, &opts)?.p_success;
+            let fcst = fc.forecast_with(&sc, None, &opts)?;
+            let p = match &cfg.event {
+                Some(th) => {
+                    fcst.outcomes.iter().filter(|o| th.holds(o)).count() as f64
+                        / fcst.outcomes.len().max(1) as f64
+                }
+                None => fcst.p_success,
+            };
             // mean over rollouts of (p − o)²
             let b = outs
                 .iter()
@@ -208,6 +232,10 @@ pub fn evaluate_calibration(
         .collect();
     Ok(CalibrationReport {
         app: app.spec().app.clone(),
+        event: cfg
+            .event
+            .as_ref()
+            .map_or("success".to_string(), ToString::to_string),
         model_version: fc.meta().version.clone(),
         scenarios: cfg.scenarios,
         rollouts: cfg.rollouts,

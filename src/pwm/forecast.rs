@@ -68,6 +68,32 @@ impl FromStr for ModelKind {
     }
 }
 
+/// Arithmetic of the ensemble's GRU in the rollout.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Precision {
+    /// float32 everywhere.
+    F32,
+    /// bfloat16 matmuls and gates in the ensemble GRU (states, heads and the VAE stay
+    /// float32): several times cheaper on CPUs with AMX/AVX512-BF16, slightly
+    /// different numbers (still deterministic for a seed).
+    Bf16,
+    /// bf16 when the CPU has native bf16 (AMX or AVX512-BF16) and the batch has at
+    /// least 256 samples, else f32.
+    #[default]
+    Auto,
+}
+
+/// Whether the CPU has native bfloat16 matrix instructions (Linux `/proc/cpuinfo`).
+pub fn cpu_has_bf16() -> bool {
+    static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *HAS.get_or_init(|| {
+        std::fs::read_to_string("/proc/cpuinfo")
+            .map(|c| c.contains(" amx_bf16") || c.contains(" avx512_bf16"))
+            .unwrap_or(false)
+    })
+}
+
 /// Caps on request sizes (the API and CLI reject larger values, naming the field).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ForecastLimits {
@@ -186,6 +212,12 @@ pub struct ForecastOptions {
     pub kind: ModelKind,
     /// Outcome thresholds whose probabilities to report.
     pub thresholds: Vec<Threshold>,
+    /// Arithmetic of the ensemble GRU.
+    pub precision: Precision,
+    /// The agent in the loop: `None` for the application's trained agent (its
+    /// `BatchPolicy` when it has one), or a named policy of the application
+    /// (`random`, `pilot` …) run as one `Agent` per sample.
+    pub policy: Option<String>,
 }
 
 impl Default for ForecastOptions {
@@ -196,6 +228,8 @@ impl Default for ForecastOptions {
             seed: 0,
             kind: ModelKind::Vae,
             thresholds: Vec::new(),
+            precision: Precision::Auto,
+            policy: None,
         }
     }
 }
@@ -293,6 +327,8 @@ struct Folded {
     base_l2: StackedLinear,
     /// Baseline head: mean part de-normalised (Δ mean added), log-variance unchanged.
     base_l3: StackedLinear,
+    /// bfloat16 copy of the ensemble's GRU (recurrent matmul).
+    ens_gru_bf: StackedGru,
     d_std: Tensor,
     s: i64,
     a: i64,
@@ -377,6 +413,7 @@ impl Folded {
                 &nets.base.l3.b * &scale2 + shift3,
             );
             Self {
+                ens_gru_bf: nets.ens.gru.to_kind(Kind::BFloat16),
                 ens_in,
                 ens_gru: copy_gru(&nets.ens.gru),
                 ens_out,
@@ -458,22 +495,26 @@ impl Rollouter {
     }
 
     /// Runs `n` samples for `horizon` steps.
+    #[allow(clippy::too_many_arguments)]
     pub fn run(
         &self,
         policy: &dyn BatchPolicy,
         kind: ModelKind,
+        precision: Precision,
         start: &Start<'_>,
         n: usize,
         horizon: usize,
         seed: u64,
     ) -> Rollout {
-        tch::no_grad(|| self.run_inner(policy, kind, start, n, horizon, seed))
+        tch::no_grad(|| self.run_inner(policy, kind, precision, start, n, horizon, seed))
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn run_inner(
         &self,
         policy: &dyn BatchPolicy,
         kind: ModelKind,
+        precision: Precision,
         start: &Start<'_>,
         n: usize,
         horizon: usize,
@@ -483,6 +524,11 @@ impl Rollouter {
         let m = f.members;
         let g = (n as i64 + m - 1) / m;
         let nn = m * g;
+        let bf16 = match precision {
+            Precision::F32 => false,
+            Precision::Bf16 => true,
+            Precision::Auto => nn >= 256 && cpu_has_bf16(),
+        };
         let (s_dim, a_dim) = (f.s, f.a);
         let fl = (Kind::Float, tch::Device::Cpu);
         let task = Tensor::from_slice(start.task).view([1, -1]);
@@ -528,34 +574,36 @@ impl Rollouter {
             .view([1, 1, -1])
             .expand([m, g, s_dim], false)
             .contiguous();
-        let states = Tensor::zeros([horizon as i64 + 1, nn, s_dim], fl);
-        let actions = Tensor::zeros([horizon as i64, nn, a_dim], fl);
-        states.get(0).copy_(&s.view([nn, s_dim]));
+        let mut states = Vec::with_capacity(horizon + 1);
+        let mut actions = Vec::with_capacity(horizon);
+        states.push(s.view([nn, s_dim]));
         for t in 0..horizon {
             let a2 = policy
                 .act_batch(&s.view([nn, s_dim]), &tasks2)
                 .to_kind(Kind::Float)
                 .clamp_tensor(Some(&self.act_lo), Some(&self.act_hi));
-            actions.get(t as i64).copy_(&a2);
             match kind {
                 ModelKind::Ensemble | ModelKind::Vae => {
                     let a3 = a2.view([m, g, a_dim]);
-                    h = f.ens_gru.cell(&f.ens_in.project(&ens_b, &s, &a3), &h);
-                    // ŝ + Δ̂_m (de-normalised) in one op.
-                    let mut next = s.baddbmm(&h, &f.ens_out.w, 1.0, 1.0) + &f.ens_out.b;
+                    // ŝ + Δ̂_m (de-normalised).
+                    let gi = f.ens_in.project(&ens_b, &s, &a3);
+                    h = f
+                        .ens_gru
+                        .cell_inference(gi, &h, bf16.then_some(&f.ens_gru_bf));
+                    let mut next = (&s + &f.ens_out.b).baddbmm(&h, &f.ens_out.w, 1.0, 1.0);
                     if let (Some(es), Some(ez)) = (&eps_s, &eps_z) {
                         let s1 = s.view([1, nn, s_dim]);
                         let a1 = a2.view([1, nn, a_dim]);
-                        hd = f.dec_gru.cell(&f.dec_in.project(&dec_b, &s1, &a1), &hd);
+                        hd =
+                            f.dec_gru
+                                .cell_inference(f.dec_in.project(&dec_b, &s1, &a1), &hd, None);
                         let z = ez.get(t as i64).unsqueeze(0);
                         let o = f
                             .dec_h2
                             .forward(&f.dec_h1.forward(&Tensor::cat(&[&hd, &z], -1)).tanh());
-                        let mu = o.narrow(2, 0, s_dim);
-                        let lv = o
-                            .narrow(2, s_dim, s_dim)
-                            .clamp(super::model::LOGVAR_MIN, super::model::LOGVAR_MAX);
-                        let r = mu + (lv * 0.5).exp() * es.get(t as i64).unsqueeze(0);
+                        let o = o.split_with_sizes([s_dim, s_dim], 2);
+                        let lv = o[1].clamp(super::model::LOGVAR_MIN, super::model::LOGVAR_MAX);
+                        let r = &o[0] + (lv * 0.5).exp() * es.get(t as i64).unsqueeze(0);
                         next += r.view([m, g, s_dim]);
                     }
                     s = next;
@@ -568,20 +616,24 @@ impl Rollouter {
                             .forward(&f.base_in.project(&base_b, &s1, &a1).relu())
                             .relu(),
                     );
-                    let mu = o.narrow(2, 0, s_dim);
-                    let lv = o
-                        .narrow(2, s_dim, s_dim)
-                        .clamp(super::model::LOGVAR_MIN, super::model::LOGVAR_MAX);
-                    let es = eps_s.as_ref().map(|e| e.get(t as i64).unsqueeze(0));
-                    let mut d = mu;
-                    if let Some(es) = es {
-                        d += (lv * 0.5).exp() * es;
+                    let o = o.split_with_sizes([s_dim, s_dim], 2);
+                    let lv = o[1].clamp(super::model::LOGVAR_MIN, super::model::LOGVAR_MAX);
+                    let mut d = o[0].shallow_clone();
+                    if let Some(es) = &eps_s {
+                        d += (lv * 0.5).exp() * es.get(t as i64).unsqueeze(0);
                     }
                     s = (s1 + d).view([m, g, s_dim]);
                 }
             }
-            states.get(t as i64 + 1).copy_(&s.view([nn, s_dim]));
+            actions.push(a2);
+            states.push(s.view([nn, s_dim]));
         }
+        let states = Tensor::stack(&states, 0);
+        let actions = if actions.is_empty() {
+            Tensor::zeros([0, nn, a_dim], fl)
+        } else {
+            Tensor::stack(&actions, 0)
+        };
         Rollout {
             states,
             actions,
@@ -889,17 +941,22 @@ impl Forecaster {
             task: obs0.task.clone(),
         };
         let pool;
-        let policy: &dyn BatchPolicy = match &self.policy {
-            Some(p) => p.as_ref(),
-            None => {
-                let m = self.model.meta.config.members.max(1) as usize;
+        let m = self.model.meta.config.members.max(1) as usize;
+        let policy: &dyn BatchPolicy = match (&opts.policy, &self.policy) {
+            (None, Some(p)) => p.as_ref(),
+            (name, _) => {
+                let name = name.as_deref().unwrap_or("agent");
                 pool = AgentPool::new(
                     self.app.as_ref(),
-                    "agent",
+                    name,
                     scenario,
                     &start_obs,
                     n.div_ceil(m) * m,
-                )?;
+                )
+                .map_err(|e| match e {
+                    PwmError::Invalid(f, msg) if f == "policy" => PwmError::Invalid(f, msg),
+                    other => other,
+                })?;
                 &pool
             }
         };
@@ -908,9 +965,15 @@ impl Forecaster {
             actions: &ha,
             task: &obs0.task,
         };
-        let ro = self
-            .rollouter
-            .run(policy, opts.kind, &start, n, horizon, opts.seed);
+        let ro = self.rollouter.run(
+            policy,
+            opts.kind,
+            opts.precision,
+            &start,
+            n,
+            horizon,
+            opts.seed,
+        );
         self.assemble(scenario, &hs, &obs0.task, opts, ro, n, horizon)
     }
 

@@ -55,7 +55,7 @@ pub use data::Normalizer;
 pub use eval::{CalibrationReport, EvalConfig, ReliabilityBin, evaluate_calibration};
 pub use forecast::{
     AgentPool, CmpOp, Forecast, ForecastLimits, ForecastOptions, Forecaster, HistoryRef,
-    MetricSummary, ModelKind, StepSummary, Threshold,
+    MetricSummary, ModelKind, Precision, StepSummary, Threshold, cpu_has_bf16,
 };
 pub use model::{
     FORMAT_VERSION, ModelConfig, ModelMeta, TrainSummary, WorldModel, artefact_name, artefact_paths,

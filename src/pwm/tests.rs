@@ -291,3 +291,31 @@ fn thresholds_parse_and_count_samples() {
     assert_eq!(f.probabilities["time_to_goal>1000"], 0.0);
     assert!(f.p_success >= f.probabilities["time_to_goal<=1.5"]);
 }
+
+#[test]
+fn bf16_rollout_stays_close_to_f32() {
+    let fc = forecaster();
+    let sc = scenario(-0.3, 0.1, 0.4);
+    let run = |precision| {
+        let opts = ForecastOptions {
+            samples: 300,
+            horizon: Some(20),
+            seed: 8,
+            precision,
+            ..Default::default()
+        };
+        fc.forecast_with(&sc, None, &opts).unwrap()
+    };
+    let a = run(Precision::F32);
+    let b = run(Precision::Bf16);
+    for t in [5, 10, 20] {
+        for d in 0..2 {
+            let (ma, mb) = (a.summary.mean[t][d], b.summary.mean[t][d]);
+            assert!(
+                (ma - mb).abs() < 0.02 + 0.05 * ma.abs(),
+                "t={t} d={d}: {ma} vs {mb}"
+            );
+        }
+    }
+    assert!((a.p_success - b.p_success).abs() < 0.1);
+}
