@@ -44,11 +44,14 @@ pub struct PwmTrainArgs {
     /// Fraction of episodes driven by the agent (the rest use random actions).
     #[arg(long, default_value_t = 0.25)]
     pub agent_fraction: f64,
+    /// Policy of the agent-driven episodes (`agent` = the trained agent; e.g. `pilot`).
+    #[arg(long, default_value = "agent")]
+    pub agent_policy: String,
     /// Epochs of each phase (ensemble, VAE, baseline).
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 8)]
     pub epochs: usize,
     /// Mini-batch size (trajectories).
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 64)]
     pub batch: usize,
     /// Learning rate (Adam).
     #[arg(long, default_value_t = 2e-3)]
@@ -57,7 +60,7 @@ pub struct PwmTrainArgs {
     #[arg(long, default_value_t = 5)]
     pub members: i64,
     /// GRU hidden size of each member.
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = 64)]
     pub hidden: i64,
     /// KL weight β of the VAE.
     #[arg(long, default_value_t = 1.0)]
@@ -92,7 +95,10 @@ pub fn run_pwm_train(a: PwmTrainArgs) -> anyhow::Result<()> {
         let _ = std::fs::remove_dir_all(&ckpt);
     }
     std::fs::create_dir_all(&ckpt).with_context(|| format!("creating {}", ckpt.display()))?;
-    let data_file = ckpt.join(format!("trajectories-{}-{}.jsonl", a.episodes, a.seed));
+    let data_file = ckpt.join(format!(
+        "trajectories-{}-{}-{}-{}.jsonl",
+        a.episodes, a.seed, a.agent_policy, a.agent_fraction
+    ));
     let data: Vec<Trajectory> = if let Ok(text) = std::fs::read_to_string(&data_file) {
         text.lines()
             .filter(|l| !l.trim().is_empty())
@@ -108,6 +114,7 @@ pub fn run_pwm_train(a: PwmTrainArgs) -> anyhow::Result<()> {
             app.as_ref(),
             a.episodes,
             a.agent_fraction,
+            &a.agent_policy,
             a.stochastic,
             a.seed,
         )?;

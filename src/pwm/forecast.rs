@@ -652,18 +652,27 @@ pub struct AgentPool {
 }
 
 impl AgentPool {
-    /// `n` fresh agents of `app` (`policy` = `agent` or `random`), reset on the scenario.
+    /// `n` fresh agents of `app` (`policy` = `agent`, `random` …), reset on the
+    /// scenario with the scenario's seed replaced by one derived from `seed` and the
+    /// agent's index (so stochastic policies differ between samples, and the
+    /// scenario's own noise seed is not used).
     pub fn new(
         app: &dyn Application,
         policy: &str,
         scenario: &Scenario,
         obs: &Observation,
         n: usize,
+        seed: u64,
     ) -> Result<Self, PwmError> {
         let mut agents = Vec::with_capacity(n);
-        for _ in 0..n {
+        let mut sc = scenario.clone();
+        for i in 0..n {
             let mut a = app.agent(policy).map_err(PwmError::from)?;
-            a.reset(scenario, obs);
+            sc.seed = seed
+                .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+                .wrapping_add(i as u64)
+                .rotate_left(17);
+            a.reset(&sc, obs);
             agents.push(a);
         }
         Ok(Self {
@@ -952,6 +961,7 @@ impl Forecaster {
                     scenario,
                     &start_obs,
                     n.div_ceil(m) * m,
+                    opts.seed,
                 )
                 .map_err(|e| match e {
                     PwmError::Invalid(f, msg) if f == "policy" => PwmError::Invalid(f, msg),

@@ -36,7 +36,7 @@ fn trained_dir() -> &'static PathBuf {
     DIR.get_or_init(|| {
         tch::set_num_threads(1);
         let app = app();
-        let data = generate_data(app.as_ref(), 160, 0.25, true, 11).expect("data");
+        let data = generate_data(app.as_ref(), 160, 0.25, "agent", true, 11).expect("data");
         let model = train(
             app.as_ref(),
             &data,
@@ -137,7 +137,7 @@ fn variance_split_adds_up_to_the_total_variance() {
 fn training_loss_decreases_on_a_small_synthetic_system() {
     tch::set_num_threads(1);
     let app = app();
-    let data = generate_data(app.as_ref(), 48, 0.0, false, 5).unwrap();
+    let data = generate_data(app.as_ref(), 48, 0.0, "agent", false, 5).unwrap();
     let mut cfg = small_config(6);
     cfg.model.members = 2;
     let m = train(app.as_ref(), &data, &cfg, false, None, &mut |_| {}).unwrap();

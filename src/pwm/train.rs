@@ -89,17 +89,19 @@ pub struct TrainProgress {
 }
 
 /// Generates training episodes: `episodes` scenarios from the default range, a
-/// fraction `agent_fraction` driven by the agent (`agent` policy), the rest random.
+/// fraction `agent_fraction` driven by the policy `agent_policy` (`agent` = the
+/// trained agent; skipped when the application cannot provide it), the rest random.
 pub fn generate_data(
     app: &dyn Application,
     episodes: usize,
     agent_fraction: f64,
+    agent_policy: &str,
     stochastic: bool,
     seed: u64,
 ) -> Result<Vec<Trajectory>, PwmError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let range = app.default_range();
-    let has_agent = app.agent("agent").is_ok();
+    let has_agent = app.agent(agent_policy).is_ok();
     let n_agent = if has_agent {
         ((episodes as f64) * agent_fraction.clamp(0.0, 1.0)).round() as usize
     } else {
@@ -112,7 +114,7 @@ pub fn generate_data(
             .map_err(|e| PwmError::App(e.to_string()))?;
         reqs.push(EpisodeRequest {
             scenario,
-            policy: if i < n_agent { "agent" } else { "random" }.into(),
+            policy: if i < n_agent { agent_policy } else { "random" }.into(),
             expectations: Expectations::default(),
         });
     }
@@ -179,7 +181,7 @@ pub fn train(
     let mut summary = TrainSummary {
         trajectories: trajs.len(),
         transitions: trajs.iter().map(Trajectory::len).sum(),
-        agent_trajectories: trajs.iter().filter(|t| t.policy == "agent").count(),
+        agent_trajectories: trajs.iter().filter(|t| t.policy != "random").count(),
         epochs: cfg.epochs,
         seed: cfg.seed,
         ..Default::default()
