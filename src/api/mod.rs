@@ -44,6 +44,7 @@
 
 pub mod apps;
 pub mod auth;
+pub mod forecasts;
 pub mod health;
 pub mod jobs;
 pub mod json;
@@ -177,6 +178,7 @@ pub fn v1_router() -> OpenApiRouter<AppState> {
         .merge(apps::router())
         .merge(jobs::router())
         .merge(stream::router())
+        .merge(forecasts::router())
 }
 
 /// The whole application: routes, fallbacks, middleware, state.

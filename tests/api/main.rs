@@ -5,6 +5,7 @@ mod helpers;
 
 mod auth;
 mod errors;
+mod forecasts;
 mod health;
 mod jobs;
 mod openapi;
