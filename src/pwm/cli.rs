@@ -453,7 +453,7 @@ pub struct BenchForecastArgs {
     #[arg(long, default_value_t = 7)]
     pub reps: usize,
     /// libtorch threads (the Python reference uses the same).
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 1)]
     pub threads: i32,
     /// Python interpreter with a full `torch==2.15.0` for the reference
     /// (`scripts/bench_forecast.sh` creates `.venv-bench`).
