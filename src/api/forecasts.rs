@@ -88,10 +88,13 @@ struct Stored {
     summary: StepSummary,
 }
 
+/// A loaded forecaster, shared between requests (one forecast at a time).
+type SharedForecaster = std::sync::Arc<Mutex<Forecaster>>;
+
 /// Loaded forecasters and recent forecast summaries.
 #[derive(Default)]
 pub struct ForecastService {
-    forecasters: Mutex<HashMap<(String, bool), std::sync::Arc<Mutex<Forecaster>>>>,
+    forecasters: Mutex<HashMap<(String, bool), SharedForecaster>>,
     recent: Mutex<VecDeque<(String, Stored)>>,
 }
 
@@ -121,7 +124,7 @@ impl ForecastService {
         &self,
         app: std::sync::Arc<dyn crate::app::Application>,
         stochastic: bool,
-    ) -> Result<std::sync::Arc<Mutex<Forecaster>>, ApiError> {
+    ) -> Result<SharedForecaster, ApiError> {
         let key = (app.spec().app.clone(), stochastic);
         let mut map = lock(&self.forecasters);
         if let Some(f) = map.get(&key) {
