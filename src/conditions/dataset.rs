@@ -514,4 +514,146 @@ mod tests {
         assert_eq!((tr.len(), te.len()), (75, 25));
         assert_eq!(split_train_test(100, 0.25, 3).unwrap().1, te);
     }
+
+    /// Scenes with a ball and a target at random places; success is planted as
+    /// `ball radius < 2 cm and Distance(ball center, target center) >= 30 cm`.
+    fn planted_lines(n: usize) -> Vec<Value> {
+        let mut state = 42u64;
+        let mut unit = move || {
+            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        };
+        (0..n)
+            .map(|_| {
+                let (bx, by, tx, ty) = (unit() - 0.5, unit() - 0.5, unit() - 0.5, unit() - 0.5);
+                let r = 0.01 + 0.03 * unit();
+                let d = ((bx - tx).powi(2) + (by - ty).powi(2)).sqrt();
+                let success = r < 0.02 && d >= 0.3;
+                json!({
+                    "scene": {
+                        "elements": [
+                            {"name": "origin", "geom": {"kind": "point", "p": [0.0, 0.0, 0.0]}},
+                            {"name": "ball", "geom": {"kind": "circle", "center": [bx, by, 0.0], "radius": r}},
+                            {"name": "target", "geom": {"kind": "circle", "center": [tx, ty, 0.0], "radius": 0.05}},
+                        ],
+                        "observables": [{"name": "ball radius", "unit": "m", "value": r}],
+                    },
+                    "outcome": {"success": success, "reason": if success { "success" } else { "timeout" },
+                                "metrics": {"time": if success { 2.0 } else { 10.0 }}},
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn analysis_recovers_a_planted_geometric_condition() {
+        // 240 training samples: fewer distinct values than bins, so thresholds are
+        // exact midpoints (as in CART) and ties go to the earlier (simpler) feature.
+        let lines = planted_lines(320);
+        let scenes = scenes(None, &lines).unwrap();
+        let opts = AnalysisOptions {
+            label: "success".into(),
+            classify: false,
+            performance: Some("success".into()),
+            params: TreeParams {
+                max_depth: 2,
+                min_samples_leaf: 10,
+                ..TreeParams::default()
+            },
+            features: FeatureConfig::default(),
+            test_fraction: 0.25,
+            seed: 1,
+        };
+        let a = analyse(&scenes, &lines, &opts).unwrap();
+        assert!(a.features.generated > a.features.kept && a.features.kept > 0);
+        let acc = a.held_out.accuracy.unwrap();
+        assert!(acc > 0.9, "{acc}");
+        let best = a
+            .statements
+            .iter()
+            .find(|s| s.prediction == "success")
+            .unwrap_or_else(|| panic!("{:#?}", a.statements));
+        let mut names: Vec<&str> = best.conditions.iter().map(|c| c.name.as_str()).collect();
+        names.sort();
+        assert_eq!(
+            names,
+            vec!["Distance(ball center, target center)", "ball radius"],
+            "{}",
+            best.text
+        );
+        let radius = best
+            .conditions
+            .iter()
+            .find(|c| c.name == "ball radius")
+            .and_then(|c| c.upper);
+        assert!(
+            radius.is_some_and(|r| (r - 0.02).abs() < 0.001),
+            "{}",
+            best.text
+        );
+        // The midpoint between neighbouring samples of an ~80-sample node: within a few cm.
+        let dist = best
+            .conditions
+            .iter()
+            .find(|c| c.name.starts_with("Distance"))
+            .and_then(|c| c.lower);
+        assert!(
+            dist.is_some_and(|d| (d - 0.3).abs() < 0.03),
+            "{}",
+            best.text
+        );
+        assert!(
+            best.text.starts_with("If ")
+                && best.text.contains(" cm and ")
+                && best.text.contains("then success"),
+            "{}",
+            best.text
+        );
+        // A regression label and bad inputs.
+        let reg = analyse(
+            &scenes,
+            &lines,
+            &AnalysisOptions {
+                label: "time".into(),
+                ..opts.clone()
+            },
+        )
+        .unwrap();
+        assert_eq!(reg.task, "regression");
+        assert!(reg.held_out.r2.unwrap() > 0.9);
+        let err = |o: AnalysisOptions| analyse(&scenes, &lines, &o).unwrap_err().to_string();
+        assert!(
+            err(AnalysisOptions {
+                label: "nope".into(),
+                ..opts.clone()
+            })
+            .contains("label")
+        );
+        let depth0 = TreeParams {
+            max_depth: 0,
+            ..opts.params.clone()
+        };
+        assert!(
+            err(AnalysisOptions {
+                params: depth0,
+                ..opts.clone()
+            })
+            .contains("max_depth")
+        );
+        let big = TreeParams {
+            min_samples_leaf: 5000,
+            ..opts.params.clone()
+        };
+        assert!(
+            err(AnalysisOptions {
+                params: big,
+                ..opts.clone()
+            })
+            .contains("min_leaf")
+        );
+        assert!(analyse(&[], &[], &opts).is_err());
+    }
 }

@@ -65,8 +65,8 @@ pub fn tree_svg(tree: &Tree) -> String {
         place(tree, 0, &mut x, &mut next_leaf);
     }
     let width = (next_leaf.max(1.0) * LEAF_W).max(2.0 * LEAF_W);
-    let height = (tree.depth() as f64 + 1.0) * LEVEL_H + 110.0;
-    let y = |d: usize| 40.0 + d as f64 * LEVEL_H;
+    let height = (tree.depth() as f64 + 1.0) * LEVEL_H + 150.0;
+    let y = |d: usize| 80.0 + d as f64 * LEVEL_H;
     let mut s = String::new();
     let _ = writeln!(
         s,

@@ -130,9 +130,9 @@ mod tests {
             .find(|s| s.name == "x3")
             .and_then(|s| s.threshold)
             .unwrap();
-        // 1500 distinct values are quantised into 256 bins: the threshold is the bin
-        // boundary nearest 0.4 (bins are ~0.004 wide).
-        assert!((x3 - 0.4).abs() < 0.005, "{x3}");
+        // 1500 distinct values are quantised into 256 bins, then the winner is refined
+        // to the exact midpoint between neighbouring training values around 0.4.
+        assert!((x3 - 0.4).abs() < 0.002, "{x3}");
         let acc = tree.accuracy(&m, &test, &target).unwrap();
         assert!(acc >= 0.99, "{acc}");
         // The leaf that says "true" is exactly x3 < 0.4 and b17.

@@ -5,8 +5,11 @@
 //!
 //! Speed on wide data comes from three choices: continuous features are quantised
 //! once into at most 256 bins (exact midpoints between distinct training values when
-//! a feature has ≤ 256 of them, quantile midpoints otherwise — the one departure from
-//! exact CART), so a split search is a histogram pass instead of a sort; binary
+//! a feature has ≤ 256 of them, quantile midpoints otherwise), so a split search is a
+//! histogram pass instead of a sort; the winning feature's threshold is then refined
+//! to the exact CART midpoint among the node's values in the two bins around it (the
+//! one departure from exact CART left: a feature whose best exact threshold lies away
+//! from its best bin boundary can lose to another feature); binary
 //! features of large nodes are counted per class with `popcount` over bit masks; and
 //! the search runs in parallel over features (rayon). Growth is best-first by
 //! impurity decrease, which equals depth-first growth when `max_leaves` is unset.
@@ -326,6 +329,8 @@ struct Candidate {
     feature: usize,
     /// Continuous: left = bin <= k. Binary: unused.
     k: usize,
+    /// Continuous, after refinement: left = `x < exact` (an exact CART midpoint).
+    exact: Option<f32>,
 }
 
 fn better(a: Option<Candidate>, b: Option<Candidate>) -> Option<Candidate> {
@@ -448,7 +453,67 @@ impl Fitter<'_> {
                 |buf, f| self.eval_feature(f, idx, &masks, &parent, buf),
             )
             .reduce(|| None, better)
+            .map(|c| self.refine(c, idx, &parent))
             .filter(|c| c.gain > 1e-12)
+    }
+
+    /// Exact CART threshold for the winning continuous feature: scans the distinct
+    /// values of the node's samples in the two bins around the chosen boundary and
+    /// keeps the best midpoint (never worse than the bin boundary itself).
+    fn refine(&self, cand: Candidate, idx: &[u32], parent: &[f64]) -> Candidate {
+        let Column::Continuous(c) = self.m.columns[cand.feature] else {
+            return cand;
+        };
+        let Some(binned) = self.binned[c].as_ref() else {
+            return cand;
+        };
+        let col = &self.m.continuous[c];
+        let k = cand.k as u8;
+        let k_stats = parent.len();
+        let mut left = vec![0.0f64; k_stats];
+        let mut near: Vec<(f32, usize)> = Vec::new();
+        let add = |acc: &mut [f64], s: usize| {
+            if let Some((y, _)) = self.classes {
+                acc[y[s] as usize] += 1.0;
+            } else if let Some(v) = self.values {
+                acc[0] += 1.0;
+                acc[1] += v[s];
+                acc[2] += v[s] * v[s];
+            }
+        };
+        for &s in idx {
+            let s = s as usize;
+            let b = binned.bins[s];
+            let v = col[s];
+            if b < k {
+                add(&mut left, s);
+            } else if (b == k || b == k + 1) && !v.is_nan() {
+                near.push((v, s));
+            }
+        }
+        near.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        let mut best = cand;
+        for i in 0..near.len() {
+            add(&mut left, near[i].1);
+            let Some(&(next, _)) = near.get(i + 1) else {
+                break;
+            };
+            let v = near[i].0;
+            if next <= v {
+                continue;
+            }
+            if let Some(gain) = self.score(&left, parent)
+                && gain > best.gain
+            {
+                let m = v + (next - v) * 0.5;
+                best = Candidate {
+                    gain,
+                    exact: Some(if m <= v { next } else { m }),
+                    ..cand
+                };
+            }
+        }
+        best
     }
 
     /// Totals of the node: class counts, or (count, sum, sum of squares).
@@ -552,6 +617,7 @@ impl Fitter<'_> {
                     gain,
                     feature: f,
                     k: 0,
+                    exact: None,
                 })
             }
             Column::Continuous(c) => {
@@ -600,6 +666,7 @@ impl Fitter<'_> {
                             gain,
                             feature: f,
                             k,
+                            exact: None,
                         });
                     }
                 }
@@ -611,9 +678,12 @@ impl Fitter<'_> {
     fn goes_left(&self, cand: &Candidate, s: usize) -> bool {
         match self.m.columns[cand.feature] {
             Column::Binary(b) => !self.m.binary.get(b, s),
-            Column::Continuous(c) => self.binned[c]
-                .as_ref()
-                .is_some_and(|bn| (bn.bins[s] as usize) <= cand.k),
+            Column::Continuous(c) => match cand.exact {
+                Some(t) => self.m.continuous[c][s] < t,
+                None => self.binned[c]
+                    .as_ref()
+                    .is_some_and(|bn| (bn.bins[s] as usize) <= cand.k),
+            },
         }
     }
 }
@@ -781,7 +851,7 @@ impl Tree {
                 let threshold = match m.columns[cand.feature] {
                     Column::Continuous(c) => fitter.binned[c]
                         .as_ref()
-                        .map(|b| f64::from(b.thresholds[cand.k])),
+                        .map(|b| f64::from(cand.exact.unwrap_or(b.thresholds[cand.k]))),
                     Column::Binary(_) => None,
                 };
                 Split {
