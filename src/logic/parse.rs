@@ -124,7 +124,11 @@ fn lex(src: &str) -> Result<Vec<(Tok, usize)>, FormulaError> {
 struct Parser {
     toks: Vec<(Tok, usize)>,
     pos: usize,
+    depth: usize,
 }
+
+/// Deepest nesting accepted (the parser is recursive; this bounds its stack).
+pub const MAX_NESTING: usize = 256;
 
 impl Parser {
     fn peek(&self) -> &Tok {
@@ -136,6 +140,16 @@ impl Parser {
     fn col(&self) -> usize {
         self.toks[self.pos.min(self.toks.len() - 1)].1
     }
+    fn enter(&mut self) -> Result<(), FormulaError> {
+        self.depth += 1;
+        if self.depth > MAX_NESTING {
+            return self.err(format!(
+                "formula nested too deeply (more than {MAX_NESTING} levels)"
+            ));
+        }
+        Ok(())
+    }
+
     fn bump(&mut self) -> Tok {
         let t = self.peek().clone();
         if self.pos < self.toks.len() - 1 {
@@ -176,6 +190,12 @@ impl Parser {
 
     // ---- infix ----
     fn implies(&mut self) -> Result<Formula, FormulaError> {
+        self.enter()?;
+        let r = self.implies_inner();
+        self.depth -= 1;
+        r
+    }
+    fn implies_inner(&mut self) -> Result<Formula, FormulaError> {
         let lhs = self.or()?;
         if *self.peek() == Tok::Implies {
             self.bump();
@@ -212,6 +232,12 @@ impl Parser {
         Ok(lhs)
     }
     fn unary(&mut self) -> Result<Formula, FormulaError> {
+        self.enter()?;
+        let r = self.unary_inner();
+        self.depth -= 1;
+        r
+    }
+    fn unary_inner(&mut self) -> Result<Formula, FormulaError> {
         match self.peek().clone() {
             Tok::Not => {
                 self.bump();
@@ -278,6 +304,12 @@ impl Parser {
 
     // ---- prefix ----
     fn prefix(&mut self) -> Result<Formula, FormulaError> {
+        self.enter()?;
+        let r = self.prefix_inner();
+        self.depth -= 1;
+        r
+    }
+    fn prefix_inner(&mut self) -> Result<Formula, FormulaError> {
         let col = self.col();
         let head = self.bump();
         let op: String = match &head {
@@ -392,7 +424,11 @@ impl Parser {
 /// Parses a formula in the given syntax.
 pub fn parse_formula(src: &str, syntax: Syntax) -> Result<Formula, FormulaError> {
     let toks = lex(src)?;
-    let mut p = Parser { toks, pos: 0 };
+    let mut p = Parser {
+        toks,
+        pos: 0,
+        depth: 0,
+    };
     if *p.peek() == Tok::End {
         return p.err("empty formula");
     }

@@ -554,6 +554,16 @@ fn affordable(
     !st.full && est <= 0.35 * remaining && count <= 5e7
 }
 
+/// Updates the cost estimate (ns per candidate per word) from a level that took
+/// long enough to measure (≥ 20 ms: shorter levels are dominated by scheduling
+/// noise on a shared machine), clamped to a plausible range.
+fn measured_cost(prev: f64, elapsed: f64, candidates: usize, w: usize) -> f64 {
+    if candidates == 0 || elapsed < 0.02 {
+        return prev;
+    }
+    (elapsed * 1e9 / (candidates as f64 * w as f64)).clamp(0.05, 100.0)
+}
+
 /// Runs the search on a prepared problem.
 pub fn search(p: &Problem, cfg: &SearchConfig) -> SearchResult {
     let start = Instant::now();
@@ -644,9 +654,7 @@ pub fn search(p: &Problem, cfg: &SearchConfig) -> SearchResult {
             run_level(&mut st, s, cfg, deadline, &mut visit)
         };
         let elapsed = t0.elapsed().as_secs_f64();
-        if outcome.candidates > 0 && elapsed > 1e-3 {
-            ns_per_word = (elapsed * 1e9 / (outcome.candidates as f64 * st.w as f64)).max(0.05);
-        }
+        ns_per_word = measured_cost(ns_per_word, elapsed, outcome.candidates, st.w);
         if let Some((f, e)) = found.take() {
             let optimal = complete_size == s - 1;
             return finish(&st, (Some(f), e, s), optimal, false, complete_size);
@@ -709,9 +717,7 @@ pub fn enumerate_languages(
         let t0 = Instant::now();
         let o = run_level(&mut st, s, cfg, deadline, &mut visit);
         let elapsed = t0.elapsed().as_secs_f64();
-        if o.candidates > 0 && elapsed > 1e-3 {
-            ns_per_word = (elapsed * 1e9 / (o.candidates as f64 * st.w as f64)).max(0.05);
-        }
+        ns_per_word = measured_cost(ns_per_word, elapsed, o.candidates, st.w);
         if o.complete {
             complete_size = s;
         }

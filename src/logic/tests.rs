@@ -130,7 +130,7 @@ fn random_traces(rng: &mut StdRng, n: usize, props: usize, lo: usize, hi: usize)
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 64, .. ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 64, max_global_rejects: 8192, .. ProptestConfig::default() })]
 
     /// The bit-parallel kernels agree with the textbook semantics, for traces of
     /// one and several words.

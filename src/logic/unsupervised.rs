@@ -48,8 +48,8 @@ pub struct HammingDistance;
 impl TraceDistance for HammingDistance {
     fn distance(&self, a: &Trace, b: &Trace) -> f64 {
         let n = a.len().max(b.len());
-        if n == 0 {
-            return 0.0;
+        if a.is_empty() || b.is_empty() {
+            return if n == 0 { 0.0 } else { 1.0 };
         }
         let w = a.steps.first().map_or(0, |s| s.len()).max(1);
         let mut d = 0.0;
@@ -405,8 +405,11 @@ pub fn learn_unsupervised(
             }
         } else {
             // Prefer an exact description of the final partition; fall back to the tolerant one.
+            // The final formulas get the remaining time, shared by the clusters.
+            let left = cfg.timeout.saturating_sub(start.elapsed()).as_secs_f64() / cfg.k as f64;
             let exact = LearnConfig {
                 max_error: 0.0,
+                timeout: Duration::from_secs_f64(left.max(per_call).max(0.5)),
                 ..lcfg.clone()
             };
             let l = learn_on(sample, &pos, &neg, &exact, signal, &desc)?;
