@@ -626,3 +626,49 @@ pub fn run_export(args: ExportArgs) -> anyhow::Result<()> {
     eprintln!("wrote {} episodes to {}", trajs.len(), args.out.display());
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn minari_episode_has_gymnasium_shapes() {
+        let app = get("pusher").unwrap();
+        let s = sample_scenarios(app.as_ref(), 1, 3, &ScenarioRange::default(), false).unwrap().remove(0);
+        let t = run_episode(
+            app.as_ref(),
+            &EpisodeRequest { scenario: s, policy: "random".into(), expectations: Expectations::default() },
+        )
+        .unwrap();
+        let e = minari_episode(0, &t);
+        let n = t.len();
+        assert_eq!(e["observations"].as_array().unwrap().len(), n + 1);
+        let width = app.spec().state.len() + app.spec().task.len();
+        assert_eq!(e["observations"][0].as_array().unwrap().len(), width);
+        for k in ["actions", "rewards", "terminations", "truncations", "infos"] {
+            assert_eq!(e[k].as_array().unwrap().len(), n, "{k}");
+        }
+        let last = n - 1;
+        assert_eq!(e["terminations"][last], json!(t.outcome.terminated));
+        assert_eq!(e["truncations"][last], json!(t.outcome.truncated));
+    }
+
+    #[test]
+    fn bad_cli_input_names_the_field() {
+        assert!(get("nope").unwrap_err().to_string().contains("nope"));
+        let e = parse_range(r#"{"ball_radius": {"min": "x"}}"#).unwrap_err();
+        assert!(format!("{e:#}").contains("--range"));
+        let e = parse_expectations(Some(r#"{"min_speed": -1}"#), None).unwrap_err();
+        assert!(e.to_string().contains("min_speed"));
+        let e = parse_expectations(Some(r#"{"bogus": 1}"#), None).unwrap_err();
+        assert!(format!("{e:#}").contains("bogus"));
+        let app = get("pusher").unwrap();
+        let e = resolve_range(app.as_ref(), None, Some("tiny_ball")).unwrap_err();
+        assert!(e.to_string().contains("condition"));
+        let r = parse_range(r#"{"wind": {"min": 0, "max": 1}}"#).unwrap();
+        let e = sample_scenarios(app.as_ref(), 1, 0, &r, false).unwrap_err();
+        assert!(e.to_string().contains("range.params.wind"), "{e}");
+        let r = resolve_range(app.as_ref(), Some(r#"{"params":{"ball_radius":{"min":0.01,"max":0.015}}}"#), Some("heavy_ball")).unwrap();
+        assert!(r.params.contains_key("ball_radius") && r.params.contains_key("ball_density"));
+    }
+}

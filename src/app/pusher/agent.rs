@@ -3,9 +3,16 @@
 //! distilled MLP ([`MlpWeights`]; [`MlpAgent`] runs it in plain Rust per step,
 //! [`TchPolicy`] runs it on batches of tensors for world-model forecasting).
 //!
-//! The MLP sees 19 normalised features computed from the 12-D state and the 2-D
-//! task ([`features`]), has two ReLU hidden layers and a tanh output scaled to the
-//! torque bounds. Weights are JSON (`models/pusher/policy.json`), written by
+//! The MLP sees 30 normalised features computed from the 12-D state and the 2-D
+//! task ([`features`]) and has two ReLU hidden layers. Its output is one logit per
+//! controller primitive of the expert ([`super::expert::CANDIDATES`]); the policy
+//! applies the arg-max primitive's control law (inverse kinematics + PD, bounded
+//! torques). So the network distils the *planning* (which primitive the MPC would
+//! pick from here) while the primitives' feedback laws are shared with the expert.
+//! The result is a deterministic feed-forward map from state and task to torques
+//! that needs no simulator or rollouts. Regressing torques, joint set-points or hand
+//! points directly (all tried while building it) cloned the mode switches poorly:
+//! held-out success stayed at 15–25%. Weights are JSON (`models/pusher/policy.json`), written by
 //! `alpaca train-agent --app pusher`.
 
 use std::path::{Path, PathBuf};
@@ -21,34 +28,60 @@ use crate::app::{Agent, BatchPolicy, Expectations, Observation};
 use crate::traj::Scenario;
 
 /// Number of MLP input features.
-pub const N_FEATURES: usize = 19;
+pub const N_FEATURES: usize = 30;
 
-/// Normalised policy features of one state and task.
+/// Normalised policy features of one state and task: the raw state (angles as
+/// sin/cos), relative positions, the ball→target direction, the hand's position in
+/// that direction's frame, and the joint errors to the inverse-kinematics solutions
+/// (both elbow signs) that put the hand behind the ball. All are deterministic
+/// functions of the 12-D state and 2-D task.
 pub fn features(s: &[f32], task: &[f32]) -> [f32; N_FEATURES] {
-    let (tx, ty) = (
-        task.first().copied().unwrap_or(0.0),
-        task.get(1).copied().unwrap_or(0.0),
-    );
+    use super::geometry::{inverse_kinematics, wrap_angle, HAND_RADIUS};
+    use std::f32::consts::PI;
+    let (tx, ty) = (task.first().copied().unwrap_or(0.0), task.get(1).copied().unwrap_or(0.0));
+    let (bx, by) = (s[S_BALL_X], s[S_BALL_Y]);
+    let (hx, hy) = (s[S_HAND_X], s[S_HAND_Y]);
+    let (dx, dy) = (tx - bx, ty - by);
+    let n = dx.hypot(dy).max(1e-6);
+    let (ux, uy) = (dx / n, dy / n);
+    let (rx, ry) = (hx - bx, hy - by);
+    let along = rx * ux + ry * uy;
+    let side = -rx * uy + ry * ux;
+    let behind = s[S_BALL_R] + HAND_RADIUS + 0.02;
+    let pb = [bx - ux * behind, by - uy * behind];
+    let (a1, a2) = inverse_kinematics(pb, 1.0);
+    let (b1, b2) = inverse_kinematics(pb, -1.0);
     [
         s[S_Q1].sin(),
         s[S_Q1].cos(),
         s[S_Q2] / 2.8,
         s[S_DQ1] / 10.0,
         s[S_DQ2] / 10.0,
-        s[S_BALL_X] / 0.5,
-        s[S_BALL_Y] / 0.5,
+        bx / 0.5,
+        by / 0.5,
         s[S_BALL_VX],
         s[S_BALL_VY],
-        s[S_HAND_X] / 0.5,
-        s[S_HAND_Y] / 0.5,
-        (s[S_BALL_X] - s[S_HAND_X]) / 0.5,
-        (s[S_BALL_Y] - s[S_HAND_Y]) / 0.5,
-        (tx - s[S_BALL_X]) / 0.5,
-        (ty - s[S_BALL_Y]) / 0.5,
+        hx / 0.5,
+        hy / 0.5,
+        (bx - hx) / 0.5,
+        (by - hy) / 0.5,
+        dx / 0.5,
+        dy / 0.5,
         s[S_BALL_R] / 0.04,
         s[S_BALL_M] / 0.3,
         tx / 0.5,
         ty / 0.5,
+        ux,
+        uy,
+        (along / 0.1).clamp(-6.0, 6.0),
+        (side / 0.1).clamp(-6.0, 6.0),
+        bx.hypot(by) / 0.5,
+        n / 0.5,
+        wrap_angle(a1 - s[S_Q1]) / PI,
+        (a2 - s[S_Q2]) / PI,
+        wrap_angle(b1 - s[S_Q1]) / PI,
+        (b2 - s[S_Q2]) / PI,
+        (s[S_Q2] + s[S_Q1]).sin(),
     ]
 }
 
@@ -92,7 +125,7 @@ pub struct Layer {
 pub struct MlpWeights {
     /// Number of input features ([`N_FEATURES`]).
     pub inputs: usize,
-    /// Dense layers; ReLU between them, tanh × torque bound after the last.
+    /// Dense layers; ReLU between them; the last gives one logit per controller primitive.
     pub layers: Vec<Layer>,
     /// Free-form training record (iterations, data size, losses, command).
     #[serde(default)]
@@ -153,17 +186,23 @@ impl MlpWeights {
             }
             n = l.b.len();
         }
-        if n != 2 {
-            return Err(format!("the last layer has {n} outputs, expected 2"));
+        let k = super::expert::CANDIDATES.len();
+        if n != k {
+            return Err(format!("the last layer has {n} outputs, expected one per controller primitive ({k})"));
         }
         Ok(())
     }
 
-    /// Torques for one state and task (no allocation besides two small buffers).
-    pub fn act(&self, state: &[f32], task: &[f32], buf: &mut (Vec<f32>, Vec<f32>)) -> [f32; 2] {
+    /// Index of the controller primitive the network picks for one state and task.
+    pub fn choose(&self, state: &[f32], task: &[f32], buf: &mut (Vec<f32>, Vec<f32>)) -> usize {
+        self.choose_features(&features(state, task), buf)
+    }
+
+    /// Index of the primitive the network picks for precomputed [`features`].
+    pub fn choose_features(&self, f: &[f32], buf: &mut (Vec<f32>, Vec<f32>)) -> usize {
         let (a, b) = buf;
         a.clear();
-        a.extend_from_slice(&features(state, task));
+        a.extend_from_slice(f);
         let last = self.layers.len().saturating_sub(1);
         for (i, l) in self.layers.iter().enumerate() {
             b.clear();
@@ -176,8 +215,27 @@ impl MlpWeights {
             }
             std::mem::swap(a, b);
         }
-        [a[0].tanh() * TORQUE_MAX[0], a[1].tanh() * TORQUE_MAX[1]]
+        argmax(a)
     }
+
+    /// Torques for one state and task: the chosen primitive's control law
+    /// (no allocation besides two reused buffers).
+    pub fn act(&self, state: &[f32], task: &[f32], buf: &mut (Vec<f32>, Vec<f32>)) -> [f32; 2] {
+        let k = self.choose(state, task, buf);
+        let target = [task.first().copied().unwrap_or(0.0), task.get(1).copied().unwrap_or(0.0)];
+        super::expert::control(state, target, &super::expert::CANDIDATES[k])
+    }
+}
+
+/// Index of the largest value (the first on ties; 0 when empty or all NaN).
+pub fn argmax(v: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, x) in v.iter().enumerate() {
+        if *x > v[best] {
+            best = i;
+        }
+    }
+    best
 }
 
 /// The trained MLP as a per-step [`Agent`] (deterministic, pure Rust).
@@ -204,39 +262,26 @@ impl Agent for MlpAgent {
     }
 }
 
-/// Tensor features `[N, 19]` from states `[N, 12]` and tasks `[N, 2]`.
+/// Tensor features `[N, N_FEATURES]` from states `[N, 12]` and tasks `[N, 2]`,
+/// computed row by row with [`features`] on the CPU (exact parity with the
+/// per-step agent; the cost is negligible next to a world-model step), returned on
+/// the inputs' device.
 pub fn features_tensor(states: &tch::Tensor, tasks: &tch::Tensor) -> tch::Tensor {
-    let c = |i: i64| states.narrow(1, i, 1);
-    let tx = tasks.narrow(1, 0, 1);
-    let ty = tasks.narrow(1, 1, 1);
-    let bx = c(S_BALL_X as i64);
-    let by = c(S_BALL_Y as i64);
-    let hx = c(S_HAND_X as i64);
-    let hy = c(S_HAND_Y as i64);
-    tch::Tensor::cat(
-        &[
-            c(S_Q1 as i64).sin(),
-            c(S_Q1 as i64).cos(),
-            c(S_Q2 as i64) / 2.8,
-            c(S_DQ1 as i64) / 10.0,
-            c(S_DQ2 as i64) / 10.0,
-            &bx / 0.5,
-            &by / 0.5,
-            c(S_BALL_VX as i64),
-            c(S_BALL_VY as i64),
-            &hx / 0.5,
-            &hy / 0.5,
-            (&bx - &hx) / 0.5,
-            (&by - &hy) / 0.5,
-            (&tx - &bx) / 0.5,
-            (&ty - &by) / 0.5,
-            c(S_BALL_R as i64) / 0.04,
-            c(S_BALL_M as i64) / 0.3,
-            &tx / 0.5,
-            &ty / 0.5,
-        ],
-        1,
-    )
+    let dev = states.device();
+    let n = states.size().first().copied().unwrap_or(0);
+    let s = states.to_device(tch::Device::Cpu).to_kind(tch::Kind::Float).contiguous();
+    let t = tasks.to_device(tch::Device::Cpu).to_kind(tch::Kind::Float).contiguous();
+    let sv = Vec::<f32>::try_from(s.flatten(0, -1)).unwrap_or_default();
+    let tv = Vec::<f32>::try_from(t.flatten(0, -1)).unwrap_or_default();
+    let (sd, td) = (STATE_DIM, 2usize);
+    let mut out = Vec::with_capacity(n as usize * N_FEATURES);
+    for i in 0..n as usize {
+        match (sv.get(i * sd..(i + 1) * sd), tv.get(i * td..(i + 1) * td)) {
+            (Some(st), Some(tk)) => out.extend_from_slice(&features(st, tk)),
+            _ => out.extend_from_slice(&[0.0; N_FEATURES]),
+        }
+    }
+    tch::Tensor::from_slice(&out).reshape([n, N_FEATURES as i64]).to_device(dev)
 }
 
 /// The MLP on tensors: `act_batch([N,12], [N,2]) -> [N,2]` on the inputs' device.
@@ -279,8 +324,30 @@ impl BatchPolicy for TchPolicy {
                     x = x.relu();
                 }
             }
-            let bound = tch::Tensor::from_slice(&TORQUE_MAX).to_device(dev);
-            x.tanh() * bound
+            // Output head on the CPU, exactly as the per-step agent: the arg-max
+            // primitive's control law.
+            let n = x.size().first().copied().unwrap_or(0);
+            let k = x.size().get(1).copied().unwrap_or(0) as usize;
+            let raw = Vec::<f32>::try_from(x.to_device(tch::Device::Cpu).contiguous().flatten(0, -1)).unwrap_or_default();
+            let sv = Vec::<f32>::try_from(
+                states.to_device(tch::Device::Cpu).to_kind(tch::Kind::Float).contiguous().flatten(0, -1),
+            )
+            .unwrap_or_default();
+            let tv = Vec::<f32>::try_from(
+                tasks.to_device(tch::Device::Cpu).to_kind(tch::Kind::Float).contiguous().flatten(0, -1),
+            )
+            .unwrap_or_default();
+            let mut out = Vec::with_capacity(2 * n as usize);
+            for i in 0..n as usize {
+                match (sv.get(i * STATE_DIM..(i + 1) * STATE_DIM), tv.get(2 * i..2 * i + 2), raw.get(k * i..k * (i + 1))) {
+                    (Some(st), Some(tk), Some(o)) => {
+                        let c = &super::expert::CANDIDATES[argmax(o).min(super::expert::CANDIDATES.len() - 1)];
+                        out.extend_from_slice(&super::expert::control(st, [tk[0], tk[1]], c))
+                    }
+                    _ => out.extend_from_slice(&[0.0, 0.0]),
+                }
+            }
+            tch::Tensor::from_slice(&out).reshape([n, 2]).to_device(dev)
         })
     }
 }
@@ -310,5 +377,17 @@ impl Agent for ExpertAgent {
         shadow.step_into(&a, &mut ev);
         let _ = obs;
         a.to_vec()
+    }
+}
+
+/// One of the expert's controller primitives applied at every step, without
+/// planning (`--policy primitive:<k>`): a baseline showing what the planning adds.
+pub struct PrimitiveAgent(pub usize);
+
+impl Agent for PrimitiveAgent {
+    fn act(&mut self, obs: &Observation, _expect: &Expectations) -> Vec<f32> {
+        let target = [obs.task.first().copied().unwrap_or(0.0), obs.task.get(1).copied().unwrap_or(0.0)];
+        let c = &super::expert::CANDIDATES[self.0.min(super::expert::CANDIDATES.len() - 1)];
+        super::expert::control(&obs.state, target, c).to_vec()
     }
 }

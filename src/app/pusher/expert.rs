@@ -11,14 +11,17 @@
 //! We plan in the simulator itself because it is exact and cheap here (tens of µs
 //! per control step), and a learned model would need its own data and training
 //! loop before it could plan; with an exact model a handful of structured
-//! candidates (approach angle × push speed × elbow side) plan as well as hundreds of
+//! candidates (approach angle × push depth, plus two sweeps; the elbow keeps its side, since a
+//! feed-forward policy cannot commit to an elbow flip the way a replanning expert can) plan as well as hundreds of
 //! random sequences, which keeps DAgger relabelling affordable on two cores.
 //!
 //! A candidate controller computes a desired hand point (behind the ball on the
 //! line to the target, offset by the candidate's angle; around the ball when the
-//! hand is on the wrong side; through the ball when lined up), converts it to
-//! joint angles by inverse kinematics and tracks them with a PD law, clamped to the
-//! torque bounds.
+//! hand is on the wrong side; through the ball when lined up; or a sweep of the
+//! stretched arm through a ball too close to the shoulder), converts it to joint
+//! angles by inverse kinematics (keeping the elbow side) and tracks them with a PD
+//! law clamped to the torque bounds ([`head`]). The distilled policy reuses these
+//! primitives: its network picks the candidate the planner would pick.
 
 use super::geometry::*;
 use super::status::out_of_reach;
@@ -27,34 +30,53 @@ use super::*;
 /// Parameters of one candidate controller.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Candidate {
+    /// 0: push with the hand; +1/−1: sweep the straightened arm counter-clockwise /
+    /// clockwise through the ball (reaches balls too close to the shoulder for the hand).
+    pub sweep: f32,
     /// Rotation of the push direction away from the ball→target line (rad).
     pub angle: f32,
     /// How far past the ball centre the hand aims while pushing (m): small = push, large = strike.
     pub reach_through: f32,
-    /// Elbow configuration sign for inverse kinematics.
+    /// Elbow side for inverse kinematics: +1 / −1, or 0 to keep the current side.
     pub elbow: f32,
 }
+
+/// The candidate library, built once (its order indexes the policy's logits).
+pub static CANDIDATES: std::sync::LazyLock<Vec<Candidate>> = std::sync::LazyLock::new(candidates);
 
 /// The candidate library.
 pub fn candidates() -> Vec<Candidate> {
     let mut v = Vec::new();
-    for &angle in &[-0.35f32, 0.0, 0.35] {
+    for &angle in &[-0.5f32, -0.25, 0.0, 0.25, 0.5] {
         for &reach_through in &[0.04f32, 0.15] {
-            for &elbow in &[1.0f32, -1.0] {
-                v.push(Candidate {
-                    angle,
-                    reach_through,
-                    elbow,
-                });
-            }
+            v.push(Candidate { sweep: 0.0, angle, reach_through, elbow: 0.0 });
         }
+    }
+    for &sweep in &[1.0f32, -1.0] {
+        v.push(Candidate { sweep, angle: 0.0, reach_through: 0.0, elbow: 0.0 });
     }
     v
 }
 
 /// The controller's torques for a state, task and candidate.
 pub fn control(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
+    if c.sweep != 0.0 {
+        // Sweeps go through the ball on purpose.
+        let p = desired_point(s, target, c);
+        let (q1d, q2d) = inverse_kinematics(p, 1.0);
+        return pd(s, [wrap_angle(q1d - s[S_Q1]), q2d]);
+    }
+    head(s, desired_point(s, target, c), c.elbow)
+}
+
+/// The controller's desired hand point (m). Sweeps aim at the fully stretched arm
+/// 0.8 rad past the ball's bearing.
+pub fn desired_point(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
     let ball = [s[S_BALL_X], s[S_BALL_Y]];
+    if c.sweep != 0.0 {
+        let a = ball[1].atan2(ball[0]) + c.sweep * 0.8;
+        return [(L1 + L2) * a.cos(), (L1 + L2) * a.sin()];
+    }
     let hand = [s[S_HAND_X], s[S_HAND_Y]];
     let r = s[S_BALL_R];
     let to_t = [target[0] - ball[0], target[1] - ball[1]];
@@ -70,12 +92,10 @@ pub fn control(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
     let side = rel[0] * perp[0] + rel[1] * perp[1];
     let contact = r + HAND_RADIUS;
     let behind = contact + 0.02;
+    let pb = [ball[0] - u[0] * behind, ball[1] - u[1] * behind];
     let desired = if along < -0.5 * contact && side.abs() < 0.6 * contact {
         // Lined up behind the ball: drive through it.
-        [
-            ball[0] + u[0] * c.reach_through,
-            ball[1] + u[1] * c.reach_through,
-        ]
+        [ball[0] + u[0] * c.reach_through, ball[1] + u[1] * c.reach_through]
     } else if along > -0.5 * contact && rel[0].hypot(rel[1]) < behind + 0.06 {
         // On the wrong side and close: step around the ball.
         let sgn = if side >= 0.0 { 1.0 } else { -1.0 };
@@ -84,23 +104,78 @@ pub fn control(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
             ball[1] + perp[1] * sgn * (behind + 0.03) - u[1] * 0.5 * behind,
         ]
     } else {
-        [ball[0] - u[0] * behind, ball[1] - u[1] * behind]
+        pb
     };
-    let (mut q1d, q2d) = inverse_kinematics(desired, c.elbow);
-    // Track the shortest way round for the shoulder.
-    q1d = s[S_Q1] + wrap_angle(q1d - s[S_Q1]);
-    let e1 = q1d - s[S_Q1];
-    let e2 = q2d - s[S_Q2];
-    [
-        (6.0 * e1 - 0.9 * s[S_DQ1]).clamp(-TORQUE_MAX[0], TORQUE_MAX[0]),
-        (3.0 * e2 - 0.35 * s[S_DQ2]).clamp(-TORQUE_MAX[1], TORQUE_MAX[1]),
-    ]
+    desired
 }
+
+/// Turns a desired hand point into torques: inverse kinematics on the given elbow
+/// side (0: keep the current one), shortest way round for the shoulder, then [`pd`].
+pub fn head(s: &[f32], desired: [f32; 2], elbow: f32) -> [f32; 2] {
+    let elbow = if elbow != 0.0 {
+        elbow.signum()
+    } else if s[S_Q2] >= 0.0 {
+        1.0
+    } else {
+        -1.0
+    };
+    let (q1d, q2d) = inverse_kinematics(desired, elbow);
+    pd(s, [way_round(s, wrap_angle(q1d - s[S_Q1])), q2d])
+}
+
+/// The shoulder offset to track: the short way round, unless that would drag the
+/// arm through a ball lying within its reach, in which case the long way.
+pub fn way_round(s: &[f32], d: f32) -> f32 {
+    let (bx, by, r) = (s[S_BALL_X], s[S_BALL_Y], s[S_BALL_R]);
+    let rho = bx.hypot(by).max(1e-3);
+    if rho - r > REACH || d == 0.0 {
+        return d;
+    }
+    // The ball's bearing relative to the arm, and its angular half-width (with margin).
+    let db = wrap_angle(by.atan2(bx) - s[S_Q1]);
+    let hw = ((r + LINK_RADIUS + 0.01) / rho).min(1.0).asin();
+    let dir = d.signum();
+    let along = db * dir;
+    if along > hw && along < d.abs() - hw {
+        d - dir * std::f32::consts::TAU
+    } else {
+        d
+    }
+}
+
+/// Joint speed caps of the controllers (rad/s): shoulder, elbow.
+pub const W_MAX: [f32; 2] = [5.0, 8.0];
+
+/// PD gains (shoulder, elbow): proportional.
+pub const KP: [f32; 2] = [6.0, 3.0];
+/// PD gains (shoulder, elbow): derivative.
+pub const KD: [f32; 2] = [0.9, 0.35];
+
+/// PD tracking of a set-point `[q1* − q1, q2*]`, clamped to the torque bounds.
+pub fn pd(s: &[f32], sp: [f32; 2]) -> [f32; 2] {
+    // PD with a velocity cap: track ω* = clamp(KP/KD · e, ±W_MAX) with gain KD, so
+    // large errors give a controlled swing rather than a 10 rad/s whip.
+    let e = [sp[0], sp[1] - s[S_Q2]];
+    let w = [s[S_DQ1], s[S_DQ2]];
+    let mut tau = [0.0; 2];
+    for i in 0..2 {
+        let w_star = (KP[i] / KD[i] * e[i]).clamp(-W_MAX[i], W_MAX[i]);
+        tau[i] = (KD[i] * (w_star - w[i])).clamp(-TORQUE_MAX[i], TORQUE_MAX[i]);
+    }
+    tau
+}
+
+/// Cost improvement needed to switch candidates.
+const SWITCH_MARGIN: f32 = 0.01;
+
+/// Radius around the shoulder where the folded arm can hardly get behind the ball.
+const DEAD_ZONE: f32 = 0.17;
 
 /// Cost of a rollout's end (lower is better).
 fn cost(s: &[f32], target: [f32; 2], reached_at: Option<usize>, horizon: usize) -> f32 {
     if let Some(t) = reached_at {
-        return -10.0 + t as f32 / horizon as f32;
+        // Below every non-reaching cost (those are ≥ 0); sooner is better.
+        return -1.0 + 0.5 * t as f32 / horizon as f32;
     }
     let ball = [s[S_BALL_X], s[S_BALL_Y]];
     let d = ((ball[0] - target[0]).powi(2) + (ball[1] - target[1]).powi(2)).sqrt();
@@ -113,7 +188,10 @@ fn cost(s: &[f32], target: [f32; 2], reached_at: Option<usize>, horizon: usize) 
     ];
     let dh = (s[S_HAND_X] - pb[0]).hypot(s[S_HAND_Y] - pb[1]);
     let lost = if out_of_reach(s) { 1.0 } else { 0.0 };
-    d + 0.3 * dh + lost
+    // Balls close to the shoulder are hard to reach with the hand: get them out.
+    let r0 = ball[0].hypot(ball[1]);
+    let dead = 3.0 * (DEAD_ZONE - r0).max(0.0);
+    d + 0.3 * dh + lost + dead
 }
 
 /// The planner: a candidate library, a horizon and scratch simulators.
@@ -124,6 +202,7 @@ pub struct Planner {
     pub candidates: Vec<Candidate>,
     scratch: PusherSim,
     last: usize,
+    costs: Vec<f32>,
 }
 
 impl Default for Planner {
@@ -133,6 +212,7 @@ impl Default for Planner {
             candidates: candidates(),
             scratch: PusherSim::new(),
             last: 0,
+            costs: Vec::new(),
         }
     }
 }
@@ -140,6 +220,23 @@ impl Default for Planner {
 impl Planner {
     /// The best candidate's first action from the simulator's current state.
     pub fn plan(&mut self, sim: &PusherSim) -> [f32; 2] {
+        let k = self.plan_index(sim);
+        control(sim.state(), sim.target(), &self.candidates[k])
+    }
+
+    /// Index (into [`candidates`]) of the best candidate from the current state.
+    pub fn plan_index(&mut self, sim: &PusherSim) -> usize {
+        let mut costs = std::mem::take(&mut self.costs);
+        let k = self.plan_costs(sim, &mut costs);
+        self.costs = costs;
+        k
+    }
+
+    /// Like [`Planner::plan_index`], also writing every candidate's rollout cost into
+    /// `costs` (indexed like [`candidates`]); the distilled policy learns these.
+    pub fn plan_costs(&mut self, sim: &PusherSim, costs: &mut Vec<f32>) -> usize {
+        costs.clear();
+        costs.resize(self.candidates.len(), 0.0);
         let target = sim.target();
         let mut best = (f32::INFINITY, 0usize);
         let mut ev = Vec::new();
@@ -166,11 +263,15 @@ impl Planner {
                 }
             }
             let j = cost(self.scratch.state(), target, reached, self.horizon);
-            if j < best.0 - 1e-4 {
+            costs[k] = j;
+            // Switching away from the previous choice needs a clear gain (hysteresis
+            // keeps the expert's action a smoother function of the state).
+            let margin = if k == self.last { 0.0 } else { SWITCH_MARGIN };
+            if j < best.0 - margin {
                 best = (j, k);
             }
         }
         self.last = best.1;
-        control(sim.state(), target, &self.candidates[best.1])
+        best.1
     }
 }

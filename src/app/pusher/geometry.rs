@@ -48,7 +48,7 @@ pub const NOMINAL_FRICTION: f32 = 0.4;
 /// Nominal (deterministic-variant) restitution.
 pub const NOMINAL_RESTITUTION: f32 = 0.5;
 /// Nominal (deterministic-variant) rolling damping of the ball (1/s).
-pub const NOMINAL_BALL_DAMPING: f32 = 0.6;
+pub const NOMINAL_BALL_DAMPING: f32 = 1.5;
 /// Stochastic variant: standard deviation of the per-step action noise, as a
 /// fraction of the torque bound.
 pub const ACTION_NOISE: f32 = 0.05;

@@ -22,6 +22,7 @@ pub mod scenario;
 mod scene;
 mod sim;
 pub mod status;
+mod train;
 
 use std::sync::Arc;
 
@@ -279,6 +280,15 @@ impl Application for Pusher {
             "random" => Ok(Box::new(RandomAgent::default())),
             "agent" => Ok(Box::new(agent::MlpAgent::new(self.weights()?))),
             "expert" => Ok(Box::new(agent::ExpertAgent::default())),
+            p if p.starts_with("primitive:") => {
+                let k: usize = p["primitive:".len()..]
+                    .parse()
+                    .map_err(|_| AppError::field("policy", "primitive:<index> needs an integer index"))?;
+                if k >= expert::CANDIDATES.len() {
+                    return Err(AppError::field("policy", format!("primitive index must be < {}", expert::CANDIDATES.len())));
+                }
+                Ok(Box::new(agent::PrimitiveAgent(k)))
+            }
             other => Err(AppError::field(
                 "policy",
                 format!("unknown policy `{other}` (agent, random, expert)"),
@@ -386,6 +396,10 @@ impl Application for Pusher {
 
     fn render_svg(&self, t: &Trajectory) -> String {
         render::svg(t)
+    }
+
+    fn train_agent(&self, opts: &crate::app::TrainOptions) -> Result<serde_json::Value, AppError> {
+        train::train(opts)
     }
 
     fn behaviour(&self, t: &Trajectory) -> Option<String> {

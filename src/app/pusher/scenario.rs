@@ -274,9 +274,9 @@ pub fn default_range() -> ScenarioRange {
     put("target_y", -0.45, 0.45);
     put("q1", -pi, pi);
     put("q2", -2.5, 2.5);
-    put("friction", 0.1, 0.8);
-    put("restitution", 0.2, 0.8);
-    put("ball_damping", 0.3, 1.2);
+    put("friction", 0.2, 0.6);
+    put("restitution", 0.3, 0.7);
+    put("ball_damping", 1.0, 2.0);
     ScenarioRange { params: p }
 }
 

@@ -278,3 +278,49 @@ fn render_draws_an_svg() {
     let svg = Pusher::new().render_svg(&t);
     assert!(svg.starts_with("<svg") && svg.contains("polyline") && svg.ends_with("</svg>"));
 }
+
+#[test]
+fn shipped_agent_loads_and_runs_deterministically() {
+    let app = Pusher::new();
+    let w = app.weights().expect("models/pusher/policy.json should load");
+    assert_eq!(w.inputs, agent::N_FEATURES);
+    let s = sample(1, 14, false).remove(0);
+    let a = run(&s, "agent");
+    let b = run(&s, "agent");
+    assert_eq!(bits(&a), bits(&b));
+    for act in &a.actions {
+        assert!(act[0].abs() <= TORQUE_MAX[0] && act[1].abs() <= TORQUE_MAX[1]);
+    }
+}
+
+#[test]
+fn batch_policy_matches_the_per_step_agent() {
+    let app = Pusher::new();
+    let w = app.weights().unwrap();
+    let bp = app.batch_policy().expect("the MLP is a batch policy");
+    let s = sample(4, 15, false);
+    let obs: Vec<Observation> = s.iter().map(|s| app.initial_observation(s).unwrap()).collect();
+    let states: Vec<f32> = obs.iter().flat_map(|o| o.state.clone()).collect();
+    let tasks: Vec<f32> = obs.iter().flat_map(|o| o.task.clone()).collect();
+    let st = tch::Tensor::from_slice(&states).reshape([4, STATE_DIM as i64]);
+    let tk = tch::Tensor::from_slice(&tasks).reshape([4, 2]);
+    let out = bp.act_batch(&st, &tk);
+    assert_eq!(out.size(), vec![4, 2]);
+    let got: Vec<f32> = Vec::<f32>::try_from(out.flatten(0, -1)).unwrap();
+    let mut buf = (Vec::new(), Vec::new());
+    for (i, o) in obs.iter().enumerate() {
+        let want = w.act(&o.state, &o.task, &mut buf);
+        assert!((got[2 * i] - want[0]).abs() < 1e-4 && (got[2 * i + 1] - want[1]).abs() < 1e-4);
+    }
+}
+
+#[test]
+fn corrupt_weights_are_a_model_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("policy.json");
+    std::fs::write(&p, r#"{"inputs": 3, "layers": []}"#).unwrap();
+    let e = MlpWeights::load(&p).unwrap_err();
+    assert!(matches!(e, AppError::Model(_)), "{e}");
+    let e = MlpWeights::load(&dir.path().join("missing.json")).unwrap_err();
+    assert!(e.to_string().contains("train-agent"), "{e}");
+}
