@@ -45,6 +45,7 @@
 pub mod apps;
 pub mod auth;
 pub mod forecasts;
+pub mod episodes;
 pub mod health;
 pub mod jobs;
 pub mod json;
@@ -52,6 +53,7 @@ pub mod metrics;
 pub mod openapi;
 pub mod stream;
 pub mod tls;
+pub mod trajectories;
 
 use std::any::{Any, TypeId};
 use std::collections::HashMap;
@@ -179,6 +181,8 @@ pub fn v1_router() -> OpenApiRouter<AppState> {
         .merge(jobs::router())
         .merge(stream::router())
         .merge(forecasts::router())
+        .merge(episodes::router())
+        .merge(trajectories::router())
 }
 
 /// The whole application: routes, fallbacks, middleware, state.

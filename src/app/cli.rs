@@ -634,10 +634,16 @@ mod tests {
     #[test]
     fn minari_episode_has_gymnasium_shapes() {
         let app = get("pusher").unwrap();
-        let s = sample_scenarios(app.as_ref(), 1, 3, &ScenarioRange::default(), false).unwrap().remove(0);
+        let s = sample_scenarios(app.as_ref(), 1, 3, &ScenarioRange::default(), false)
+            .unwrap()
+            .remove(0);
         let t = run_episode(
             app.as_ref(),
-            &EpisodeRequest { scenario: s, policy: "random".into(), expectations: Expectations::default() },
+            &EpisodeRequest {
+                scenario: s,
+                policy: "random".into(),
+                expectations: Expectations::default(),
+            },
         )
         .unwrap();
         let e = minari_episode(0, &t);
@@ -655,7 +661,11 @@ mod tests {
 
     #[test]
     fn bad_cli_input_names_the_field() {
-        assert!(get("nope").unwrap_err().to_string().contains("nope"));
+        assert!(
+            get("nope")
+                .err()
+                .is_some_and(|e| e.to_string().contains("nope"))
+        );
         let e = parse_range(r#"{"ball_radius": {"min": "x"}}"#).unwrap_err();
         assert!(format!("{e:#}").contains("--range"));
         let e = parse_expectations(Some(r#"{"min_speed": -1}"#), None).unwrap_err();
@@ -668,7 +678,12 @@ mod tests {
         let r = parse_range(r#"{"wind": {"min": 0, "max": 1}}"#).unwrap();
         let e = sample_scenarios(app.as_ref(), 1, 0, &r, false).unwrap_err();
         assert!(e.to_string().contains("range.params.wind"), "{e}");
-        let r = resolve_range(app.as_ref(), Some(r#"{"params":{"ball_radius":{"min":0.01,"max":0.015}}}"#), Some("heavy_ball")).unwrap();
+        let r = resolve_range(
+            app.as_ref(),
+            Some(r#"{"params":{"ball_radius":{"min":0.01,"max":0.015}}}"#),
+            Some("heavy_ball"),
+        )
+        .unwrap();
         assert!(r.params.contains_key("ball_radius") && r.params.contains_key("ball_density"));
     }
 }

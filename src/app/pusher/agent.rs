@@ -4,15 +4,17 @@
 //! [`TchPolicy`] runs it on batches of tensors for world-model forecasting).
 //!
 //! The MLP sees 30 normalised features computed from the 12-D state and the 2-D
-//! task ([`features`]) and has two ReLU hidden layers. Its output is one logit per
-//! controller primitive of the expert ([`super::expert::CANDIDATES`]); the policy
-//! applies the arg-max primitive's control law (inverse kinematics + PD, bounded
-//! torques). So the network distils the *planning* (which primitive the MPC would
-//! pick from here) while the primitives' feedback laws are shared with the expert.
+//! task ([`features`]) and has two ReLU hidden layers. Its output is one score per
+//! controller primitive of the expert ([`super::expert::CANDIDATES`]), trained to
+//! predict minus that primitive's MPC rollout cost; the policy applies the arg-max
+//! primitive's control law (inverse kinematics + speed-capped PD, bounded torques).
+//! So the network distils the *planning* (the MPC's evaluation of each primitive
+//! from here) while the primitives' feedback laws are shared with the expert.
 //! The result is a deterministic feed-forward map from state and task to torques
-//! that needs no simulator or rollouts. Regressing torques, joint set-points or hand
-//! points directly (all tried while building it) cloned the mode switches poorly:
-//! held-out success stayed at 15–25%. Weights are JSON (`models/pusher/policy.json`), written by
+//! that needs no simulator or rollouts. **Status:** it reaches about a third of the
+//! expert's success (see the report note); regressing torques, joint set-points or
+//! hand points, or classifying the expert's choice, were tried first and did worse
+//! (held-out success 15–25%). Weights are JSON (`models/pusher/policy.json`), written by
 //! `alpaca train-agent --app pusher`.
 
 use std::path::{Path, PathBuf};
@@ -36,9 +38,12 @@ pub const N_FEATURES: usize = 30;
 /// (both elbow signs) that put the hand behind the ball. All are deterministic
 /// functions of the 12-D state and 2-D task.
 pub fn features(s: &[f32], task: &[f32]) -> [f32; N_FEATURES] {
-    use super::geometry::{inverse_kinematics, wrap_angle, HAND_RADIUS};
+    use super::geometry::{HAND_RADIUS, inverse_kinematics, wrap_angle};
     use std::f32::consts::PI;
-    let (tx, ty) = (task.first().copied().unwrap_or(0.0), task.get(1).copied().unwrap_or(0.0));
+    let (tx, ty) = (
+        task.first().copied().unwrap_or(0.0),
+        task.get(1).copied().unwrap_or(0.0),
+    );
     let (bx, by) = (s[S_BALL_X], s[S_BALL_Y]);
     let (hx, hy) = (s[S_HAND_X], s[S_HAND_Y]);
     let (dx, dy) = (tx - bx, ty - by);
@@ -188,7 +193,9 @@ impl MlpWeights {
         }
         let k = super::expert::CANDIDATES.len();
         if n != k {
-            return Err(format!("the last layer has {n} outputs, expected one per controller primitive ({k})"));
+            return Err(format!(
+                "the last layer has {n} outputs, expected one per controller primitive ({k})"
+            ));
         }
         Ok(())
     }
@@ -222,7 +229,10 @@ impl MlpWeights {
     /// (no allocation besides two reused buffers).
     pub fn act(&self, state: &[f32], task: &[f32], buf: &mut (Vec<f32>, Vec<f32>)) -> [f32; 2] {
         let k = self.choose(state, task, buf);
-        let target = [task.first().copied().unwrap_or(0.0), task.get(1).copied().unwrap_or(0.0)];
+        let target = [
+            task.first().copied().unwrap_or(0.0),
+            task.get(1).copied().unwrap_or(0.0),
+        ];
         super::expert::control(state, target, &super::expert::CANDIDATES[k])
     }
 }
@@ -269,8 +279,14 @@ impl Agent for MlpAgent {
 pub fn features_tensor(states: &tch::Tensor, tasks: &tch::Tensor) -> tch::Tensor {
     let dev = states.device();
     let n = states.size().first().copied().unwrap_or(0);
-    let s = states.to_device(tch::Device::Cpu).to_kind(tch::Kind::Float).contiguous();
-    let t = tasks.to_device(tch::Device::Cpu).to_kind(tch::Kind::Float).contiguous();
+    let s = states
+        .to_device(tch::Device::Cpu)
+        .to_kind(tch::Kind::Float)
+        .contiguous();
+    let t = tasks
+        .to_device(tch::Device::Cpu)
+        .to_kind(tch::Kind::Float)
+        .contiguous();
     let sv = Vec::<f32>::try_from(s.flatten(0, -1)).unwrap_or_default();
     let tv = Vec::<f32>::try_from(t.flatten(0, -1)).unwrap_or_default();
     let (sd, td) = (STATE_DIM, 2usize);
@@ -281,7 +297,9 @@ pub fn features_tensor(states: &tch::Tensor, tasks: &tch::Tensor) -> tch::Tensor
             _ => out.extend_from_slice(&[0.0; N_FEATURES]),
         }
     }
-    tch::Tensor::from_slice(&out).reshape([n, N_FEATURES as i64]).to_device(dev)
+    tch::Tensor::from_slice(&out)
+        .reshape([n, N_FEATURES as i64])
+        .to_device(dev)
 }
 
 /// The MLP on tensors: `act_batch([N,12], [N,2]) -> [N,2]` on the inputs' device.
@@ -328,20 +346,35 @@ impl BatchPolicy for TchPolicy {
             // primitive's control law.
             let n = x.size().first().copied().unwrap_or(0);
             let k = x.size().get(1).copied().unwrap_or(0) as usize;
-            let raw = Vec::<f32>::try_from(x.to_device(tch::Device::Cpu).contiguous().flatten(0, -1)).unwrap_or_default();
+            let raw =
+                Vec::<f32>::try_from(x.to_device(tch::Device::Cpu).contiguous().flatten(0, -1))
+                    .unwrap_or_default();
             let sv = Vec::<f32>::try_from(
-                states.to_device(tch::Device::Cpu).to_kind(tch::Kind::Float).contiguous().flatten(0, -1),
+                states
+                    .to_device(tch::Device::Cpu)
+                    .to_kind(tch::Kind::Float)
+                    .contiguous()
+                    .flatten(0, -1),
             )
             .unwrap_or_default();
             let tv = Vec::<f32>::try_from(
-                tasks.to_device(tch::Device::Cpu).to_kind(tch::Kind::Float).contiguous().flatten(0, -1),
+                tasks
+                    .to_device(tch::Device::Cpu)
+                    .to_kind(tch::Kind::Float)
+                    .contiguous()
+                    .flatten(0, -1),
             )
             .unwrap_or_default();
             let mut out = Vec::with_capacity(2 * n as usize);
             for i in 0..n as usize {
-                match (sv.get(i * STATE_DIM..(i + 1) * STATE_DIM), tv.get(2 * i..2 * i + 2), raw.get(k * i..k * (i + 1))) {
+                match (
+                    sv.get(i * STATE_DIM..(i + 1) * STATE_DIM),
+                    tv.get(2 * i..2 * i + 2),
+                    raw.get(k * i..k * (i + 1)),
+                ) {
                     (Some(st), Some(tk), Some(o)) => {
-                        let c = &super::expert::CANDIDATES[argmax(o).min(super::expert::CANDIDATES.len() - 1)];
+                        let c = &super::expert::CANDIDATES
+                            [argmax(o).min(super::expert::CANDIDATES.len() - 1)];
                         out.extend_from_slice(&super::expert::control(st, [tk[0], tk[1]], c))
                     }
                     _ => out.extend_from_slice(&[0.0, 0.0]),
@@ -386,7 +419,10 @@ pub struct PrimitiveAgent(pub usize);
 
 impl Agent for PrimitiveAgent {
     fn act(&mut self, obs: &Observation, _expect: &Expectations) -> Vec<f32> {
-        let target = [obs.task.first().copied().unwrap_or(0.0), obs.task.get(1).copied().unwrap_or(0.0)];
+        let target = [
+            obs.task.first().copied().unwrap_or(0.0),
+            obs.task.get(1).copied().unwrap_or(0.0),
+        ];
         let c = &super::expert::CANDIDATES[self.0.min(super::expert::CANDIDATES.len() - 1)];
         super::expert::control(&obs.state, target, c).to_vec()
     }

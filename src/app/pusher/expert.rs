@@ -49,11 +49,21 @@ pub fn candidates() -> Vec<Candidate> {
     let mut v = Vec::new();
     for &angle in &[-0.5f32, -0.25, 0.0, 0.25, 0.5] {
         for &reach_through in &[0.04f32, 0.15] {
-            v.push(Candidate { sweep: 0.0, angle, reach_through, elbow: 0.0 });
+            v.push(Candidate {
+                sweep: 0.0,
+                angle,
+                reach_through,
+                elbow: 0.0,
+            });
         }
     }
     for &sweep in &[1.0f32, -1.0] {
-        v.push(Candidate { sweep, angle: 0.0, reach_through: 0.0, elbow: 0.0 });
+        v.push(Candidate {
+            sweep,
+            angle: 0.0,
+            reach_through: 0.0,
+            elbow: 0.0,
+        });
     }
     v
 }
@@ -95,7 +105,10 @@ pub fn desired_point(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
     let pb = [ball[0] - u[0] * behind, ball[1] - u[1] * behind];
     let desired = if along < -0.5 * contact && side.abs() < 0.6 * contact {
         // Lined up behind the ball: drive through it.
-        [ball[0] + u[0] * c.reach_through, ball[1] + u[1] * c.reach_through]
+        [
+            ball[0] + u[0] * c.reach_through,
+            ball[1] + u[1] * c.reach_through,
+        ]
     } else if along > -0.5 * contact && rel[0].hypot(rel[1]) < behind + 0.06 {
         // On the wrong side and close: step around the ball.
         let sgn = if side >= 0.0 { 1.0 } else { -1.0 };

@@ -281,11 +281,14 @@ impl Application for Pusher {
             "agent" => Ok(Box::new(agent::MlpAgent::new(self.weights()?))),
             "expert" => Ok(Box::new(agent::ExpertAgent::default())),
             p if p.starts_with("primitive:") => {
-                let k: usize = p["primitive:".len()..]
-                    .parse()
-                    .map_err(|_| AppError::field("policy", "primitive:<index> needs an integer index"))?;
+                let k: usize = p["primitive:".len()..].parse().map_err(|_| {
+                    AppError::field("policy", "primitive:<index> needs an integer index")
+                })?;
                 if k >= expert::CANDIDATES.len() {
-                    return Err(AppError::field("policy", format!("primitive index must be < {}", expert::CANDIDATES.len())));
+                    return Err(AppError::field(
+                        "policy",
+                        format!("primitive index must be < {}", expert::CANDIDATES.len()),
+                    ));
                 }
                 Ok(Box::new(agent::PrimitiveAgent(k)))
             }

@@ -282,7 +282,9 @@ fn render_draws_an_svg() {
 #[test]
 fn shipped_agent_loads_and_runs_deterministically() {
     let app = Pusher::new();
-    let w = app.weights().expect("models/pusher/policy.json should load");
+    let w = app
+        .weights()
+        .expect("models/pusher/policy.json should load");
     assert_eq!(w.inputs, agent::N_FEATURES);
     let s = sample(1, 14, false).remove(0);
     let a = run(&s, "agent");
@@ -299,7 +301,10 @@ fn batch_policy_matches_the_per_step_agent() {
     let w = app.weights().unwrap();
     let bp = app.batch_policy().expect("the MLP is a batch policy");
     let s = sample(4, 15, false);
-    let obs: Vec<Observation> = s.iter().map(|s| app.initial_observation(s).unwrap()).collect();
+    let obs: Vec<Observation> = s
+        .iter()
+        .map(|s| app.initial_observation(s).unwrap())
+        .collect();
     let states: Vec<f32> = obs.iter().flat_map(|o| o.state.clone()).collect();
     let tasks: Vec<f32> = obs.iter().flat_map(|o| o.task.clone()).collect();
     let st = tch::Tensor::from_slice(&states).reshape([4, STATE_DIM as i64]);

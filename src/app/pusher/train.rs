@@ -21,8 +21,8 @@ use rayon::prelude::*;
 use serde_json::json;
 use tch::nn::{self, Module, OptimizerConfig};
 
-use super::agent::{features, Layer, MlpWeights, N_FEATURES};
-use super::expert::{control, Planner, CANDIDATES};
+use super::agent::{Layer, MlpWeights, N_FEATURES, features};
+use super::expert::{CANDIDATES, Planner, control};
 use super::*;
 use crate::app::{Simulator, TrainOptions};
 
@@ -40,13 +40,19 @@ type Sample = ([f32; N_FEATURES], [f32; N_PRIMITIVES], i64);
 /// Rolls one episode out, labelling every visited state with the expert's action.
 /// `policy`: `None` = expert only; `Some((w, beta))` = take the expert's action with
 /// probability β, else the MLP's.
-fn rollout(scenario: &Scenario, policy: Option<(&MlpWeights, f32)>, seed: u64) -> (Vec<Sample>, bool) {
+fn rollout(
+    scenario: &Scenario,
+    policy: Option<(&MlpWeights, f32)>,
+    seed: u64,
+) -> (Vec<Sample>, bool) {
     let mut sim = PusherSim::new();
     let mut planner = Planner::default();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut buf = (Vec::new(), Vec::new());
     let mut out = Vec::with_capacity(HORIZON);
-    let Ok(obs) = sim.reset(scenario) else { return (out, false) };
+    let Ok(obs) = sim.reset(scenario) else {
+        return (out, false);
+    };
     let task = obs.task;
     let mut ev = Vec::new();
     let mut costs = Vec::new();
@@ -94,42 +100,81 @@ fn score(w: &MlpWeights, scenarios: &[Scenario]) -> f64 {
 
 fn net(root: &nn::Path) -> nn::Sequential {
     nn::seq()
-        .add(nn::linear(root / "l0", N_FEATURES as i64, HIDDEN, Default::default()))
+        .add(nn::linear(
+            root / "l0",
+            N_FEATURES as i64,
+            HIDDEN,
+            Default::default(),
+        ))
         .add_fn(|x| x.relu())
         .add(nn::linear(root / "l1", HIDDEN, HIDDEN, Default::default()))
         .add_fn(|x| x.relu())
-        .add(nn::linear(root / "l2", HIDDEN, CANDIDATES.len() as i64, Default::default()))
+        .add(nn::linear(
+            root / "l2",
+            HIDDEN,
+            CANDIDATES.len() as i64,
+            Default::default(),
+        ))
 }
 
 fn export(vs: &nn::VarStore, meta: serde_json::Value) -> Result<MlpWeights, AppError> {
     let vars = vs.variables();
     let mut layers = Vec::new();
     for i in 0..3 {
-        let w = vars.get(&format!("l{i}.weight")).ok_or_else(|| AppError::Internal(format!("missing l{i}.weight")))?;
-        let b = vars.get(&format!("l{i}.bias")).ok_or_else(|| AppError::Internal(format!("missing l{i}.bias")))?;
+        let w = vars
+            .get(&format!("l{i}.weight"))
+            .ok_or_else(|| AppError::Internal(format!("missing l{i}.weight")))?;
+        let b = vars
+            .get(&format!("l{i}.bias"))
+            .ok_or_else(|| AppError::Internal(format!("missing l{i}.bias")))?;
         let rows = w.size()[0] as usize;
-        let flat: Vec<f32> = Vec::<f32>::try_from(w.flatten(0, -1)).map_err(|e| AppError::Internal(e.to_string()))?;
-        let bias: Vec<f32> = Vec::<f32>::try_from(b).map_err(|e| AppError::Internal(e.to_string()))?;
+        let flat: Vec<f32> = Vec::<f32>::try_from(w.flatten(0, -1))
+            .map_err(|e| AppError::Internal(e.to_string()))?;
+        let bias: Vec<f32> =
+            Vec::<f32>::try_from(b).map_err(|e| AppError::Internal(e.to_string()))?;
         let cols = flat.len() / rows.max(1);
-        layers.push(Layer { w: flat.chunks(cols).map(<[f32]>::to_vec).collect(), b: bias });
+        layers.push(Layer {
+            w: flat.chunks(cols).map(<[f32]>::to_vec).collect(),
+            b: bias,
+        });
     }
-    Ok(MlpWeights { inputs: N_FEATURES, layers, meta })
+    Ok(MlpWeights {
+        inputs: N_FEATURES,
+        layers,
+        meta,
+    })
 }
 
 fn sample_n(n: usize, seed: u64) -> Result<Vec<Scenario>, AppError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..n).map(|_| scenario::sample(&mut rng, &ScenarioRange::default(), false)).collect()
+    (0..n)
+        .map(|_| scenario::sample(&mut rng, &ScenarioRange::default(), false))
+        .collect()
 }
 
 /// Runs the training; see the module docs. Returns the training record.
 pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
-    let iterations = if opts.iterations == 0 { 5 } else { opts.iterations };
-    let episodes = if opts.episodes == 0 { 160 } else { opts.episodes };
+    let iterations = if opts.iterations == 0 {
+        5
+    } else {
+        opts.iterations
+    };
+    let episodes = if opts.episodes == 0 {
+        160
+    } else {
+        opts.episodes
+    };
     let epochs = if opts.epochs == 0 { 60 } else { opts.epochs };
     if N_PRIMITIVES != CANDIDATES.len() {
-        return Err(AppError::Internal(format!("{N_PRIMITIVES} outputs for {} primitives", CANDIDATES.len())));
+        return Err(AppError::Internal(format!(
+            "{N_PRIMITIVES} outputs for {} primitives",
+            CANDIDATES.len()
+        )));
     }
-    let out = opts.out.clone().unwrap_or_else(|| PathBuf::from(agent::DEFAULT_POLICY_PATH));
+    let out = opts
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(agent::DEFAULT_POLICY_PATH));
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.threads)
         .build()
@@ -140,7 +185,9 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
     let held_out = sample_n(150, opts.seed ^ 0xdead_beef)?;
     let vs = nn::VarStore::new(tch::Device::Cpu);
     let model = net(&vs.root());
-    let mut opt = nn::Adam::default().build(&vs, 1e-3).map_err(|e| AppError::Internal(e.to_string()))?;
+    let mut opt = nn::Adam::default()
+        .build(&vs, 1e-3)
+        .map_err(|e| AppError::Internal(e.to_string()))?;
     let mut data: Vec<Sample> = Vec::new();
     let mut rounds = Vec::new();
     let mut best: Option<(f64, MlpWeights)> = None;
@@ -148,7 +195,11 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     for it in 0..iterations {
         let scenarios = sample_n(episodes, opts.seed.wrapping_add(1000 * (it as u64 + 1)))?;
-        let beta = if it + 1 == iterations { 0.0 } else { 0.5f32.powi(it as i32) };
+        let beta = if it + 1 == iterations {
+            0.0
+        } else {
+            0.5f32.powi(it as i32)
+        };
         let w = current.clone();
         let seeds: Vec<u64> = (0..scenarios.len()).map(|_| rng.random()).collect();
         let t_roll = Instant::now();
@@ -156,10 +207,21 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
             scenarios
                 .par_iter()
                 .zip(&seeds)
-                .map(|(s, &seed)| rollout(s, if it == 0 { None } else { w.as_deref().map(|w| (w, beta)) }, seed))
+                .map(|(s, &seed)| {
+                    rollout(
+                        s,
+                        if it == 0 {
+                            None
+                        } else {
+                            w.as_deref().map(|w| (w, beta))
+                        },
+                        seed,
+                    )
+                })
                 .collect()
         });
-        let rollout_success = results.iter().filter(|r| r.1).count() as f64 / results.len().max(1) as f64;
+        let rollout_success =
+            results.iter().filter(|r| r.1).count() as f64 / results.len().max(1) as f64;
         let new: usize = results.iter().map(|r| r.0.len()).sum();
         data.extend(results.into_iter().flat_map(|r| r.0));
         let roll_s = t_roll.elapsed().as_secs_f64();
@@ -182,7 +244,9 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
                 let len = (n - start).min(256);
                 let idx = perm.narrow(0, start, len);
                 let pred = model.forward(&xs.index_select(0, &idx));
-                let loss = (pred - ys.index_select(0, &idx)).square().mean(tch::Kind::Float);
+                let loss = (pred - ys.index_select(0, &idx))
+                    .square()
+                    .mean(tch::Kind::Float);
                 opt.backward_step(&loss);
                 total += loss.double_value(&[]);
                 batches += 1;
@@ -191,7 +255,13 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
         }
         let fit_s = t_fit.elapsed().as_secs_f64();
         let accuracy = tch::no_grad(|| {
-            model.forward(&xs).argmax(1, false).eq_tensor(&ks).to_kind(tch::Kind::Float).mean(tch::Kind::Float).double_value(&[])
+            model
+                .forward(&xs)
+                .argmax(1, false)
+                .eq_tensor(&ks)
+                .to_kind(tch::Kind::Float)
+                .mean(tch::Kind::Float)
+                .double_value(&[])
         });
         let weights = export(&vs, json!({}))?;
         // The exported (pure-Rust) network must agree with the trained one.
@@ -229,9 +299,11 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
     });
     weights.meta = record.clone();
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| AppError::Internal(format!("{}: {e}", dir.display())))?;
+        std::fs::create_dir_all(dir)
+            .map_err(|e| AppError::Internal(format!("{}: {e}", dir.display())))?;
     }
     let text = serde_json::to_string(&weights).map_err(|e| AppError::Internal(e.to_string()))?;
-    std::fs::write(&out, text).map_err(|e| AppError::Internal(format!("{}: {e}", out.display())))?;
+    std::fs::write(&out, text)
+        .map_err(|e| AppError::Internal(format!("{}: {e}", out.display())))?;
     Ok(json!({ "written": out.display().to_string(), "record": record }))
 }
