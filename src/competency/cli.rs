@@ -8,17 +8,20 @@ use std::sync::Arc;
 use anyhow::{Context, bail};
 
 use super::bench::{RecordedEpisode, SweepRow, SweepSetup, sweep};
-use super::forecasters::SimulatorForecaster;
+use super::forecasters::{PwmForecaster, SimulatorForecaster};
 use super::synthetic::{Drift, DriftForecaster};
 use super::{
     AssessConfig, Forecaster, GoaForm, History, MonitorConfig, OutcomeRequest, ProportionInterval,
     SurpriseConfig, SurpriseMethod, assess, resolve_requests,
 };
-use crate::app::{Application, Scenario};
+use crate::app::{Application, EpisodeRequest, Expectations, Scenario, ScenarioRange, Spec};
+use crate::pwm::ModelKind;
 
 /// Where Monte-Carlo samples come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ForecasterKind {
+    /// The probabilistic world models (closed loop with the agent), `models/<app>/pwm*`.
+    Pwm,
     /// The application's stochastic simulator and agent (ground truth; mission start only).
     Simulator,
 }
@@ -89,8 +92,17 @@ pub struct AssessArgs {
     #[arg(long, value_enum, default_value = "wilson")]
     pub interval: IntervalKind,
     /// Source of the Monte-Carlo samples.
-    #[arg(long, value_enum, default_value = "simulator")]
+    #[arg(long, value_enum, default_value = "pwm")]
     pub forecaster: ForecasterKind,
+    /// World-model family (`vae`, `ensemble`, `baseline`) with `--forecaster pwm`.
+    #[arg(long, default_value = "vae")]
+    pub kind: String,
+    /// Directory of trained world models.
+    #[arg(long, default_value = "models")]
+    pub models: PathBuf,
+    /// Seed of the forecasts.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
     /// Policy to assess (`agent` or `random`).
     #[arg(long, default_value = "agent")]
     pub policy: String,
@@ -189,6 +201,12 @@ pub fn run_assess(args: AssessArgs) -> anyhow::Result<()> {
         ..AssessConfig::default()
     };
     cfg.validate()?;
+    let kind: ModelKind = args
+        .kind
+        .parse()
+        .map_err(|e: String| anyhow::anyhow!("--kind: {e}"))?;
+    tch::set_num_threads(1);
+    let mut pwm_cache: Option<(bool, Arc<parking_lot::Mutex<crate::pwm::Forecaster>>)> = None;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     for (i, scenario) in read_scenarios(&args.scenario)?.into_iter().enumerate() {
@@ -197,6 +215,27 @@ pub fn run_assess(args: AssessArgs) -> anyhow::Result<()> {
         let obs = app.initial_observation(&scenario)?;
         let t0 = std::time::Instant::now();
         let samples = match args.forecaster {
+            ForecasterKind::Pwm => {
+                let model = match &pwm_cache {
+                    Some((st, m)) if *st == scenario.stochastic => m.clone(),
+                    _ => {
+                        let m = PwmForecaster::load_default(
+                            app.clone(),
+                            &args.models,
+                            scenario.stochastic,
+                        )?;
+                        pwm_cache = Some((scenario.stochastic, m.clone()));
+                        m
+                    }
+                };
+                let mut f = PwmForecaster::new(
+                    model,
+                    scenario.clone(),
+                    kind,
+                    args.seed.wrapping_add(i as u64),
+                );
+                f.forecast(&History::new(obs.state, obs.task), args.samples)?
+            }
             ForecasterKind::Simulator => {
                 let mut f = SimulatorForecaster::new(app.clone(), scenario.clone(), &args.policy);
                 f.forecast(&History::new(obs.state, obs.task), args.samples)?
@@ -256,6 +295,21 @@ pub struct BenchEtgoaArgs {
     /// Seed of the episodes.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// σ floor of each state dimension as a fraction of its nominal range (`Spec`).
+    #[arg(long, default_value_t = 0.01)]
+    pub floor_frac: f64,
+    /// Policy that plays the observed episodes (the world models forecast the application's agent).
+    #[arg(long, default_value = "agent")]
+    pub policy: String,
+    /// Play the observed episodes on the stochastic simulator variant.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub stochastic: bool,
+    /// World-model family.
+    #[arg(long, default_value = "vae")]
+    pub kind: String,
+    /// Directory of trained world models.
+    #[arg(long, default_value = "models")]
+    pub models: PathBuf,
 }
 
 fn print_rows(rows: &[SweepRow]) -> anyhow::Result<()> {
@@ -320,17 +374,118 @@ pub fn run_bench_etgoa(args: BenchEtgoaArgs) -> anyhow::Result<()> {
     for app in &args.apps {
         let rows = match app.as_str() {
             "synthetic" => bench_synthetic(&args, &requests, &base)?,
-            other => {
-                let _ = crate::app::get(other)?;
-                bail!(
-                    "`bench etgoa --apps {other}` needs the world-model forecaster, which is not available in this build yet; \
-                     try `--apps synthetic`"
-                );
-            }
+            other => bench_app(other, &args, &requests, &base)?,
         };
         print_rows(&rows)?;
     }
     Ok(())
+}
+
+/// σ floors from a spec: `frac` × (high − low) per state dimension (at least 1e-6).
+pub fn spec_floors(spec: &Spec, frac: f64) -> Vec<f64> {
+    spec.state
+        .iter()
+        .map(|d| (frac * f64::from(d.high - d.low).abs()).max(1e-6))
+        .collect()
+}
+
+/// Plays `--episodes` episodes of a real application on its simulator, then sweeps δ
+/// with world-model forecasts.
+fn bench_app(
+    id: &str,
+    args: &BenchEtgoaArgs,
+    requests: &[OutcomeRequest],
+    base: &MonitorConfig,
+) -> anyhow::Result<Vec<SweepRow>> {
+    tch::set_num_threads(1);
+    let app = crate::pwm::resolve_app(id)?;
+    let spec = app.spec().clone();
+    let resolved = resolve_requests(requests, &app.outcome_metrics())?;
+    let kind: ModelKind = args
+        .kind
+        .parse()
+        .map_err(|e: String| anyhow::anyhow!("--kind: {e}"))?;
+    let model = PwmForecaster::load_default(app.clone(), &args.models, args.stochastic)?;
+    let scenarios = crate::app::cli::sample_scenarios(
+        app.as_ref(),
+        args.episodes,
+        args.seed,
+        &ScenarioRange::default(),
+        args.stochastic,
+    )?;
+    let mut rows: Vec<SweepRow> = Vec::new();
+    let mut episodes = Vec::new();
+    for s in &scenarios {
+        let req = EpisodeRequest {
+            scenario: s.clone(),
+            policy: args.policy.clone(),
+            expectations: Expectations::default(),
+        };
+        let t = crate::app::run_episode(app.as_ref(), &req)?;
+        episodes.push((
+            s.clone(),
+            RecordedEpisode {
+                states: t.states,
+                tasks: t.tasks,
+                actions: t.actions,
+            },
+        ));
+    }
+    let mut cfg = base.clone();
+    cfg.surprise.sigma_floor = spec_floors(&spec, args.floor_frac);
+    // One sweep per episode (each has its own scenario), merged into one row per δ.
+    for (i, (scenario, ep)) in episodes.iter().enumerate() {
+        let setup = SweepSetup {
+            app: id,
+            spec: &spec,
+            requests: &resolved,
+            base: &cfg,
+            episodes: std::slice::from_ref(ep),
+            deltas: &args.deltas,
+            period: args.period,
+        };
+        let part = sweep(setup, |seed| {
+            Ok(PwmForecaster::new(
+                model.clone(),
+                scenario.clone(),
+                kind,
+                seed ^ (i as u64) << 32,
+            ))
+        })?;
+        merge_rows(&mut rows, part);
+    }
+    Ok(rows)
+}
+
+/// Adds per-episode sweep rows into running totals (MSEs weighted by steps).
+fn merge_rows(total: &mut Vec<SweepRow>, part: Vec<SweepRow>) {
+    if total.is_empty() {
+        *total = part;
+        return;
+    }
+    for (t, p) in total.iter_mut().zip(part) {
+        let (a, b) = (t.steps as f64, p.steps as f64);
+        t.mse = (t.mse * a + p.mse * b) / (a + b).max(1.0);
+        t.periodic_noise_mse =
+            (t.periodic_noise_mse * a + p.periodic_noise_mse * b) / (a + b).max(1.0);
+        t.episodes += p.episodes;
+        t.steps += p.steps;
+        t.reassessments += p.reassessments;
+        t.seconds += p.seconds;
+    }
+    let per_seconds = total.first().map_or(0.0, |r| r.seconds);
+    for t in total.iter_mut() {
+        t.fewer_than_periodic_pct = if t.steps == 0 {
+            0.0
+        } else {
+            100.0 * (1.0 - t.reassessments as f64 / t.steps as f64)
+        };
+        t.time_ratio = if per_seconds > 0.0 {
+            t.seconds / per_seconds
+        } else {
+            0.0
+        };
+    }
 }
 
 /// Synthetic episodes: half undisturbed, half pushed back once at a random step.

@@ -1,5 +1,8 @@
 //! Forecaster adapters over an [`Application`].
 //!
+//! - [`PwmForecaster`]: the probabilistic world models (`crate::pwm::Forecaster`),
+//!   closed loop with the agent, re-forecasting from any observed history. This is
+//!   what ET-GOA and the assessments use by default.
 //! - [`SimulatorForecaster`]: Monte-Carlo with the application's own stochastic
 //!   simulator and agent (one episode per sample, seeds derived from the scenario's).
 //!   This is the ground-truth reference for a pre-mission assessment, not the world
@@ -8,10 +11,78 @@
 
 use std::sync::Arc;
 
+use parking_lot::Mutex;
+
 use super::CompetencyError;
 use super::etgoa::{Forecaster, History, Samples};
 use crate::app::{Application, EpisodeRequest, Expectations, run_episodes_parallel};
+use crate::pwm::{ForecastOptions, ModelKind};
 use crate::traj::Scenario;
+
+/// Monte-Carlo forecasts from the world models, from mission start or from an
+/// observed history. The model sits behind a mutex so several sessions can share one
+/// loaded artefact (libtorch tensors are `!Sync`); call it from a worker thread.
+pub struct PwmForecaster {
+    model: Arc<Mutex<crate::pwm::Forecaster>>,
+    scenario: Scenario,
+    kind: ModelKind,
+    seed: u64,
+    calls: u64,
+}
+
+impl PwmForecaster {
+    /// A forecaster of one scenario; forecast `c` uses a seed mixed from `seed` and `c`.
+    pub fn new(
+        model: Arc<Mutex<crate::pwm::Forecaster>>,
+        scenario: Scenario,
+        kind: ModelKind,
+        seed: u64,
+    ) -> Self {
+        Self {
+            model,
+            scenario,
+            kind,
+            seed,
+            calls: 0,
+        }
+    }
+
+    /// Loads the default world model of an application from `models_dir/<app>/`.
+    pub fn load_default(
+        app: Arc<dyn Application>,
+        models_dir: &std::path::Path,
+        stochastic: bool,
+    ) -> Result<Arc<Mutex<crate::pwm::Forecaster>>, CompetencyError> {
+        crate::pwm::Forecaster::load_default(app, models_dir, stochastic)
+            .map(|f| Arc::new(Mutex::new(f)))
+            .map_err(|e| CompetencyError::Forecast(format!("world model unavailable: {e}")))
+    }
+}
+
+impl Forecaster for PwmForecaster {
+    fn forecast(&mut self, history: &History, n: usize) -> Result<Samples, CompetencyError> {
+        self.calls += 1;
+        let opts = ForecastOptions {
+            samples: n,
+            horizon: None,
+            seed: sample_seed(self.seed, self.calls, 0),
+            kind: self.kind,
+            thresholds: vec![],
+        };
+        let hist =
+            (history.t() > 0).then(|| (history.states.as_slice(), history.actions.as_slice()));
+        let f = self
+            .model
+            .lock()
+            .forecast_with(&self.scenario, hist, &opts)
+            .map_err(|e| CompetencyError::Forecast(e.to_string()))?;
+        Ok(Samples {
+            start: f.start_step,
+            states: f.samples,
+            outcomes: f.outcomes,
+        })
+    }
+}
 
 /// Monte-Carlo forecasts from the application's stochastic simulator (t = 0 only).
 pub struct SimulatorForecaster {

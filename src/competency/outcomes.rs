@@ -12,6 +12,10 @@
 //! m + 1 − #{e_j < v}, so "within 15 s" (v ≤ 15) is acceptable. The user's competency
 //! threshold r* is one of the edges; its bin is z*. A binary metric (success) has the
 //! two bins fail/succeed with z* = succeed, so GOA = 2·P(success) − 1.
+//!
+//! A sample whose outcome lacks the metric (the goal was never reached, so there is
+//! no time to goal) counts in the worst bin and as falling short; the expected value
+//! is taken over the samples that report the metric, and says so.
 
 use serde::{Deserialize, Serialize};
 
@@ -314,8 +318,11 @@ pub struct OutcomeAssessment {
     pub threshold: Option<f64>,
     /// GOA form used.
     pub form: GoaForm,
-    /// Samples that reported this metric.
+    /// Samples assessed.
     pub n: usize,
+    /// Samples whose outcome lacked the metric (counted as falling short; left out
+    /// of the expected value and of the raw form).
+    pub n_missing: usize,
     /// Partial moments and score.
     pub goa: Goa,
     /// Interval of the GOA score: 2·(interval of p) − 1 for two bins, else a percentile bootstrap.
@@ -378,8 +385,7 @@ pub fn assess(
     }
     let per: Vec<OutcomeAssessment> = requests
         .iter()
-        .enumerate()
-        .map(|(i, r)| assess_one(i, outcomes, r, cfg))
+        .map(|r| assess_one(outcomes, r, cfg))
         .collect::<Result<_, _>>()?;
     let statements = per
         .iter()
@@ -393,49 +399,44 @@ pub fn assess(
     })
 }
 
-fn score_of(values: &[f64], r: &ResolvedOutcome) -> Result<Goa, CompetencyError> {
+/// GOA of the sample values; `None` marks a sample whose outcome lacks the metric
+/// (e.g. the goal was never reached): it falls in the worst bin of the ordinal form
+/// and is left out of the raw form.
+fn score_of(values: &[Option<f64>], r: &ResolvedOutcome) -> Result<Goa, CompetencyError> {
     match r.form {
         GoaForm::Raw => {
             let t = r.threshold.unwrap_or(0.0);
-            if r.metric.higher_is_better {
-                goa_raw(values, t)
-            } else {
-                let neg: Vec<f64> = values.iter().map(|v| -v).collect();
-                goa_raw(&neg, -t)
-            }
+            let sign = if r.metric.higher_is_better { 1.0 } else { -1.0 };
+            let present: Vec<f64> = values.iter().flatten().map(|v| sign * v).collect();
+            goa_raw(&present, sign * t)
         }
         GoaForm::Ordinal => goa_ordinal(&bin_probabilities(values, r), r.z_star()),
     }
 }
 
-fn bin_probabilities(values: &[f64], r: &ResolvedOutcome) -> Vec<f64> {
+fn bin_probabilities(values: &[Option<f64>], r: &ResolvedOutcome) -> Vec<f64> {
     let mut counts = vec![0.0; r.bins()];
     for v in values {
-        counts[r.bin_of(*v) - 1] += 1.0;
+        counts[v.map_or(1, |v| r.bin_of(v)) - 1] += 1.0;
     }
     let n = values.len().max(1) as f64;
     counts.iter().map(|c| c / n).collect()
 }
 
 fn assess_one(
-    i: usize,
     outcomes: &[Outcome],
     r: &ResolvedOutcome,
     cfg: &AssessConfig,
 ) -> Result<OutcomeAssessment, CompetencyError> {
-    let values: Vec<f64> = outcomes
+    let values: Vec<Option<f64>> = outcomes
         .iter()
-        .filter_map(|o| metric_value(o, &r.metric))
+        .map(|o| metric_value(o, &r.metric))
         .collect();
-    if values.is_empty() {
-        return Err(CompetencyError::field(
-            format!("outcomes[{i}].metric"),
-            format!("no forecast sample reported metric `{}`", r.metric.name),
-        ));
-    }
+    let present: Vec<f64> = values.iter().flatten().copied().collect();
     let n = values.len();
+    let n_missing = n - present.len();
     let goa = score_of(&values, r)?;
-    let k = values.iter().filter(|v| r.acceptable(**v)).count();
+    let k = present.iter().filter(|v| r.acceptable(**v)).count();
     let p = k as f64 / n as f64;
     let p_ci = stats::proportion_ci(k, n, cfg.confidence, cfg.interval);
     // Two ordinal bins: GOA = 2p − 1 exactly, so its interval is the proportion's;
@@ -445,18 +446,18 @@ fn assess_one(
     } else {
         bootstrap_goa(&values, r, cfg).unwrap_or([goa.score, goa.score])
     };
-    let (mean, mean_ci, range) = if r.metric.binary {
+    let (mean, mean_ci, range) = if r.metric.binary || present.is_empty() {
         (None, None, None)
     } else {
-        let m = stats::mean(&values);
+        let m = stats::mean(&present);
         let ci = stats::bootstrap_ci(
-            &values,
+            &present,
             stats::mean,
             cfg.confidence,
             cfg.bootstrap,
             cfg.seed,
         );
-        let mut sorted = values.clone();
+        let mut sorted = present.clone();
         sorted.sort_by(f64::total_cmp);
         let a = (1.0 - cfg.confidence) / 2.0;
         let range = [
@@ -476,6 +477,7 @@ fn assess_one(
         threshold: r.threshold,
         form: r.form,
         n,
+        n_missing,
         goa,
         goa_ci,
         label,
@@ -492,7 +494,11 @@ fn assess_one(
     Ok(out)
 }
 
-fn bootstrap_goa(values: &[f64], r: &ResolvedOutcome, cfg: &AssessConfig) -> Option<[f64; 2]> {
+fn bootstrap_goa(
+    values: &[Option<f64>],
+    r: &ResolvedOutcome,
+    cfg: &AssessConfig,
+) -> Option<[f64; 2]> {
     (cfg.bootstrap > 0).then(|| {
         stats::bootstrap_ci(
             values,
@@ -573,11 +579,16 @@ fn statements(o: &OutcomeAssessment, confidence: f64) -> Vec<String> {
     }
     if let (Some([a, b]), Some(m)) = (o.mean_ci, o.mean) {
         s.push(format!(
-            "Expected {}: {}–{}{unit} ({c}% CI, n={}; mean {})",
+            "Expected {}: {}–{}{unit} ({c}% CI, n={}{}; mean {})",
             o.description,
             fmt_num(a),
             fmt_num(b),
-            o.n,
+            o.n - o.n_missing,
+            if o.n_missing > 0 {
+                format!(" of {} that reported it", o.n)
+            } else {
+                String::new()
+            },
             fmt_num(m)
         ));
     }
@@ -787,11 +798,23 @@ mod tests {
     }
 
     #[test]
-    fn samples_missing_the_metric_are_an_error() {
-        let mut o = outcome(true, 1.0, 1.0);
-        o.metrics.clear();
+    fn samples_missing_the_metric_count_as_falling_short() {
+        // 3 of 4 samples reached the goal (time 5 s); one never did (no metric).
+        let mut outs: Vec<Outcome> = (0..4).map(|_| outcome(true, 5.0, 1.0)).collect();
+        outs[3].metrics.clear();
         let r = resolve_requests(&[req("time_to_goal", &[], Some(15.0))], &metrics()).unwrap();
-        assert!(assess(&[o], &r, &AssessConfig::default()).is_err());
+        let o = &assess(&outs, &r, &AssessConfig::default())
+            .unwrap()
+            .outcomes[0];
+        assert_eq!((o.n, o.n_missing), (4, 1));
+        assert!((o.p_acceptable - 0.75).abs() < 1e-12);
+        assert!((o.goa.score - 0.5).abs() < 1e-12);
+        assert_eq!(o.mean, Some(5.0));
+        assert!(
+            o.statements[1].contains("n=3 of 4 that reported it"),
+            "{:?}",
+            o.statements
+        );
         assert!(assess(&[], &r, &AssessConfig::default()).is_err());
     }
 
