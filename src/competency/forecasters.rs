@@ -70,7 +70,7 @@ impl Forecaster for PwmForecaster {
             thresholds: vec![],
         };
         let hist =
-            (history.t() > 0).then(|| (history.states.as_slice(), history.actions.as_slice()));
+            (history.t() > 0).then_some((history.states.as_slice(), history.actions.as_slice()));
         let f = self
             .model
             .lock()
