@@ -68,6 +68,7 @@ impl Forecaster for PwmForecaster {
             seed: sample_seed(self.seed, self.calls, 0),
             kind: self.kind,
             thresholds: vec![],
+            ..ForecastOptions::default()
         };
         let hist =
             (history.t() > 0).then_some((history.states.as_slice(), history.actions.as_slice()));
