@@ -229,7 +229,10 @@ fn from_matrix(m: Option<pb::Matrix>) -> Vec<Vec<f32>> {
     if m.cols == 0 {
         return vec![Vec::new(); m.rows as usize];
     }
-    m.values.chunks(m.cols as usize).map(<[f32]>::to_vec).collect()
+    m.values
+        .chunks(m.cols as usize)
+        .map(<[f32]>::to_vec)
+        .collect()
 }
 
 impl Trajectory {

@@ -44,8 +44,8 @@
 
 pub mod apps;
 pub mod auth;
-pub mod forecasts;
 pub mod episodes;
+pub mod forecasts;
 pub mod health;
 pub mod jobs;
 pub mod json;

@@ -471,11 +471,7 @@ impl BatchPolicy for DistilledPolicy {
     }
 }
 
-fn distil(
-    samples: &[Decision],
-    epochs: usize,
-    seed: u64,
-) -> Result<DistilledPolicy, AppError> {
+fn distil(samples: &[Decision], epochs: usize, seed: u64) -> Result<DistilledPolicy, AppError> {
     tch::manual_seed(seed as i64);
     let n = samples.len() as i64;
     if n < 10 {
