@@ -103,7 +103,7 @@ pub fn desired_point(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
     let contact = r + HAND_RADIUS;
     let behind = contact + 0.02;
     let pb = [ball[0] - u[0] * behind, ball[1] - u[1] * behind];
-    let desired = if along < -0.5 * contact && side.abs() < 0.6 * contact {
+    if along < -0.5 * contact && side.abs() < 0.6 * contact {
         // Lined up behind the ball: drive through it.
         [
             ball[0] + u[0] * c.reach_through,
@@ -118,8 +118,7 @@ pub fn desired_point(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
         ]
     } else {
         pb
-    };
-    desired
+    }
 }
 
 /// Turns a desired hand point into torques: inverse kinematics on the given elbow
