@@ -189,24 +189,11 @@ fn row_to_record(r: &SqliteRow) -> StoreResult<JsonRecord> {
 impl Store {
     /// Inserts a record; returns its id.
     pub async fn insert_record(&self, kind: RecordKind, rec: NewRecord<'_>) -> StoreResult<String> {
-        let id = rec.id.map(str::to_string).unwrap_or_else(new_id);
-        let now = now_micros();
-        sqlx::query(&format!(
-            "INSERT INTO {} (id, app, model_id, run_id, trajectory_id, status, data, created_at, updated_at) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $8)",
-            kind.table()
-        ))
-        .bind(&id)
-        .bind(rec.app)
-        .bind(rec.model_id)
-        .bind(rec.run_id)
-        .bind(rec.trajectory_id)
-        .bind(rec.status)
-        .bind(serde_json::to_string(rec.data)?)
-        .bind(now)
-        .execute(&self.pool)
-        .await?;
-        Ok(id)
+        // One statement shared with `insert_records`; exactly one id comes back.
+        let mut ids = self
+            .insert_records(kind, std::slice::from_ref(&rec))
+            .await?;
+        Ok(ids.swap_remove(0))
     }
 
     /// Inserts many records in one transaction; ids in order.
