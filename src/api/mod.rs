@@ -43,6 +43,7 @@
 //! Events go to [`AppState::hub`] (`hub.publish(topic, kind, json)`).
 
 pub mod apps;
+pub mod conditions;
 pub mod auth;
 pub mod episodes;
 pub mod forecasts;
@@ -178,6 +179,7 @@ pub fn v1_router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
         .merge(openapi::router())
         .merge(apps::router())
+        .merge(conditions::router())
         .merge(jobs::router())
         .merge(stream::router())
         .merge(forecasts::router())

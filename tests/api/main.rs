@@ -4,6 +4,7 @@
 mod helpers;
 
 mod auth;
+mod conditions;
 mod episodes;
 mod errors;
 mod forecasts;
