@@ -137,6 +137,42 @@ impl ForecastService {
     }
 }
 
+impl ForecastService {
+    /// The loaded world model of an application (loaded on first use, then shared):
+    /// for other resources that forecast (assessments). Blocking: call it from the
+    /// blocking pool.
+    pub fn shared_forecaster(
+        &self,
+        app: std::sync::Arc<dyn crate::app::Application>,
+        stochastic: bool,
+    ) -> Result<std::sync::Arc<Mutex<Forecaster>>, ApiError> {
+        self.forecaster(app, stochastic)
+    }
+
+    /// Keeps a forecast's per-step summary for the fan-chart endpoint (the last
+    /// [`KEEP`]) and returns its id: `GET /apps/{app}/forecasts/{id}/image.svg`.
+    pub fn remember(&self, spec: &crate::traj::Spec, f: &crate::pwm::Forecast) -> String {
+        let stored = Stored {
+            app: spec.app.clone(),
+            dims: spec
+                .state
+                .iter()
+                .map(|d| format!("{} [{}]", d.name, d.unit))
+                .collect(),
+            dt: spec.dt,
+            start_step: f.start_step,
+            summary: f.summary.clone(),
+        };
+        let id = uuid::Uuid::new_v4().to_string();
+        let mut recent = lock(&self.recent);
+        recent.push_back((id.clone(), stored));
+        while recent.len() > KEEP {
+            recent.pop_front();
+        }
+        id
+    }
+}
+
 /// Forecasts a scenario: `p_success`, threshold probabilities, metric
 /// distributions, per-step mean/quantiles and the aleatoric/epistemic split
 /// (and the samples with `trajectories: true`). 201 with an `id` for the fan chart.

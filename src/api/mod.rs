@@ -43,6 +43,7 @@
 //! Events go to [`AppState::hub`] (`hub.publish(topic, kind, json)`).
 
 pub mod apps;
+pub mod assessments;
 pub mod conditions;
 pub mod auth;
 pub mod episodes;
@@ -185,6 +186,7 @@ pub fn v1_router() -> OpenApiRouter<AppState> {
         .merge(forecasts::router())
         .merge(episodes::router())
         .merge(trajectories::router())
+        .merge(assessments::router())
 }
 
 /// The whole application: routes, fallbacks, middleware, state.

@@ -3,6 +3,7 @@
 
 mod helpers;
 
+mod assessments;
 mod auth;
 mod conditions;
 mod episodes;
