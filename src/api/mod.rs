@@ -50,6 +50,7 @@ pub mod episodes;
 pub mod forecasts;
 pub mod health;
 pub mod jobs;
+pub mod live;
 pub mod json;
 pub mod metrics;
 pub mod openapi;
@@ -187,6 +188,7 @@ pub fn v1_router() -> OpenApiRouter<AppState> {
         .merge(episodes::router())
         .merge(trajectories::router())
         .merge(assessments::router())
+        .merge(live::router())
 }
 
 /// The whole application: routes, fallbacks, middleware, state.

@@ -15,6 +15,7 @@
 //! | `{"op":"subscribe","topic":"jobs/abc","id":1}` | `{"op":"status","level":"info","message":"subscribed","topic":"jobs/abc","id":1}` |
 //! | `{"op":"unsubscribe","topic":"jobs/abc"}` | `{"op":"status","level":"info","message":"unsubscribed",…}` |
 //! | `{"op":"ping","id":"x"}` | `{"op":"pong","id":"x"}` |
+//! | `{"op":"publish","topic":"live/abc","data":{…},"id":2}` | `{"op":"status","level":"info","message":"accepted","topic":"live/abc","id":2,…}` or an `error` (only topics a module registered with [`StreamHub::on_publish`], e.g. `live/{id}` observations) |
 //! | anything else | `{"op":"error","code":"bad_message","message":"…","id":…}` (socket stays open) |
 //! | | `{"op":"event","topic":"jobs/abc","kind":"progress","seq":7,"ts":"…","data":{…}}` |
 //! | | `{"op":"lagged","topic":"jobs/abc","missed":12}` — you were too slow; 12 events skipped |
@@ -78,7 +79,15 @@ struct HubInner {
     lagged: AtomicU64,
     clients: AtomicU64,
     closing: tokio::sync::watch::Sender<bool>,
+    handlers: Mutex<Vec<(String, PublishHandler)>>,
 }
+
+/// Handles a client's `publish` message on a topic (called on the async executor:
+/// it must be quick and must not block — validate and hand the work on). `Ok(ack)`
+/// fields are merged into the `accepted` status reply; `Err((code, message))`
+/// becomes an `error` reply. The socket stays open either way.
+pub type PublishHandler =
+    Arc<dyn Fn(&str, Value) -> Result<Value, (String, String)> + Send + Sync>;
 
 /// Counters for `/metrics`.
 #[derive(Clone, Copy, Debug, Default)]
@@ -108,6 +117,7 @@ impl StreamHub {
                 lagged: AtomicU64::new(0),
                 clients: AtomicU64::new(0),
                 closing: tokio::sync::watch::Sender::new(false),
+                handlers: Mutex::new(Vec::new()),
             }),
         }
     }
@@ -163,6 +173,24 @@ impl StreamHub {
             .collect();
         v.sort();
         v
+    }
+
+    /// Lets clients `publish` on topics starting with `prefix` (e.g. `live/`): their
+    /// messages go to `handler`. Registering the same prefix again replaces it.
+    pub fn on_publish(&self, prefix: &str, handler: PublishHandler) {
+        let mut hs = self.inner.handlers.lock();
+        hs.retain(|(p, _)| p != prefix);
+        hs.push((prefix.to_string(), handler));
+    }
+
+    fn publish_handler(&self, topic: &str) -> Option<PublishHandler> {
+        self.inner
+            .handlers
+            .lock()
+            .iter()
+            .filter(|(p, _)| topic.starts_with(p.as_str()))
+            .max_by_key(|(p, _)| p.len())
+            .map(|(_, h)| h.clone())
     }
 
     /// Closes every websocket client (code 1001, "server shutting down"); used at shutdown.
@@ -334,11 +362,11 @@ fn handle_client_message(
     let id = obj.get("id").filter(|v| !v.is_null());
     if let Some(bad) = obj
         .keys()
-        .find(|k| !matches!(k.as_str(), "op" | "id" | "topic"))
+        .find(|k| !matches!(k.as_str(), "op" | "id" | "topic" | "data"))
     {
         return error_msg(
             "bad_message",
-            &format!("unknown field `{bad}` (expected op, topic, id)"),
+            &format!("unknown field `{bad}` (expected op, topic, data, id)"),
             id,
         );
     }
@@ -394,6 +422,38 @@ fn handle_client_message(
                 ),
             }
         }
+        "publish" => {
+            let topic = match topic() {
+                Ok(t) => t,
+                Err(e) => return e,
+            };
+            let Some(data) = obj.get("data") else {
+                return error_msg("bad_message", "`publish` needs a field `data`", id);
+            };
+            let Some(handler) = hub.publish_handler(&topic) else {
+                return error_msg(
+                    "not_publishable",
+                    &format!("topic `{topic}` does not accept published messages"),
+                    id,
+                );
+            };
+            match handler(&topic, data.clone()) {
+                Ok(ack) => {
+                    let mut v = status_msg("accepted", &topic, id);
+                    if let (Some(o), Value::Object(extra)) = (v.as_object_mut(), ack) {
+                        for (k, x) in extra {
+                            o.entry(k).or_insert(x);
+                        }
+                    }
+                    v
+                }
+                Err((code, message)) => {
+                    let mut v = error_msg(&code, &message, id);
+                    v["topic"] = Value::String(topic);
+                    v
+                }
+            }
+        }
         "ping" => {
             let mut v = json!({"op": "pong"});
             if let Some(id) = id {
@@ -403,7 +463,7 @@ fn handle_client_message(
         }
         other => error_msg(
             "bad_message",
-            &format!("unknown op `{other}` (expected subscribe, unsubscribe, ping)"),
+            &format!("unknown op `{other}` (expected subscribe, unsubscribe, publish, ping)"),
             id,
         ),
     }

@@ -381,6 +381,9 @@ pub fn run_bench_etgoa(args: BenchEtgoaArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Default σ floor of each state dimension, as a fraction of its nominal range.
+pub const DEFAULT_FLOOR_FRAC: f64 = 0.01;
+
 /// σ floors from a spec: `frac` × (high − low) per state dimension (at least 1e-6).
 pub fn spec_floors(spec: &Spec, frac: f64) -> Vec<f64> {
     spec.state

@@ -289,36 +289,9 @@ impl<F: Forecaster> EtGoa<F> {
         &self.cfg
     }
 
-    /// Checks an observation without changing anything.
+    /// Checks an observation without changing anything (see [`check_observation`]).
     pub fn check(&self, obs: &ObservedStep) -> Result<(), CompetencyError> {
-        let expected = self.history.t() + 1;
-        if obs.t != expected {
-            return Err(CompetencyError::field(
-                "t",
-                format!(
-                    "observations must arrive in time order: expected t={expected}, got t={}",
-                    obs.t
-                ),
-            ));
-        }
-        check_vec("state", &obs.state, self.spec.state.len())?;
-        if let Some(task) = &obs.task {
-            check_vec("task", task, self.spec.task.len())?;
-        }
-        match &obs.action {
-            Some(a) => check_vec("action", a, self.spec.action.len())?,
-            None if !self.spec.action.is_empty() => {
-                return Err(CompetencyError::field(
-                    "action",
-                    format!(
-                        "required: the {} action values taken since the previous observation",
-                        self.spec.action.len()
-                    ),
-                ));
-            }
-            None => {}
-        }
-        Ok(())
+        check_observation(&self.spec, self.history.t() + 1, obs)
     }
 
     /// Takes one observation: computes its Surprise Index against the current forecast
@@ -421,7 +394,45 @@ impl<F: Forecaster> EtGoa<F> {
     }
 }
 
-fn check_vec(field: &str, v: &[f32], dim: usize) -> Result<(), CompetencyError> {
+/// Checks an observation against a spec and the step it must carry: `t` equal to
+/// `expected_t` (time order), state/task/action of the right dimension and finite,
+/// the action present when the application has actions. Errors name the field.
+pub fn check_observation(
+    spec: &Spec,
+    expected_t: usize,
+    obs: &ObservedStep,
+) -> Result<(), CompetencyError> {
+    if obs.t != expected_t {
+        return Err(CompetencyError::field(
+            "t",
+            format!(
+                "observations must arrive in time order: expected t={expected_t}, got t={}",
+                obs.t
+            ),
+        ));
+    }
+    check_vec("state", &obs.state, spec.state.len())?;
+    if let Some(task) = &obs.task {
+        check_vec("task", task, spec.task.len())?;
+    }
+    match &obs.action {
+        Some(a) => check_vec("action", a, spec.action.len())?,
+        None if !spec.action.is_empty() => {
+            return Err(CompetencyError::field(
+                "action",
+                format!(
+                    "required: the {} action values taken since the previous observation",
+                    spec.action.len()
+                ),
+            ));
+        }
+        None => {}
+    }
+    Ok(())
+}
+
+/// Checks a vector's dimension and finiteness, naming `field` (or `field[i]`).
+pub fn check_vec(field: &str, v: &[f32], dim: usize) -> Result<(), CompetencyError> {
     if v.len() != dim {
         return Err(CompetencyError::field(
             field,

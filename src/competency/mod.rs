@@ -29,7 +29,7 @@ pub mod synthetic;
 
 pub use etgoa::{
     ActualOutcome, EtGoa, Forecaster, History, MonitorConfig, ObservedStep, Samples, StepReport,
-    Trigger,
+    Trigger, check_observation, check_vec,
 };
 pub use goa::{Goa, Label, goa_ordinal, goa_raw, squash};
 pub use outcomes::{

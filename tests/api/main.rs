@@ -11,6 +11,7 @@ mod errors;
 mod forecasts;
 mod health;
 mod jobs;
+mod live;
 mod openapi;
 mod stream;
 mod torch;
