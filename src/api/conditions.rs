@@ -67,6 +67,15 @@ pub struct ConditionsRequest {
     /// Use at most this many stored trajectories, newest first (default 10000).
     #[serde(default)]
     pub limit: Option<usize>,
+    /// Learn this many hidden experience features (report §4.5.2, 1–16) from the
+    /// trajectories' states and actions and add them as `Hidden 1` … (default: none).
+    #[serde(default)]
+    pub hidden_features: Option<usize>,
+    /// Scenario parameters to treat as hidden (e.g. `["payload", "temperature"]`):
+    /// left out of the observable features and, as state dimensions of the same
+    /// name, of the hidden-feature world model.
+    #[serde(default)]
+    pub hide: Option<Vec<String>>,
 }
 
 /// A started conditions job.
@@ -152,6 +161,7 @@ fn options(req: &ConditionsRequest) -> Result<AnalysisOptions, ApiError> {
         features: FeatureConfig::default(),
         test_fraction,
         seed: req.seed.unwrap_or(0),
+        hidden: None,
     })
 }
 
@@ -203,11 +213,41 @@ async fn start_conditions(
             ),
         ));
     }
-    let lines: Vec<serde_json::Value> = trajectories
+    let mut opts = opts;
+    let mut lines: Vec<serde_json::Value> = trajectories
         .iter()
         .map(serde_json::to_value)
         .collect::<Result<_, _>>()
         .map_err(ApiError::internal)?;
+    let hide = req.hide.clone().unwrap_or_default();
+    dataset::hide_params(&mut lines, &hide)?;
+    if let Some(k) = req.hidden_features {
+        let h = crate::conditions::HiddenConfig {
+            components: k,
+            unobserved: dataset::unobserved_dims(app.as_ref(), &hide),
+            ..Default::default()
+        };
+        h.validate().map_err(|e| match e {
+            ConditionsError::InvalidField { message, .. } => {
+                ApiError::invalid_field("hidden_features", message)
+            }
+            e => ApiError::from(e),
+        })?;
+        let long = trajectories
+            .iter()
+            .filter(|t| t.actions.len() >= h.min_steps && t.states.len() > t.actions.len())
+            .count();
+        if long < 3 * k {
+            return Err(ApiError::invalid_field(
+                "hidden_features",
+                format!(
+                    "{long} stored trajectories have states and at least {} actions: too few to learn {k} hidden features",
+                    h.min_steps
+                ),
+            ));
+        }
+        opts.hidden = Some(h);
+    }
     // Labels are checked before the job starts so that a typo is a 422, not a failed job.
     dataset::resolve_label(&lines, &opts.label, opts.classify)?;
     if let Some(p) = &opts.performance {
@@ -218,6 +258,7 @@ async fn start_conditions(
         "label": opts.label, "performance": opts.performance, "max_depth": opts.params.max_depth,
         "min_leaf": opts.params.min_samples_leaf, "max_leaves": opts.params.max_leaves,
         "test_fraction": opts.test_fraction, "seed": opts.seed, "trajectories": n,
+        "hidden_features": req.hidden_features, "hide": hide,
     });
     let id = state
         .jobs

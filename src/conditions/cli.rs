@@ -9,8 +9,8 @@ use serde_json::json;
 
 use super::dataset::{self, AnalysisOptions};
 use super::{
-    Comparisons, Criterion, FeatureConfig, FeatureMatrix, MatrixFormat, SyntheticSpec, Tree,
-    TreeParams, planted_matrix, tree_svg, write_matrix,
+    Comparisons, Criterion, FeatureConfig, FeatureMatrix, HiddenConfig, MatrixFormat,
+    SyntheticSpec, Tree, TreeParams, planted_matrix, tree_svg, write_matrix,
 };
 
 /// `alpaca conditions …`
@@ -66,6 +66,22 @@ pub struct InputArgs {
     /// Keep constant and duplicated features.
     #[arg(long)]
     pub no_dedup: bool,
+    /// Learn this many hidden experience features (§4.5.2) from the trajectories'
+    /// states and actions and add them as `Hidden 1` … (0: none).
+    #[arg(long, default_value_t = 0)]
+    pub hidden: usize,
+    /// Scenario parameters to treat as hidden (comma-separated, e.g.
+    /// `payload,temperature`): removed from the observable features, and state
+    /// dimensions of the same name removed from the hidden-feature world model.
+    #[arg(long, value_delimiter = ',', value_name = "PARAM,…")]
+    pub hide: Vec<String>,
+    /// Ridge strength of the per-trajectory world-model corrections (hidden features).
+    #[arg(long, default_value_t = 0.05)]
+    pub hidden_ridge: f64,
+    /// Let the per-trajectory corrections include the state columns, not only the
+    /// response to actions and the drift.
+    #[arg(long)]
+    pub hidden_correct_states: bool,
 }
 
 impl InputArgs {
@@ -75,16 +91,34 @@ impl InputArgs {
         Vec<serde_json::Value>,
         Vec<crate::app::Scene>,
         FeatureConfig,
+        Option<HiddenConfig>,
     )> {
         let app = self.app.as_deref().map(crate::app::get).transpose()?;
-        let lines = dataset::read_episodes(&self.episodes)?;
+        let mut lines = dataset::read_episodes(&self.episodes)?;
+        dataset::hide_params(&mut lines, &self.hide)?;
         let scenes = dataset::scenes(app.as_deref(), &lines)?;
         let cfg = FeatureConfig {
             comparisons: self.comparisons.into(),
             dedup: !self.no_dedup,
             ..FeatureConfig::default()
         };
-        Ok((lines, scenes, cfg))
+        let hidden = if self.hidden > 0 {
+            let h = HiddenConfig {
+                components: self.hidden,
+                ridge: self.hidden_ridge,
+                correct_states: self.hidden_correct_states,
+                unobserved: app
+                    .as_deref()
+                    .map(|a| dataset::unobserved_dims(a, &self.hide))
+                    .unwrap_or_default(),
+                ..HiddenConfig::default()
+            };
+            h.validate()?;
+            Some(h)
+        } else {
+            None
+        };
+        Ok((lines, scenes, cfg, hidden))
     }
 }
 
@@ -158,10 +192,8 @@ pub fn run_conditions(args: ConditionsArgs) -> anyhow::Result<()> {
 }
 
 fn run_features(a: FeaturesArgs) -> anyhow::Result<()> {
-    let (_, scenes, cfg) = a.input.load()?;
-    let t0 = Instant::now();
-    let (m, _) = FeatureMatrix::from_scenes(&scenes, &cfg)?;
-    let secs = t0.elapsed().as_secs_f64();
+    let (lines, scenes, cfg, hidden) = a.input.load()?;
+    let (m, hidden, secs) = dataset::feature_matrix(&scenes, &lines, &cfg, hidden.as_ref())?;
     let format = a.format.unwrap_or_else(|| MatrixFormat::from_path(&a.out));
     write_matrix(&m, &a.out, format).with_context(|| format!("writing {}", a.out.display()))?;
     let summary = dataset::FeatureSummary::of(&m, secs);
@@ -172,13 +204,14 @@ fn run_features(a: FeaturesArgs) -> anyhow::Result<()> {
             "features": summary,
             "out": a.out.display().to_string(),
             "format": format,
+            "hidden": hidden,
         }))?
     );
     Ok(())
 }
 
 fn run_tree(a: TreeArgs) -> anyhow::Result<()> {
-    let (lines, scenes, cfg) = a.input.load()?;
+    let (lines, scenes, cfg, hidden) = a.input.load()?;
     let performance = (a.performance != "none").then(|| a.performance.clone());
     let opts = AnalysisOptions {
         label: a.label.clone(),
@@ -197,6 +230,7 @@ fn run_tree(a: TreeArgs) -> anyhow::Result<()> {
         features: cfg,
         test_fraction: a.test_fraction,
         seed: a.seed,
+        hidden,
     };
     let analysis = dataset::analyse(&scenes, &lines, &opts)?;
     if let Some(path) = &a.svg {

@@ -11,8 +11,12 @@ use std::time::Instant;
 use serde::Serialize;
 use serde_json::Value;
 
+use super::features::{FeatureInfo, FeatureKind};
 use super::tree::Performance;
-use super::{ConditionsError, FeatureConfig, FeatureMatrix, Statement, Target, Tree, TreeParams};
+use super::{
+    ConditionsError, FeatureConfig, FeatureMatrix, HiddenConfig, HiddenFeatures, Statement, Target,
+    TrajectoryView, Tree, TreeParams, learn_hidden,
+};
 use crate::app::{Application, Observable, Scene};
 use crate::traj::Scenario;
 
@@ -41,6 +45,155 @@ pub fn read_episodes(path: &Path) -> Result<Vec<Value>, ConditionsError> {
         ));
     }
     Ok(out)
+}
+
+/// Treats scenario parameters as hidden (the report hides payload and temperature
+/// this way): adds each name in `hide` to every line's `scenario.hidden`, so that
+/// neither the application's scene nor the appended observables show it. Every
+/// name must be a parameter of the first scenario.
+pub fn hide_params(lines: &mut [Value], hide: &[String]) -> Result<(), ConditionsError> {
+    if hide.is_empty() {
+        return Ok(());
+    }
+    let first = lines
+        .first()
+        .and_then(|v| lookup(v, "scenario.params"))
+        .and_then(Value::as_object)
+        .ok_or_else(|| {
+            ConditionsError::field("hide", "the episodes carry no scenario parameters")
+        })?;
+    for h in hide {
+        if !first.contains_key(h) {
+            let known: Vec<&str> = first.keys().map(String::as_str).collect();
+            return Err(ConditionsError::field(
+                "hide",
+                format!(
+                    "`{h}` is not a scenario parameter (one of {})",
+                    known.join(", ")
+                ),
+            ));
+        }
+    }
+    for (i, v) in lines.iter_mut().enumerate() {
+        let sc = v
+            .get_mut("scenario")
+            .and_then(Value::as_object_mut)
+            .ok_or_else(|| ConditionsError::field(format!("episodes[{i}].scenario"), "missing"))?;
+        let list = sc
+            .entry("hidden")
+            .or_insert_with(|| Value::Array(Vec::new()));
+        let Value::Array(list) = list else {
+            return Err(ConditionsError::field(
+                format!("episodes[{i}].scenario.hidden"),
+                "is not a list",
+            ));
+        };
+        for h in hide {
+            if !list.iter().any(|x| x.as_str() == Some(h)) {
+                list.push(Value::String(h.clone()));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// State dimensions of `app` whose names are in `hide` (left out of the hidden-feature
+/// world model, as unobserved).
+pub fn unobserved_dims(app: &dyn Application, hide: &[String]) -> Vec<usize> {
+    app.spec()
+        .state
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| hide.iter().any(|h| *h == d.name))
+        .map(|(i, _)| i)
+        .collect()
+}
+
+/// Learns the hidden experience features of the trajectories in `lines` (their
+/// `states` and `actions`), with the true values of the scenarios' hidden
+/// parameters as correlation references.
+pub fn hidden_features(
+    lines: &[Value],
+    cfg: &HiddenConfig,
+) -> Result<HiddenFeatures, ConditionsError> {
+    use serde::Deserialize;
+    let mut states = Vec::with_capacity(lines.len());
+    let mut actions = Vec::with_capacity(lines.len());
+    for (i, v) in lines.iter().enumerate() {
+        let get = |key: &str| -> Result<Vec<Vec<f32>>, ConditionsError> {
+            match v.get(key) {
+                None | Some(Value::Null) => Ok(Vec::new()),
+                Some(x) => Vec::<Vec<f32>>::deserialize(x).map_err(|e| {
+                    ConditionsError::field(format!("episodes[{i}].{key}"), e.to_string())
+                }),
+            }
+        };
+        states.push(get("states")?);
+        actions.push(get("actions")?);
+    }
+    let views: Vec<TrajectoryView> = states
+        .iter()
+        .zip(&actions)
+        .map(|(s, a)| TrajectoryView {
+            states: s,
+            actions: a,
+        })
+        .collect();
+    let mut names = BTreeSet::new();
+    for v in lines {
+        if let Some(Value::Array(h)) = lookup(v, "scenario.hidden") {
+            names.extend(h.iter().filter_map(Value::as_str).map(str::to_string));
+        }
+    }
+    let known: BTreeMap<String, Vec<f64>> = names
+        .into_iter()
+        .map(|n| {
+            let vals = lines
+                .iter()
+                .map(|v| {
+                    lookup(v, "scenario.params")
+                        .and_then(|p| p.get(&n))
+                        .and_then(Value::as_f64)
+                        .unwrap_or(f64::NAN)
+                })
+                .collect();
+            (n, vals)
+        })
+        .collect();
+    learn_hidden(&views, cfg, &known)
+}
+
+/// The experience-feature matrix of the scenes and, with `hidden`, the hidden
+/// features learned from the trajectories appended as continuous columns
+/// `Hidden 1` …; also the seconds spent.
+pub fn feature_matrix(
+    scenes: &[Scene],
+    lines: &[Value],
+    features: &FeatureConfig,
+    hidden: Option<&HiddenConfig>,
+) -> Result<(FeatureMatrix, Option<HiddenFeatures>, f64), ConditionsError> {
+    let t0 = Instant::now();
+    let (mut m, _schema) = FeatureMatrix::from_scenes(scenes, features)?;
+    let h = match hidden {
+        Some(cfg) => {
+            if lines.len() != m.n_samples {
+                return Err(ConditionsError::field(
+                    "episodes",
+                    "one trajectory per scene is needed for hidden features",
+                ));
+            }
+            let h = hidden_features(lines, cfg)?;
+            for (c, vals) in h.components.iter().zip(&h.values) {
+                m.push_continuous(
+                    FeatureInfo::continuous(c.name.clone(), "", FeatureKind::Hidden),
+                    vals.iter().map(|&v| v as f32).collect(),
+                )?;
+            }
+            Some(h)
+        }
+        None => None,
+    };
+    Ok((m, h, t0.elapsed().as_secs_f64()))
 }
 
 /// The scene of every episode: the line's `scene` field when present, otherwise
@@ -303,6 +456,8 @@ pub struct AnalysisOptions {
     pub test_fraction: f64,
     /// Split seed.
     pub seed: u64,
+    /// Learn hidden experience features from the trajectories and add them.
+    pub hidden: Option<HiddenConfig>,
 }
 
 /// Counts describing the feature matrix.
@@ -353,6 +508,14 @@ pub struct HeldOut {
     /// Accuracy of always predicting the training majority class.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub majority_baseline: Option<f64>,
+    /// Brier score of the leaves' class distributions (classification; lower is
+    /// better): the statements are probabilistic, and a tree can be informative
+    /// even where no leaf's majority differs from the overall majority.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub brier: Option<f64>,
+    /// Brier score of the training class frequencies (the no-condition baseline).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub brier_baseline: Option<f64>,
     /// R² (regression).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub r2: Option<f64>,
@@ -378,6 +541,10 @@ pub struct Analysis {
     pub fit_seconds: f64,
     /// Held-out scores.
     pub held_out: HeldOut,
+    /// The hidden experience features, when asked for (their values are matrix
+    /// columns `Hidden 1` …).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hidden: Option<HiddenFeatures>,
     /// One statement per leaf.
     pub statements: Vec<Statement>,
     /// The tree.
@@ -406,9 +573,7 @@ pub fn analyse(
         .as_deref()
         .map(|p| resolve_performance(lines, p))
         .transpose()?;
-    let t0 = Instant::now();
-    let (m, _schema) = FeatureMatrix::from_scenes(scenes, &opts.features)?;
-    let feat_s = t0.elapsed().as_secs_f64();
+    let (m, hidden, feat_s) = feature_matrix(scenes, lines, &opts.features, opts.hidden.as_ref())?;
     if m.n_features() == 0 {
         return Err(ConditionsError::field(
             "episodes",
@@ -448,10 +613,36 @@ pub fn analyse(
                 .map_or(0, |c| c.0) as u32;
             let base = (!test.is_empty())
                 .then(|| test.iter().filter(|&&s| y[s] == maj).count() as f64 / test.len() as f64);
+            let prior: Vec<f64> = counts
+                .iter()
+                .map(|&c| c as f64 / train.len().max(1) as f64)
+                .collect();
+            let brier_of = |p: &dyn Fn(usize) -> Vec<f64>| -> Option<f64> {
+                (!test.is_empty()).then(|| {
+                    test.iter()
+                        .map(|&s| {
+                            p(s).iter()
+                                .enumerate()
+                                .map(|(c, q)| (q - f64::from(u8::from(y[s] as usize == c))).powi(2))
+                                .sum::<f64>()
+                        })
+                        .sum::<f64>()
+                        / test.len() as f64
+                })
+            };
+            let leaf_dist = |s: usize| -> Vec<f64> {
+                let node = &tree.nodes[tree.leaf_of_sample(&m, s)];
+                node.counts
+                    .iter()
+                    .map(|&c| c as f64 / node.n.max(1) as f64)
+                    .collect()
+            };
             HeldOut {
                 n: test.len(),
                 accuracy: tree.accuracy(&m, &test, &target),
                 majority_baseline: base,
+                brier: brier_of(&leaf_dist),
+                brier_baseline: brier_of(&|_| prior.clone()),
                 r2: None,
                 rmse: None,
             }
@@ -462,6 +653,8 @@ pub fn analyse(
                 n: test.len(),
                 accuracy: None,
                 majority_baseline: None,
+                brier: None,
+                brier_baseline: None,
                 r2: sc.map(|s| s.0),
                 rmse: sc.map(|s| s.1),
             }
@@ -475,6 +668,7 @@ pub fn analyse(
         features: FeatureSummary::of(&m, feat_s),
         fit_seconds: fit_s,
         held_out,
+        hidden,
         statements: tree.statements(),
         tree,
     })
@@ -566,11 +760,17 @@ mod tests {
             features: FeatureConfig::default(),
             test_fraction: 0.25,
             seed: 1,
+            hidden: None,
         };
         let a = analyse(&scenes, &lines, &opts).unwrap();
         assert!(a.features.generated > a.features.kept && a.features.kept > 0);
         let acc = a.held_out.accuracy.unwrap();
         assert!(acc > 0.9, "{acc}");
+        let (brier, base) = (
+            a.held_out.brier.unwrap(),
+            a.held_out.brier_baseline.unwrap(),
+        );
+        assert!(brier < 0.5 * base, "Brier {brier} vs baseline {base}");
         let best = a
             .statements
             .iter()
@@ -612,18 +812,6 @@ mod tests {
             "{}",
             best.text
         );
-        // A numeric label gives a regression tree (its held-out R² on this planted data
-        // came out below 0.9: not yet investigated, see the report); then bad inputs.
-        let reg = analyse(
-            &scenes,
-            &lines,
-            &AnalysisOptions {
-                label: "time".into(),
-                ..opts.clone()
-            },
-        )
-        .unwrap();
-        assert_eq!(reg.task, "regression");
         let err = |o: AnalysisOptions| analyse(&scenes, &lines, &o).unwrap_err().to_string();
         assert!(
             err(AnalysisOptions {
@@ -655,5 +843,178 @@ mod tests {
             .contains("min_leaf")
         );
         assert!(analyse(&[], &[], &opts).is_err());
+    }
+
+    /// Episodes of a point mass pushed by random forces, with a `mass` scenario
+    /// parameter that only the dynamics reveal once it is hidden; success is
+    /// planted as `mass < 2`.
+    fn hidden_mass_lines(n: usize) -> Vec<Value> {
+        let mut state = 7u64;
+        let mut unit = move || {
+            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        };
+        (0..n)
+            .map(|_| {
+                let m = 1.0 + 2.0 * unit();
+                let (x0, y0) = (unit() - 0.5, unit() - 0.5);
+                let (mut p, mut v) = ([x0, y0], [0.0f64; 2]);
+                let (mut states, mut actions) = (Vec::new(), Vec::new());
+                for _ in 0..60 {
+                    states.push(vec![p[0], p[1], v[0], v[1]]);
+                    let f = [2.0 * unit() - 1.0, 2.0 * unit() - 1.0];
+                    for j in 0..2 {
+                        v[j] += (f[j] / m - 0.2 * v[j]) * 0.1;
+                        p[j] += v[j] * 0.1;
+                    }
+                    actions.push(f.to_vec());
+                }
+                states.push(vec![p[0], p[1], v[0], v[1]]);
+                let success = m < 2.0;
+                json!({
+                    "scenario": {"app": "mass", "seed": 0, "params": {"mass": m, "x0": x0, "y0": y0}},
+                    "scene": {
+                        "elements": [
+                            {"name": "origin", "geom": {"kind": "point", "p": [0.0, 0.0, 0.0]}},
+                            {"name": "start", "geom": {"kind": "point", "p": [x0, y0, 0.0]}},
+                        ],
+                        "observables": [],
+                    },
+                    "states": states,
+                    "actions": actions,
+                    "outcome": {"success": success, "reason": if success { "success" } else { "timeout" },
+                                "metrics": {}},
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_hidden_parameter_is_found_through_the_hidden_features() {
+        let mut lines = hidden_mass_lines(300);
+        let opts = AnalysisOptions {
+            label: "success".into(),
+            classify: false,
+            performance: Some("success".into()),
+            params: TreeParams {
+                max_depth: 1,
+                min_samples_leaf: 10,
+                ..TreeParams::default()
+            },
+            features: FeatureConfig::default(),
+            test_fraction: 0.25,
+            seed: 1,
+            hidden: Some(HiddenConfig::default()),
+        };
+        // Observable: the mass is a feature and the tree splits on it.
+        let sc = scenes(None, &lines).unwrap();
+        let a = analyse(&sc, &lines, &opts).unwrap();
+        assert_eq!(a.tree.nodes[0].split.as_ref().unwrap().name, "mass");
+        // Hidden: no `mass` feature is left, and `Hidden 1` takes its place.
+        assert!(
+            hide_params(&mut lines, &["nope".into()])
+                .unwrap_err()
+                .to_string()
+                .contains("hide")
+        );
+        hide_params(&mut lines, &["mass".into()]).unwrap();
+        let sc = scenes(None, &lines).unwrap();
+        let (m, h, _) = feature_matrix(&sc, &lines, &opts.features, opts.hidden.as_ref()).unwrap();
+        assert!(m.find("mass").is_none());
+        assert!(m.find("Hidden 1").is_some() && m.find("Hidden 2").is_some());
+        let h = h.unwrap();
+        assert!(
+            h.components[0].correlations["mass"].abs() > 0.9,
+            "{:?}",
+            h.components
+        );
+        let a = analyse(&sc, &lines, &opts).unwrap();
+        let root = a.tree.nodes[0].split.as_ref().unwrap();
+        assert_eq!(root.name, "Hidden 1", "{:#?}", a.statements);
+        assert!(a.held_out.accuracy.unwrap() > 0.85, "{:?}", a.held_out);
+        assert!(a.hidden.is_some());
+        // Without states and actions there is nothing to learn from.
+        let bare: Vec<Value> = planted_lines(40);
+        let sc = scenes(None, &bare).unwrap();
+        let e = analyse(&sc, &bare, &opts).unwrap_err().to_string();
+        assert!(e.contains("episodes") && e.contains("actions"), "{e}");
+    }
+
+    /// The numeric label `time` (2 s on success, 10 s otherwise) is a scaled copy of
+    /// the planted class, so the MSE tree must make exactly the Gini tree's splits
+    /// (variance of a two-valued label is proportional to its Gini impurity), its
+    /// leaves must hold the exact training means, and held-out R² must be high.
+    ///
+    /// Why 1280 samples and not the 320 of the classification test: each held-out
+    /// sample on the wrong side of the planted boundary costs (10 − 2)² = 64 against
+    /// a total variance of ≈ 12.8 per sample, so with 80 held-out samples three
+    /// boundary samples (threshold 0.0196 instead of 0.02 with 240 training samples,
+    /// or a 10-sample leaf forced by `min_leaf`) already pull R² down to 0.82–0.85
+    /// on some splits (measured: 0.82 to 0.999 over split seeds 0–7) although the
+    /// tree is the planted rule. With 960 training samples R² is ≥ 0.97 on every
+    /// one of those seeds.
+    #[test]
+    fn regression_tree_fits_the_planted_step_exactly() {
+        let lines = planted_lines(1280);
+        let scenes = scenes(None, &lines).unwrap();
+        let opts = AnalysisOptions {
+            label: "time".into(),
+            classify: false,
+            performance: Some("success".into()),
+            params: TreeParams {
+                max_depth: 2,
+                min_samples_leaf: 10,
+                ..TreeParams::default()
+            },
+            features: FeatureConfig::default(),
+            test_fraction: 0.25,
+            seed: 1,
+            hidden: None,
+        };
+        let reg = analyse(&scenes, &lines, &opts).unwrap();
+        assert_eq!(reg.task, "regression");
+        let class = analyse(
+            &scenes,
+            &lines,
+            &AnalysisOptions {
+                label: "success".into(),
+                ..opts.clone()
+            },
+        )
+        .unwrap();
+        let splits = |t: &Tree| -> Vec<(String, Option<f64>)> {
+            t.nodes
+                .iter()
+                .filter_map(|n| n.split.as_ref().map(|s| (s.name.clone(), s.threshold)))
+                .collect()
+        };
+        assert_eq!(splits(&reg.tree), splits(&class.tree));
+        let mut names: Vec<String> = splits(&reg.tree).into_iter().map(|s| s.0).collect();
+        names.sort();
+        assert_eq!(
+            names,
+            vec!["Distance(ball center, target center)", "ball radius"]
+        );
+        // Leaf values are the training means: pure leaves hold exactly 2 or 10 s, and
+        // every leaf's value is its performance-weighted mean 10 − 8·success rate.
+        for leaf in reg.tree.leaves() {
+            let node = &reg.tree.nodes[leaf];
+            let rate = node.performance.as_ref().unwrap().mean;
+            assert!((node.value - (10.0 - 8.0 * rate)).abs() < 1e-9, "{node:?}");
+        }
+        assert!(
+            reg.tree
+                .leaves()
+                .iter()
+                .any(|&l| reg.tree.nodes[l].value == 2.0),
+            "{:#?}",
+            reg.tree
+        );
+        let r2 = reg.held_out.r2.unwrap();
+        assert!(r2 > 0.95, "held-out R² {r2}");
+        assert!(reg.held_out.rmse.unwrap() < 1.0);
     }
 }

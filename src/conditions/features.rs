@@ -103,6 +103,8 @@ pub enum FeatureKind {
     Comparison,
     /// A feature supplied directly as a column (synthetic data, benchmarks).
     Column,
+    /// A hidden experience feature learned from the trajectories (§4.5.2).
+    Hidden,
 }
 
 /// Name, unit and provenance of one feature column.
@@ -370,6 +372,15 @@ impl FeatureSchema {
         if cfg.role_groups {
             let n_base = scene.elements.len();
             for (gi, (role, members)) in groups.iter().enumerate() {
+                // "The obstacle closest to X" over a plane and boxes has no single
+                // set of parts: groups mixing element kinds are not ranked.
+                let k0 = kind_tag(&scene.elements[members[0]].geom);
+                if members
+                    .iter()
+                    .any(|&m| kind_tag(&scene.elements[m].geom) != k0)
+                {
+                    continue;
+                }
                 for r in 0..n_base {
                     if members.contains(&r) || matches!(scene.elements[r].geom, Geom::Vector { .. })
                     {
@@ -760,7 +771,15 @@ impl FeatureSchema {
         let dists: Vec<f64> = self
             .distances
             .iter()
-            .map(|&(a, b)| g::distance(&view_geoms[a], &view_geoms[b]).unwrap_or(f64::NAN))
+            .map(|&(a, b)| {
+                // A role without a member in this scene has NaN geometry: the distance
+                // is missing (the primitives clamp with `max`, which would hide NaN).
+                if has_nan(&view_geoms[a]) || has_nan(&view_geoms[b]) {
+                    f64::NAN
+                } else {
+                    g::distance(&view_geoms[a], &view_geoms[b]).unwrap_or(f64::NAN)
+                }
+            })
             .collect();
         let dir = |si: usize| g::direction(geom_of(si)).unwrap_or([0.0; 3]);
         let vals = self
@@ -804,6 +823,201 @@ impl FeatureSchema {
         );
         Ok(out)
     }
+}
+
+fn layout_key(s: &Scene) -> impl Iterator<Item = (&str, &'static str)> + '_ {
+    s.elements
+        .iter()
+        .map(|e| (e.name.as_str(), kind_tag(&e.geom)))
+        .chain(
+            s.observables
+                .iter()
+                .map(|o| (o.name.as_str(), "observable")),
+        )
+}
+
+/// Whether every scene has the first one's elements (names, kinds) and observables.
+fn same_layouts(scenes: &[Scene]) -> bool {
+    let Some(first) = scenes.first() else {
+        return true;
+    };
+    scenes.iter().all(|s| {
+        s.elements.len() == first.elements.len()
+            && s.observables.len() == first.observables.len()
+            && layout_key(s).eq(layout_key(first))
+    })
+}
+
+fn has_nan(geom: &Geom) -> bool {
+    let nan3 = |v: &[f64; 3]| v.iter().any(|x| x.is_nan());
+    match geom {
+        Geom::Point { p } => nan3(p),
+        Geom::Segment { a, b } => nan3(a) || nan3(b),
+        Geom::Circle { center, radius } | Geom::Sphere { center, radius } => {
+            nan3(center) || radius.is_nan()
+        }
+        Geom::Box { center, half, yaw } => nan3(center) || nan3(half) || yaw.is_nan(),
+        Geom::Vector { origin, v } => nan3(origin) || nan3(v),
+        Geom::Plane { point, normal } => nan3(point) || nan3(normal),
+    }
+}
+
+/// The same kind of geometry with every number NaN (a role with no member in a scene).
+fn nan_like(geom: &Geom) -> Geom {
+    let n = [f64::NAN; 3];
+    match geom {
+        Geom::Point { .. } => Geom::Point { p: n },
+        Geom::Segment { .. } => Geom::Segment { a: n, b: n },
+        Geom::Circle { .. } => Geom::Circle {
+            center: n,
+            radius: f64::NAN,
+        },
+        Geom::Box { .. } => Geom::Box {
+            center: n,
+            half: n,
+            yaw: f64::NAN,
+        },
+        Geom::Vector { .. } => Geom::Vector { origin: n, v: n },
+        Geom::Plane { .. } => Geom::Plane {
+            point: n,
+            normal: n,
+        },
+        Geom::Sphere { .. } => Geom::Sphere {
+            center: n,
+            radius: f64::NAN,
+        },
+    }
+}
+
+/// Brings scenes with different element sets (a varying number of buildings …) to
+/// one layout, so that every feature means the same in every scene:
+///
+/// - elements present in every scene (same name and kind) are kept, in the first
+///   scene's order, with their roles; so are observables present in every scene;
+/// - an element missing from some scenes is reached only through its roles: for
+///   each such role `R` (members of the kind it first appears with) and each kept
+///   non-vector element `E` not carrying `R`, the scene gets the elements
+///   `R closest to E` and `R furthest from E` (just `R` when no scene has more than
+///   one member) — the report's "labelled by role" elements. A scene without a
+///   member of `R` gets NaN geometry there (its distances are missing values,
+///   which trees send right, and its comparisons are false).
+pub fn normalise_layouts(scenes: &[Scene]) -> Vec<Scene> {
+    let Some(first) = scenes.first() else {
+        return Vec::new();
+    };
+    let mut common: Vec<(String, &'static str)> = first
+        .elements
+        .iter()
+        .map(|e| (e.name.clone(), kind_tag(&e.geom)))
+        .collect();
+    let mut obs: Vec<String> = first.observables.iter().map(|o| o.name.clone()).collect();
+    for s in &scenes[1..] {
+        common.retain(|(n, k)| {
+            s.elements
+                .iter()
+                .any(|e| &e.name == n && kind_tag(&e.geom) == *k)
+        });
+        obs.retain(|n| s.observables.iter().any(|o| &o.name == n));
+    }
+    let is_common = |e: &crate::app::Element| {
+        common
+            .iter()
+            .any(|(n, k)| *n == e.name && *k == kind_tag(&e.geom))
+    };
+    // Roles carried by variable elements, with the kind of their first member and
+    // the most members any scene has.
+    let mut roles: Vec<(String, Geom, usize)> = Vec::new();
+    for s in scenes {
+        for e in s.elements.iter().filter(|e| !is_common(e)) {
+            for r in &e.roles {
+                if !roles.iter().any(|(n, _, _)| n == r) {
+                    roles.push((r.clone(), nan_like(&e.geom), 0));
+                }
+            }
+        }
+    }
+    for (r, template, most) in &mut roles {
+        let k = kind_tag(template);
+        *most = scenes
+            .iter()
+            .map(|s| {
+                s.elements
+                    .iter()
+                    .filter(|e| kind_tag(&e.geom) == k && e.roles.iter().any(|x| x == r))
+                    .count()
+            })
+            .max()
+            .unwrap_or(0);
+    }
+    scenes
+        .iter()
+        .map(|s| {
+            let mut elements: Vec<crate::app::Element> = common
+                .iter()
+                .filter_map(|(n, _)| s.elements.iter().find(|e| &e.name == n).cloned())
+                .collect();
+            let mut extra: Vec<crate::app::Element> = Vec::new();
+            for (r, template, most) in &roles {
+                let k = kind_tag(template);
+                let members: Vec<&crate::app::Element> = s
+                    .elements
+                    .iter()
+                    .filter(|e| kind_tag(&e.geom) == k && e.roles.iter().any(|x| x == r))
+                    .collect();
+                if *most <= 1 {
+                    let geom = members.first().map_or(template.clone(), |m| m.geom.clone());
+                    extra.push(crate::app::Element {
+                        name: r.clone(),
+                        roles: Vec::new(),
+                        geom,
+                    });
+                    continue;
+                }
+                for reference in &elements {
+                    if matches!(reference.geom, Geom::Vector { .. })
+                        || reference.roles.iter().any(|x| x == r)
+                    {
+                        continue;
+                    }
+                    let rg = reference_geom(&reference.geom);
+                    for closest in [true, false] {
+                        let mut best: Option<(&crate::app::Element, f64)> = None;
+                        for m in &members {
+                            let Some(d) = g::distance(&m.geom, &rg).filter(|d| !d.is_nan()) else {
+                                continue;
+                            };
+                            if best.is_none_or(|(_, b)| if closest { d < b } else { d > b }) {
+                                best = Some((m, d));
+                            }
+                        }
+                        let word = if closest {
+                            "closest to"
+                        } else {
+                            "furthest from"
+                        };
+                        extra.push(crate::app::Element {
+                            name: format!("{r} {word} {}", reference.name),
+                            roles: Vec::new(),
+                            geom: best.map_or(template.clone(), |(m, _)| m.geom.clone()),
+                        });
+                    }
+                }
+            }
+            for e in extra {
+                if !elements.iter().any(|x| x.name == e.name) {
+                    elements.push(e);
+                }
+            }
+            let observables = obs
+                .iter()
+                .filter_map(|n| s.observables.iter().find(|o| &o.name == n).cloned())
+                .collect();
+            crate::app::Scene {
+                elements,
+                observables,
+            }
+        })
+        .collect()
 }
 
 /// Whether two slots always resolve to the same element (an alias and its element).
@@ -940,9 +1154,20 @@ impl FeatureMatrix {
         scenes: &[Scene],
         cfg: &FeatureConfig,
     ) -> Result<(Self, FeatureSchema), ConditionsError> {
-        let first = scenes.first().ok_or_else(|| {
-            ConditionsError::field("episodes", "no scenes: the data set is empty")
-        })?;
+        if scenes.is_empty() {
+            return Err(ConditionsError::field(
+                "episodes",
+                "no scenes: the data set is empty",
+            ));
+        }
+        let normalised;
+        let scenes = if same_layouts(scenes) {
+            scenes
+        } else {
+            normalised = normalise_layouts(scenes);
+            normalised.as_slice()
+        };
+        let first = &scenes[0];
         let schema = FeatureSchema::new(first, cfg)?;
         scenes
             .par_iter()
@@ -1143,6 +1368,25 @@ impl FeatureMatrix {
         self.binary = out;
     }
 
+    /// Appends a continuous column (not de-duplicated), e.g. a hidden feature.
+    pub fn push_continuous(
+        &mut self,
+        info: FeatureInfo,
+        col: Vec<f32>,
+    ) -> Result<(), ConditionsError> {
+        if col.len() != self.n_samples {
+            return Err(ConditionsError::field(info.name, "column length differs"));
+        }
+        if info.binary {
+            return Err(ConditionsError::field(info.name, "is not continuous"));
+        }
+        self.columns.push(Column::Continuous(self.continuous.len()));
+        self.features.push(info);
+        self.continuous.push(col);
+        self.generated += 1;
+        Ok(())
+    }
+
     /// Number of feature columns.
     pub fn n_features(&self) -> usize {
         self.features.len()
@@ -1189,6 +1433,100 @@ mod tests {
             roles: roles.iter().map(|r| r.to_string()).collect(),
             geom,
         }
+    }
+
+    /// A UAV-like scene with `n` buildings (boxes with roles `building` and
+    /// `obstacle`, the latter shared with the ground plane).
+    fn city(n: usize, uav_x: f64) -> Scene {
+        let mut elements = vec![
+            el(
+                "uav",
+                &["aircraft"],
+                Geom::Point {
+                    p: [uav_x, 0.0, 50.0],
+                },
+            ),
+            el(
+                "heading",
+                &["aircraft"],
+                Geom::Vector {
+                    origin: [uav_x, 0.0, 50.0],
+                    v: [1.0, 0.0, 0.0],
+                },
+            ),
+            el(
+                "ground",
+                &["obstacle"],
+                Geom::Plane {
+                    point: [0.0; 3],
+                    normal: [0.0, 0.0, 1.0],
+                },
+            ),
+            el(
+                "goal",
+                &[],
+                Geom::Point {
+                    p: [100.0, 0.0, 50.0],
+                },
+            ),
+        ];
+        for i in 0..n {
+            elements.push(el(
+                &format!("building {i}"),
+                &["building", "obstacle"],
+                Geom::Box {
+                    center: [20.0 + 40.0 * i as f64, 0.0, 10.0],
+                    half: [5.0, 5.0, 10.0],
+                    yaw: 0.0,
+                },
+            ));
+        }
+        Scene {
+            elements,
+            observables: vec![Observable {
+                name: "wind".into(),
+                unit: "m/s".into(),
+                value: uav_x / 10.0,
+            }],
+        }
+    }
+
+    #[test]
+    fn varying_element_sets_are_reached_through_roles() {
+        let scenes = vec![city(0, 0.0), city(1, 10.0), city(2, 70.0), city(2, 5.0)];
+        let norm = normalise_layouts(&scenes);
+        assert!(same_layouts(&norm));
+        let names: Vec<&str> = norm[0].elements.iter().map(|e| e.name.as_str()).collect();
+        assert!(names.contains(&"building closest to uav"), "{names:?}");
+        assert!(names.contains(&"building furthest from goal"), "{names:?}");
+        assert!(
+            !names.iter().any(|n| n.starts_with("building 0")),
+            "{names:?}"
+        );
+        // The ground is no reference of `obstacle` (it is one); vectors are none at all.
+        assert!(!names.contains(&"obstacle closest to ground"), "{names:?}");
+        assert!(!names.iter().any(|n| n.ends_with(" heading")), "{names:?}");
+        let (m, _) = FeatureMatrix::from_scenes(&scenes, &FeatureConfig::default()).unwrap();
+        let f = m
+            .find("Distance(uav, building closest to uav)")
+            .unwrap_or_else(|| {
+                panic!(
+                    "{:?}",
+                    m.features.iter().map(|f| &f.name).collect::<Vec<_>>()
+                )
+            });
+        // No building: missing. Uav at x = 10: building 0 (x 15..25, z 0..20) is
+        // √(5² + 30²) away; at x = 70: building 1 (x 55..65) is √(5² + 30²) too.
+        assert!(m.value(f, 0).is_nan());
+        let d = (25.0f64 + 900.0).sqrt();
+        assert!((m.value(f, 1) - d).abs() < 1e-4, "{}", m.value(f, 1));
+        assert!((m.value(f, 2) - d).abs() < 1e-4, "{}", m.value(f, 2));
+        let far = m.find("Distance(uav, building furthest from uav)").unwrap();
+        // Uav at x = 5: building 1 (x 55..65) is the furthest, √(50² + 30²).
+        assert!((m.value(far, 3) - (2500.0f64 + 900.0).sqrt()).abs() < 1e-4);
+        // Unchanged layouts are not touched.
+        let same = vec![city(1, 0.0), city(1, 3.0)];
+        assert_eq!(normalise_layouts(&same)[1], same[1].clone());
     }
 
     fn scene(ball: [f64; 2], radius: f64) -> Scene {
@@ -1396,12 +1734,29 @@ mod tests {
     }
 
     #[test]
-    fn layout_mismatch_is_an_error() {
+    fn layout_mismatch_keeps_only_what_every_scene_has() {
+        // An element that is not in every scene and has no role cannot mean the same
+        // thing everywhere: it is left out (and so is an observable some scenes lack).
         let mut b = scene([0.0, 0.0], 0.1);
         b.elements[1].name = "puck".into();
-        let err =
-            FeatureMatrix::from_scenes(&[scene([0.0, 0.0], 0.1), b], &FeatureConfig::default());
-        assert!(err.is_err());
+        b.observables.clear();
+        let cfg = FeatureConfig {
+            dedup: false,
+            ..FeatureConfig::default()
+        };
+        let (m, _) = FeatureMatrix::from_scenes(&[scene([0.3, 0.0], 0.1), b], &cfg).unwrap();
+        let all: Vec<&str> = m
+            .features
+            .iter()
+            .flat_map(|f| {
+                std::iter::once(f.name.as_str()).chain(f.aliases.iter().map(|a| a.as_str()))
+            })
+            .collect();
+        assert!(
+            !all.iter().any(|n| n.contains("ball") || n.contains("puck")),
+            "{all:?}"
+        );
+        assert!(all.iter().any(|n| n.contains("origin")), "{all:?}");
         assert!(FeatureMatrix::from_scenes(&[], &FeatureConfig::default()).is_err());
     }
 }

@@ -6,12 +6,14 @@
 //! [`Tree::fit`] (a depth/leaf-limited tree), [`Tree::statements`] (one sentence per
 //! leaf) and [`tree_svg`] (a Figure-13-style drawing). [`dataset`] turns episode
 //! files (JSON lines of trajectories) into scenes and labels. Hidden experience
-//! features (§4.5.2) are not implemented here.
+//! features (§4.5.2, [`learn_hidden`]) are learned from the trajectories' states
+//! and actions and appended to the matrix as `Hidden 1`, `Hidden 2` ….
 
 pub mod cli;
 pub mod dataset;
 mod features;
 pub mod geometry;
+mod hidden;
 mod matrix_io;
 mod statements;
 mod svg;
@@ -20,7 +22,10 @@ mod tree;
 
 pub use features::{
     BitColumns, Column, Comparisons, FeatureConfig, FeatureInfo, FeatureKind, FeatureMatrix,
-    FeatureSchema,
+    FeatureSchema, normalise_layouts,
+};
+pub use hidden::{
+    HiddenComponent, HiddenConfig, HiddenFeatures, TrajectoryView, learn_hidden, pearson,
 };
 pub use matrix_io::{MatrixFormat, read_binary, write_matrix};
 pub use statements::{Condition, Statement, format_quantity};

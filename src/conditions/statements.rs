@@ -57,7 +57,8 @@ pub fn format_quantity(v: f64, unit: &str) -> String {
     match unit {
         "m" if v.abs() < 1.0 => format!("{} cm", sig(v * 100.0, 3)),
         "deg" | "°" => format!("{}°", sig(v, 3)),
-        "" => sig(v, 3),
+        // `1` is the SI way of writing "dimensionless" (a battery fraction).
+        "" | "1" => sig(v, 3),
         "%" => format!("{}%", sig(v, 3)),
         u => format!("{} {u}", sig(v, 3)),
     }
@@ -334,6 +335,7 @@ mod tests {
         assert_eq!(format_quantity(1.5, "m"), "1.5 m");
         assert_eq!(format_quantity(-37.26, "deg"), "-37.3°");
         assert_eq!(format_quantity(0.4, ""), "0.4");
+        assert_eq!(format_quantity(0.314, "1"), "0.314");
         assert_eq!(format_quantity(2.0, "kg"), "2 kg");
     }
 }

@@ -145,6 +145,19 @@ async fn bad_conditions_requests_name_the_field() {
             json!({"label": "success", "criterion": "chaos"}),
             "criterion",
         ),
+        (
+            json!({"label": "success", "hidden_features": 0}),
+            "hidden_features",
+        ),
+        // The planted trajectories carry no states: nothing to learn hidden features from.
+        (
+            json!({"label": "success", "hidden_features": 2}),
+            "hidden_features",
+        ),
+        (
+            json!({"label": "success", "hide": ["no_such_param"]}),
+            "hide",
+        ),
     ] {
         let e = app
             .client
