@@ -84,15 +84,16 @@ pub struct InputArgs {
     pub hidden_correct_states: bool,
 }
 
+/// Episodes (with any `--hide` applied), their scenes, and the feature options.
+type Loaded = (
+    Vec<serde_json::Value>,
+    Vec<crate::app::Scene>,
+    FeatureConfig,
+    Option<HiddenConfig>,
+);
+
 impl InputArgs {
-    fn load(
-        &self,
-    ) -> anyhow::Result<(
-        Vec<serde_json::Value>,
-        Vec<crate::app::Scene>,
-        FeatureConfig,
-        Option<HiddenConfig>,
-    )> {
+    fn load(&self) -> anyhow::Result<Loaded> {
         let app = self.app.as_deref().map(crate::app::get).transpose()?;
         let mut lines = dataset::read_episodes(&self.episodes)?;
         dataset::hide_params(&mut lines, &self.hide)?;

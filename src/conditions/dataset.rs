@@ -104,7 +104,7 @@ pub fn unobserved_dims(app: &dyn Application, hide: &[String]) -> Vec<usize> {
         .state
         .iter()
         .enumerate()
-        .filter(|(_, d)| hide.iter().any(|h| *h == d.name))
+        .filter(|(_, d)| hide.contains(&d.name))
         .map(|(i, _)| i)
         .collect()
 }

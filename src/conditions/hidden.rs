@@ -444,7 +444,9 @@ pub fn learn_hidden(
         let m = theta * &l;
         DVector::from_iterator(m.len(), m.iter().copied())
     };
-    let codes: Vec<(DVector<f64>, DVector<f64>, DVector<f64>, DMatrix<f64>)> = per
+    // (code of the whole trajectory, of its first half, of its second half, Θ).
+    type Codes = (DVector<f64>, DVector<f64>, DVector<f64>, DMatrix<f64>);
+    let codes: Vec<Codes> = per
         .par_iter()
         .map(|((a, b), h1, h2, n)| {
             let zero = || DMatrix::zeros(ny, nx);
@@ -557,6 +559,9 @@ pub fn learn_hidden(
 mod tests {
     use super::*;
 
+    /// States and actions of one episode.
+    type Episode = (Vec<Vec<f32>>, Vec<Vec<f32>>);
+
     fn unit(state: &mut u64) -> f64 {
         *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = *state;
@@ -568,12 +573,7 @@ mod tests {
     /// A 2-D point mass pushed by random forces: `v' = v + (F/m − c v) dt`, with a
     /// hidden mass `m` per trajectory and, as a second state column, the mass itself
     /// (which the learner is told is unobserved).
-    fn point_mass(
-        n: usize,
-        steps: usize,
-        seed: u64,
-        mass_span: f64,
-    ) -> (Vec<(Vec<Vec<f32>>, Vec<Vec<f32>>)>, Vec<f64>) {
+    fn point_mass(n: usize, steps: usize, seed: u64, mass_span: f64) -> (Vec<Episode>, Vec<f64>) {
         let mut st = seed;
         let mut trajs = Vec::new();
         let mut masses = Vec::new();
