@@ -1,21 +1,27 @@
 //! Pusher policies: [`RandomAgent`] (uniform torques), [`ExpertAgent`] (the MPC
 //! expert of [`super::expert`], slow, used for training and comparisons) and the
 //! distilled MLP ([`MlpWeights`]; [`MlpAgent`] runs it in plain Rust per step,
-//! [`TchPolicy`] runs it on batches of tensors for world-model forecasting).
+//! [`TchPolicy`] runs the same weights on batches of tensors for world-model
+//! forecasting; a test checks that both give the same logits).
 //!
-//! The MLP sees 30 normalised features computed from the 12-D state and the 2-D
-//! task ([`features`]) and has two ReLU hidden layers. Its output is one score per
-//! controller primitive of the expert ([`super::expert::CANDIDATES`]), trained to
-//! predict minus that primitive's MPC rollout cost; the policy applies the arg-max
-//! primitive's control law (inverse kinematics + speed-capped PD, bounded torques).
-//! So the network distils the *planning* (the MPC's evaluation of each primitive
-//! from here) while the primitives' feedback laws are shared with the expert.
-//! The result is a deterministic feed-forward map from state and task to torques
-//! that needs no simulator or rollouts. **Status:** it reaches about a third of the
-//! expert's success (see the report note); regressing torques, joint set-points or
-//! hand points, or classifying the expert's choice, were tried first and did worse
-//! (held-out success 15–25%). Weights are JSON (`models/pusher/policy.json`), written by
-//! `alpaca train-agent --app pusher`.
+//! The MLP sees [`N_FEATURES`] normalised features computed from the 12-D state and
+//! the 2-D task ([`features`]: the state and task, and what each controller
+//! primitive would do now) and has two ReLU hidden layers. Its output is one logit
+//! per controller primitive of the expert ([`super::expert::CANDIDATES`]), trained
+//! (see `train.rs`) on the MPC's rollout cost of every primitive: cost-sensitive
+//! (expected regret under the softmax) plus cross-entropy to soft targets
+//! `softmax(−(cost − min cost)/τ)`. The policy applies the arg-max primitive's
+//! control law (inverse kinematics + speed-capped PD, bounded torques), so the
+//! network distils the *planning* (the MPC's evaluation of each primitive from
+//! here) while the feedback laws are shared with the expert. The result is a
+//! deterministic feed-forward map from state and task to torques that needs no
+//! simulator or rollouts; the per-step forward is plain Rust over flat row-major
+//! weights on stack buffers (no heap allocation). **Status:** it reaches well under
+//! the expert's success (about a third of episodes; the expert about 85%): the
+//! 10-step rollout cost that separates the primitives is hard to predict from the
+//! state (see `train.rs` and the issue notes). Weights are JSON
+//! (`models/pusher/policy.json`), written by `alpaca train-agent --app pusher`.
+//! [`expectation_bias`] is the hook for [`Expectations`] (`min_speed`).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -29,14 +35,31 @@ use super::*;
 use crate::app::{Agent, BatchPolicy, Expectations, Observation};
 use crate::traj::Scenario;
 
+/// Number of state/task features (the first block of [`features`]).
+pub const N_BASE_FEATURES: usize = 30;
+/// Features per controller primitive (its torques now, its desired hand point, and
+/// a kinematic preview of where it takes the hand: see [`preview`]).
+pub const PER_PRIMITIVE: usize = 4 + N_PREVIEW;
+/// Features of a primitive's kinematic preview ([`preview`]).
+pub const N_PREVIEW: usize = 6;
+/// Control steps a [`preview`] looks ahead.
+pub const PREVIEW_STEPS: usize = 10;
+/// Number of controller primitives (network outputs).
+pub const N_PRIMITIVES: usize = 12;
 /// Number of MLP input features.
-pub const N_FEATURES: usize = 30;
+pub const N_FEATURES: usize = N_BASE_FEATURES + PER_PRIMITIVE * N_PRIMITIVES;
+/// Widest layer the per-step forward supports (checked on load).
+pub const MAX_WIDTH: usize = 512;
 
-/// Normalised policy features of one state and task: the raw state (angles as
-/// sin/cos), relative positions, the ball→target direction, the hand's position in
-/// that direction's frame, and the joint errors to the inverse-kinematics solutions
-/// (both elbow signs) that put the hand behind the ball. All are deterministic
-/// functions of the 12-D state and 2-D task.
+/// Normalised policy features of one state and task. First block (30): the raw
+/// state (angles as sin/cos), relative positions, the ball→target direction, the
+/// hand's position in that direction's frame, and the joint errors to the
+/// inverse-kinematics solutions (both elbow signs) that put the hand behind the
+/// ball. Second block (4 per controller primitive of [`super::expert::CANDIDATES`]):
+/// the torques that primitive would apply now (over the bounds) and its desired
+/// hand point relative to the hand (over 10 cm, clamped to ±6), so the network sees
+/// what each of its choices would do. All are deterministic functions of the 12-D
+/// state and 2-D task.
 pub fn features(s: &[f32], task: &[f32]) -> [f32; N_FEATURES] {
     use super::geometry::{HAND_RADIUS, inverse_kinematics, wrap_angle};
     use std::f32::consts::PI;
@@ -56,7 +79,7 @@ pub fn features(s: &[f32], task: &[f32]) -> [f32; N_FEATURES] {
     let pb = [bx - ux * behind, by - uy * behind];
     let (a1, a2) = inverse_kinematics(pb, 1.0);
     let (b1, b2) = inverse_kinematics(pb, -1.0);
-    [
+    let base = [
         s[S_Q1].sin(),
         s[S_Q1].cos(),
         s[S_Q2] / 2.8,
@@ -87,6 +110,78 @@ pub fn features(s: &[f32], task: &[f32]) -> [f32; N_FEATURES] {
         wrap_angle(b1 - s[S_Q1]) / PI,
         (b2 - s[S_Q2]) / PI,
         (s[S_Q2] + s[S_Q1]).sin(),
+    ];
+    let mut f = [0.0f32; N_FEATURES];
+    f[..N_BASE_FEATURES].copy_from_slice(&base);
+    let target = [tx, ty];
+    for (k, c) in super::expert::CANDIDATES
+        .iter()
+        .take(N_PRIMITIVES)
+        .enumerate()
+    {
+        let tau = super::expert::control(s, target, c);
+        let p = super::expert::desired_point(s, target, c);
+        let o = N_BASE_FEATURES + PER_PRIMITIVE * k;
+        f[o] = tau[0] / TORQUE_MAX[0];
+        f[o + 1] = tau[1] / TORQUE_MAX[1];
+        f[o + 2] = ((p[0] - hx) / 0.1).clamp(-6.0, 6.0);
+        f[o + 3] = ((p[1] - hy) / 0.1).clamp(-6.0, 6.0);
+        f[o + 4..o + 4 + N_PREVIEW].copy_from_slice(&preview(s, target, c));
+    }
+    f
+}
+
+/// A cheap kinematic preview of one controller primitive, [`PREVIEW_STEPS`] control
+/// steps ahead: the joints are assumed to move at the speeds the PD law steers to
+/// ([`super::expert::target_speeds`]; no inertia, no torque limit) and the ball to
+/// stay put. Features: the hand's end point relative to the ball (over 10 cm,
+/// clamped to ±6), the closest hand–ball gap (over 5 cm, clamped to [−2, 6]), and at
+/// the first step the hand reaches the ball: a flag, how well the hand→ball
+/// direction points at the target (cosine), and when (fraction of the preview).
+/// It gives the network a notion of each primitive's near future that the present
+/// torques cannot; the simulator is not consulted.
+pub fn preview(s0: &[f32], target: [f32; 2], c: &super::expert::Candidate) -> [f32; N_PREVIEW] {
+    use super::geometry::{DT, ELBOW_LIMIT, HAND_RADIUS, forward_kinematics, wrap_angle};
+    let mut s = [0.0f32; STATE_DIM];
+    let n = s0.len().min(STATE_DIM);
+    s[..n].copy_from_slice(&s0[..n]);
+    let (bx, by) = (s[S_BALL_X], s[S_BALL_Y]);
+    let contact = s[S_BALL_R] + HAND_RADIUS;
+    let (dx, dy) = (target[0] - bx, target[1] - by);
+    let dn = dx.hypot(dy).max(1e-6);
+    let (ux, uy) = (dx / dn, dy / dn);
+    let mut min_gap = f32::INFINITY;
+    let mut hit: Option<(f32, usize)> = None;
+    for step in 0..PREVIEW_STEPS {
+        let sp = super::expert::setpoint(&s, target, c);
+        let w = super::expert::target_speeds(&s, sp);
+        s[S_Q1] = wrap_angle(s[S_Q1] + w[0] * DT);
+        s[S_Q2] = (s[S_Q2] + w[1] * DT).clamp(-ELBOW_LIMIT, ELBOW_LIMIT);
+        s[S_DQ1] = w[0];
+        s[S_DQ2] = w[1];
+        let (_, h) = forward_kinematics(s[S_Q1], s[S_Q2]);
+        s[S_HAND_X] = h[0];
+        s[S_HAND_Y] = h[1];
+        let (rx, ry) = (bx - h[0], by - h[1]);
+        let d = rx.hypot(ry);
+        min_gap = min_gap.min(d - contact);
+        if hit.is_none() && d < contact {
+            let dd = d.max(1e-6);
+            hit = Some(((rx * ux + ry * uy) / dd, step));
+        }
+    }
+    let (hx, hy) = (s[S_HAND_X], s[S_HAND_Y]);
+    let (flag, align, when) = match hit {
+        Some((a, t)) => (1.0, a, t as f32 / PREVIEW_STEPS as f32),
+        None => (0.0, 0.0, 1.0),
+    };
+    [
+        ((hx - bx) / 0.1).clamp(-6.0, 6.0),
+        ((hy - by) / 0.1).clamp(-6.0, 6.0),
+        (min_gap / 0.05).clamp(-2.0, 6.0),
+        flag,
+        align,
+        when,
     ]
 }
 
@@ -135,6 +230,35 @@ pub struct MlpWeights {
     /// Free-form training record (iterations, data size, losses, command).
     #[serde(default)]
     pub meta: serde_json::Value,
+    /// The layers as flat row-major arrays for the per-step forward (built on first use).
+    #[serde(skip)]
+    flat: std::sync::OnceLock<Vec<FlatLayer>>,
+}
+
+/// A dense layer as one contiguous row-major `[out × in]` array (cache-friendly,
+/// auto-vectorised dot products).
+#[derive(Clone, Debug)]
+struct FlatLayer {
+    w: Vec<f32>,
+    b: Vec<f32>,
+    n_in: usize,
+}
+
+impl FlatLayer {
+    /// `out[..b.len()] = relu?(w · x + b)`.
+    fn forward(&self, x: &[f32], out: &mut [f32], relu: bool) {
+        for ((o, row), bias) in out
+            .iter_mut()
+            .zip(self.w.chunks_exact(self.n_in))
+            .zip(&self.b)
+        {
+            let mut z = *bias;
+            for (w, xi) in row.iter().zip(x) {
+                z += w * xi;
+            }
+            *o = if relu { z.max(0.0) } else { z };
+        }
+    }
 }
 
 /// Default location of the shipped weights, relative to the repository root.
@@ -190,9 +314,12 @@ impl MlpWeights {
                 return Err(format!("layer {i} has non-finite weights"));
             }
             n = l.b.len();
+            if n > MAX_WIDTH {
+                return Err(format!("layer {i} is wider than {MAX_WIDTH}"));
+            }
         }
         let k = super::expert::CANDIDATES.len();
-        if n != k {
+        if n != k || k != N_PRIMITIVES {
             return Err(format!(
                 "the last layer has {n} outputs, expected one per controller primitive ({k})"
             ));
@@ -200,35 +327,85 @@ impl MlpWeights {
         Ok(())
     }
 
+    /// Weights built from layers (as the trainer exports them).
+    pub fn new(inputs: usize, layers: Vec<Layer>, meta: serde_json::Value) -> Self {
+        MlpWeights {
+            inputs,
+            layers,
+            meta,
+            flat: std::sync::OnceLock::new(),
+        }
+    }
+
+    fn flat(&self) -> &[FlatLayer] {
+        self.flat.get_or_init(|| {
+            let mut n_in = self.inputs;
+            self.layers
+                .iter()
+                .map(|l| {
+                    let f = FlatLayer {
+                        w: l.w.iter().flatten().copied().collect(),
+                        b: l.b.clone(),
+                        n_in,
+                    };
+                    n_in = l.b.len();
+                    f
+                })
+                .collect()
+        })
+    }
+
+    /// The network's output (one logit per controller primitive) for precomputed
+    /// [`features`], in plain Rust on two stack buffers (no allocation).
+    pub fn logits(&self, f: &[f32]) -> [f32; N_PRIMITIVES] {
+        let mut a = [0.0f32; MAX_WIDTH];
+        let mut b = [0.0f32; MAX_WIDTH];
+        let n0 = f.len().min(MAX_WIDTH);
+        a[..n0].copy_from_slice(&f[..n0]);
+        let mut width = n0;
+        let layers = self.flat();
+        let last = layers.len().saturating_sub(1);
+        for (i, l) in layers.iter().enumerate() {
+            let out = l.b.len().min(MAX_WIDTH);
+            l.forward(&a[..width], &mut b[..out], i < last);
+            std::mem::swap(&mut a, &mut b);
+            width = out;
+        }
+        let mut o = [0.0f32; N_PRIMITIVES];
+        let k = width.min(N_PRIMITIVES);
+        o[..k].copy_from_slice(&a[..k]);
+        o
+    }
+
     /// Index of the controller primitive the network picks for one state and task.
-    pub fn choose(&self, state: &[f32], task: &[f32], buf: &mut (Vec<f32>, Vec<f32>)) -> usize {
-        self.choose_features(&features(state, task), buf)
+    pub fn choose(&self, state: &[f32], task: &[f32]) -> usize {
+        self.choose_features(&features(state, task))
     }
 
     /// Index of the primitive the network picks for precomputed [`features`].
-    pub fn choose_features(&self, f: &[f32], buf: &mut (Vec<f32>, Vec<f32>)) -> usize {
-        let (a, b) = buf;
-        a.clear();
-        a.extend_from_slice(f);
-        let last = self.layers.len().saturating_sub(1);
-        for (i, l) in self.layers.iter().enumerate() {
-            b.clear();
-            for (row, bias) in l.w.iter().zip(&l.b) {
-                let mut z = *bias;
-                for (w, x) in row.iter().zip(a.iter()) {
-                    z += w * x;
-                }
-                b.push(if i < last { z.max(0.0) } else { z });
-            }
-            std::mem::swap(a, b);
-        }
-        argmax(a)
+    pub fn choose_features(&self, f: &[f32]) -> usize {
+        argmax(&self.logits(f))
     }
 
     /// Torques for one state and task: the chosen primitive's control law
-    /// (no allocation besides two reused buffers).
-    pub fn act(&self, state: &[f32], task: &[f32], buf: &mut (Vec<f32>, Vec<f32>)) -> [f32; 2] {
-        let k = self.choose(state, task, buf);
+    /// (no heap allocation).
+    pub fn act(&self, state: &[f32], task: &[f32]) -> [f32; 2] {
+        self.act_with_bias(state, task, &[0.0; N_PRIMITIVES])
+    }
+
+    /// Like [`MlpWeights::act`] with `bias` added to the logits before the arg-max
+    /// (the hook for [`Expectations`], see [`expectation_bias`]).
+    pub fn act_with_bias(
+        &self,
+        state: &[f32],
+        task: &[f32],
+        bias: &[f32; N_PRIMITIVES],
+    ) -> [f32; 2] {
+        let mut z = self.logits(&features(state, task));
+        for (z, b) in z.iter_mut().zip(bias) {
+            *z += b;
+        }
+        let k = argmax(&z);
         let target = [
             task.first().copied().unwrap_or(0.0),
             task.get(1).copied().unwrap_or(0.0),
@@ -236,6 +413,32 @@ impl MlpWeights {
         super::expert::control(state, target, &super::expert::CANDIDATES[k])
     }
 }
+
+/// Logit offsets expressing [`Expectations`] for the Pusher: with `min_speed` set, the
+/// strike primitives (which aim [`STRIKE_REACH`] or more past the ball and so send it
+/// faster) gain `weight` (default 1) × ln(1 + 10·min_speed) in log-probability, the
+/// gentle pushes lose as much. `strategy` has no Pusher-specific meaning and is
+/// ignored. No expectation → all zeros (the trained policy unchanged).
+pub fn expectation_bias(expect: &Expectations) -> [f32; N_PRIMITIVES] {
+    let mut bias = [0.0f32; N_PRIMITIVES];
+    if let Some(v) = expect.min_speed.filter(|v| v.is_finite() && *v > 0.0) {
+        let w = expect.weight.filter(|w| w.is_finite()).unwrap_or(1.0);
+        let shift = w * (1.0 + 10.0 * v).ln();
+        for (b, c) in bias.iter_mut().zip(super::expert::CANDIDATES.iter()) {
+            if c.sweep == 0.0 {
+                *b = if c.reach_through >= STRIKE_REACH {
+                    shift
+                } else {
+                    -shift
+                };
+            }
+        }
+    }
+    bias
+}
+
+/// Push primitives reaching this far past the ball centre (m) count as strikes.
+pub const STRIKE_REACH: f32 = 0.1;
 
 /// Index of the largest value (the first on ties; 0 when empty or all NaN).
 pub fn argmax(v: &[f32]) -> usize {
@@ -248,27 +451,23 @@ pub fn argmax(v: &[f32]) -> usize {
     best
 }
 
-/// The trained MLP as a per-step [`Agent`] (deterministic, pure Rust).
+/// The trained MLP as a per-step [`Agent`] (deterministic, pure Rust, no heap
+/// allocation inside the forward).
 pub struct MlpAgent {
     w: Arc<MlpWeights>,
-    buf: (Vec<f32>, Vec<f32>),
 }
 
 impl MlpAgent {
     /// An agent over shared weights.
     pub fn new(w: Arc<MlpWeights>) -> Self {
-        MlpAgent {
-            w,
-            buf: (Vec::with_capacity(256), Vec::with_capacity(256)),
-        }
+        MlpAgent { w }
     }
 }
 
 impl Agent for MlpAgent {
-    fn act(&mut self, obs: &Observation, _expect: &Expectations) -> Vec<f32> {
-        // The Pusher has no speed or strategy expectation channel in its policy input;
-        // expectations are ignored (documented in the report note).
-        self.w.act(&obs.state, &obs.task, &mut self.buf).to_vec()
+    fn act(&mut self, obs: &Observation, expect: &Expectations) -> Vec<f32> {
+        let bias = expectation_bias(expect);
+        self.w.act_with_bias(&obs.state, &obs.task, &bias).to_vec()
     }
 }
 
@@ -327,14 +526,13 @@ impl TchPolicy {
     }
 }
 
-impl BatchPolicy for TchPolicy {
-    fn act_batch(&self, states: &tch::Tensor, tasks: &tch::Tensor) -> tch::Tensor {
+impl TchPolicy {
+    /// The network's logits `[N, N_PRIMITIVES]` for features `[N, N_FEATURES]`
+    /// (libtorch matmuls, on the features' device).
+    pub fn logits(&self, features: &tch::Tensor) -> tch::Tensor {
         tch::no_grad(|| {
-            let dev = states.device();
-            let mut x = features_tensor(
-                &states.to_kind(tch::Kind::Float),
-                &tasks.to_kind(tch::Kind::Float),
-            );
+            let dev = features.device();
+            let mut x = features.to_kind(tch::Kind::Float);
             let last = self.layers.len().saturating_sub(1);
             for (i, (w, b)) in self.layers.iter().enumerate() {
                 x = x.matmul(&w.to_device(dev).transpose(0, 1)) + b.to_device(dev);
@@ -342,6 +540,19 @@ impl BatchPolicy for TchPolicy {
                     x = x.relu();
                 }
             }
+            x
+        })
+    }
+}
+
+impl BatchPolicy for TchPolicy {
+    fn act_batch(&self, states: &tch::Tensor, tasks: &tch::Tensor) -> tch::Tensor {
+        tch::no_grad(|| {
+            let dev = states.device();
+            let x = self.logits(&features_tensor(
+                &states.to_kind(tch::Kind::Float),
+                &tasks.to_kind(tch::Kind::Float),
+            ));
             // Output head on the CPU, exactly as the per-step agent: the arg-max
             // primitive's control law.
             let n = x.size().first().copied().unwrap_or(0);

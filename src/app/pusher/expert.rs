@@ -70,13 +70,27 @@ pub fn candidates() -> Vec<Candidate> {
 
 /// The controller's torques for a state, task and candidate.
 pub fn control(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
+    pd(s, setpoint(s, target, c))
+}
+
+/// The controller's joint set-point `[q1* − q1, q2*]` (what [`pd`] tracks).
+pub fn setpoint(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
     if c.sweep != 0.0 {
         // Sweeps go through the ball on purpose.
         let p = desired_point(s, target, c);
         let (q1d, q2d) = inverse_kinematics(p, 1.0);
-        return pd(s, [wrap_angle(q1d - s[S_Q1]), q2d]);
+        return [wrap_angle(q1d - s[S_Q1]), q2d];
     }
-    head(s, desired_point(s, target, c), c.elbow)
+    head_setpoint(s, desired_point(s, target, c), c.elbow)
+}
+
+/// The joint speeds `[ω1*, ω2*]` [`pd`] steers towards for a set-point.
+pub fn target_speeds(s: &[f32], sp: [f32; 2]) -> [f32; 2] {
+    let e = [sp[0], sp[1] - s[S_Q2]];
+    [
+        (KP[0] / KD[0] * e[0]).clamp(-W_MAX[0], W_MAX[0]),
+        (KP[1] / KD[1] * e[1]).clamp(-W_MAX[1], W_MAX[1]),
+    ]
 }
 
 /// The controller's desired hand point (m). Sweeps aim at the fully stretched arm
@@ -124,6 +138,11 @@ pub fn desired_point(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
 /// Turns a desired hand point into torques: inverse kinematics on the given elbow
 /// side (0: keep the current one), shortest way round for the shoulder, then [`pd`].
 pub fn head(s: &[f32], desired: [f32; 2], elbow: f32) -> [f32; 2] {
+    pd(s, head_setpoint(s, desired, elbow))
+}
+
+/// The set-point [`head`] tracks.
+pub fn head_setpoint(s: &[f32], desired: [f32; 2], elbow: f32) -> [f32; 2] {
     let elbow = if elbow != 0.0 {
         elbow.signum()
     } else if s[S_Q2] >= 0.0 {
@@ -132,7 +151,7 @@ pub fn head(s: &[f32], desired: [f32; 2], elbow: f32) -> [f32; 2] {
         -1.0
     };
     let (q1d, q2d) = inverse_kinematics(desired, elbow);
-    pd(s, [way_round(s, wrap_angle(q1d - s[S_Q1])), q2d])
+    [way_round(s, wrap_angle(q1d - s[S_Q1])), q2d]
 }
 
 /// The shoulder offset to track: the short way round, unless that would drag the
@@ -167,12 +186,11 @@ pub const KD: [f32; 2] = [0.9, 0.35];
 pub fn pd(s: &[f32], sp: [f32; 2]) -> [f32; 2] {
     // PD with a velocity cap: track ω* = clamp(KP/KD · e, ±W_MAX) with gain KD, so
     // large errors give a controlled swing rather than a 10 rad/s whip.
-    let e = [sp[0], sp[1] - s[S_Q2]];
+    let w_star = target_speeds(s, sp);
     let w = [s[S_DQ1], s[S_DQ2]];
     let mut tau = [0.0; 2];
     for i in 0..2 {
-        let w_star = (KP[i] / KD[i] * e[i]).clamp(-W_MAX[i], W_MAX[i]);
-        tau[i] = (KD[i] * (w_star - w[i])).clamp(-TORQUE_MAX[i], TORQUE_MAX[i]);
+        tau[i] = (KD[i] * (w_star[i] - w[i])).clamp(-TORQUE_MAX[i], TORQUE_MAX[i]);
     }
     tau
 }

@@ -413,31 +413,45 @@ impl Application for Pusher {
 /// Arm contacts at least this many control steps long count as a push (shorter: a tap).
 pub const PUSH_MIN_STEPS: f64 = 3.0;
 
-/// The coarse contact pattern of an episode, from its contact events:
-/// `no contact` (the arm never touched the ball), `wall bounce` (the ball hit a
-/// wall after an arm contact), `push` (some arm contact lasted ≥ 3 steps = 150 ms),
-/// `tap` (only shorter arm contacts).
+/// The coarse contact pattern of an episode: how the arm's *last* touch sent the
+/// ball on its final run (for a success: how the goal was scored). Arm contacts of
+/// the three parts are merged into touches (from the first part touching to the
+/// last letting go). `no contact`: the arm never touched the ball; `wall bounce`:
+/// after the last touch ended the ball hit a wall (a bank shot, or a ball lost off a
+/// wall); `push`: the last touch lasted ≥ [`PUSH_MIN_STEPS`] control steps (150 ms)
+/// and no wall followed; `tap`: a shorter last touch, no wall after it.
 pub fn contact_pattern(t: &Trajectory) -> &'static str {
     let is_arm = |o: &str| matches!(o, "link1" | "link2" | "hand");
-    let mut first_arm = None;
-    let mut longest = 0.0f64;
-    let mut wall_after_arm = false;
+    let mut open = 0usize;
+    let mut start = 0usize;
+    let mut last: Option<(usize, usize)> = None;
+    let mut walls = Vec::new();
     for e in t.events.iter().filter(|e| e.kind == "contact") {
-        if is_arm(&e.object) {
-            if e.phase == crate::traj::Phase::Start && first_arm.is_none() {
-                first_arm = Some(e.step);
+        match (is_arm(&e.object), e.phase) {
+            (true, crate::traj::Phase::Start) => {
+                if open == 0 {
+                    start = e.step;
+                }
+                open += 1;
             }
-            if e.phase == crate::traj::Phase::End {
-                longest = longest.max(e.value.unwrap_or(0.0));
+            (true, crate::traj::Phase::End) => {
+                open = open.saturating_sub(1);
+                if open == 0 {
+                    last = Some((start, e.step));
+                }
             }
-        } else if e.phase == crate::traj::Phase::Start && first_arm.is_some_and(|s| e.step >= s) {
-            wall_after_arm = true;
+            (false, crate::traj::Phase::Start) => walls.push(e.step),
+            _ => {}
         }
     }
-    match (first_arm, wall_after_arm) {
-        (None, _) => "no contact",
-        (Some(_), true) => "wall bounce",
-        (Some(_), false) if longest >= PUSH_MIN_STEPS => "push",
+    if open > 0 {
+        // An unterminated touch (a truncated event list) lasts to the last step.
+        last = Some((start, t.actions.len().max(start)));
+    }
+    match last {
+        None => "no contact",
+        Some((_, end)) if walls.iter().any(|&w| w >= end) => "wall bounce",
+        Some((s, e)) if (e - s) as f64 >= PUSH_MIN_STEPS => "push",
         _ => "tap",
     }
 }

@@ -312,11 +312,99 @@ fn batch_policy_matches_the_per_step_agent() {
     let out = bp.act_batch(&st, &tk);
     assert_eq!(out.size(), vec![4, 2]);
     let got: Vec<f32> = Vec::<f32>::try_from(out.flatten(0, -1)).unwrap();
-    let mut buf = (Vec::new(), Vec::new());
     for (i, o) in obs.iter().enumerate() {
-        let want = w.act(&o.state, &o.task, &mut buf);
+        let want = w.act(&o.state, &o.task);
         assert!((got[2 * i] - want[0]).abs() < 1e-4 && (got[2 * i + 1] - want[1]).abs() < 1e-4);
     }
+}
+
+#[test]
+fn plain_rust_and_tch_forwards_agree_on_visited_states() {
+    // States from a real agent episode (moving arm and ball), not only resets.
+    let app = Pusher::new();
+    let w = app.weights().unwrap();
+    let tp = TchPolicy::new(&w);
+    let s = sample(2, 16, false);
+    let mut feats = Vec::new();
+    for sc in &s {
+        let t = run(sc, "agent");
+        let task = &t.tasks[0];
+        for st in t.states.iter().step_by(7) {
+            feats.push(agent::features(st, task));
+        }
+    }
+    let n = feats.len();
+    assert!(n > 10);
+    let flat: Vec<f32> = feats.iter().flatten().copied().collect();
+    let x = tch::Tensor::from_slice(&flat).reshape([n as i64, agent::N_FEATURES as i64]);
+    let z = Vec::<f32>::try_from(tp.logits(&x).flatten(0, -1)).unwrap();
+    let k = agent::N_PRIMITIVES;
+    assert_eq!(z.len(), n * k);
+    let mut same_choice = 0;
+    for (i, f) in feats.iter().enumerate() {
+        let r = w.logits(f);
+        for j in 0..k {
+            let d = (r[j] - z[i * k + j]).abs();
+            assert!(
+                d <= 1e-4 * (1.0 + r[j].abs()),
+                "logit {j} of row {i}: {} vs {}",
+                r[j],
+                z[i * k + j]
+            );
+        }
+        same_choice += usize::from(agent::argmax(&r) == agent::argmax(&z[i * k..(i + 1) * k]));
+    }
+    // Arg-max ties within float noise are possible in principle; demand near-total agreement.
+    assert!(same_choice + 1 >= n, "{same_choice}/{n} equal choices");
+}
+
+#[test]
+fn min_speed_expectation_shifts_the_agent_towards_strikes() {
+    use crate::app::Expectations;
+    let none = agent::expectation_bias(&Expectations::default());
+    assert!(none.iter().all(|b| *b == 0.0));
+    let fast = Expectations {
+        min_speed: Some(0.5),
+        ..Default::default()
+    };
+    let b = agent::expectation_bias(&fast);
+    for (c, b) in expert::CANDIDATES.iter().zip(b) {
+        if c.sweep != 0.0 {
+            assert_eq!(b, 0.0);
+        } else if c.reach_through >= agent::STRIKE_REACH {
+            assert!(b > 0.0);
+        } else {
+            assert!(b < 0.0);
+        }
+    }
+    // A strong expectation makes every push a strike; no expectation reproduces `agent`.
+    let app = Pusher::new();
+    let sc = sample(1, 17, false).remove(0);
+    let obs = app.initial_observation(&sc).unwrap();
+    let mut plain = app.agent("agent").unwrap();
+    plain.reset(&sc, &obs);
+    let w = app.weights().unwrap();
+    assert_eq!(
+        plain.act(&obs, &Expectations::default()),
+        w.act(&obs.state, &obs.task).to_vec()
+    );
+    let strong = Expectations {
+        min_speed: Some(1.0),
+        weight: Some(100.0),
+        ..Default::default()
+    };
+    let a = plain.act(&obs, &strong);
+    let k = agent::argmax(&{
+        let mut z = w.logits(&agent::features(&obs.state, &obs.task));
+        for (z, b) in z.iter_mut().zip(agent::expectation_bias(&strong)) {
+            *z += b;
+        }
+        z
+    });
+    let c = &expert::CANDIDATES[k];
+    assert!(c.sweep != 0.0 || c.reach_through >= agent::STRIKE_REACH);
+    let target = [obs.task[0], obs.task[1]];
+    assert_eq!(a, expert::control(&obs.state, target, c).to_vec());
 }
 
 #[test]
@@ -328,4 +416,37 @@ fn corrupt_weights_are_a_model_error() {
     assert!(matches!(e, AppError::Model(_)), "{e}");
     let e = MlpWeights::load(&dir.path().join("missing.json")).unwrap_err();
     assert!(e.to_string().contains("train-agent"), "{e}");
+}
+
+#[test]
+fn contact_pattern_reads_the_last_touch() {
+    let mut t = run(&sample(1, 18, false).remove(0), "random");
+    let ev = |step: usize, object: &str, phase: Phase| crate::traj::Event {
+        step,
+        kind: "contact".into(),
+        subject: "ball".into(),
+        object: object.into(),
+        phase,
+        value: None,
+    };
+    t.events = vec![];
+    assert_eq!(contact_pattern(&t), "no contact");
+    // A long touch by two overlapping parts, then a wall: a bank shot.
+    t.events = vec![
+        ev(10, "hand", Phase::Start),
+        ev(12, "link2", Phase::Start),
+        ev(13, "hand", Phase::End),
+        ev(15, "link2", Phase::End),
+        ev(20, "wall_east", Phase::Start),
+        ev(21, "wall_east", Phase::End),
+    ];
+    assert_eq!(contact_pattern(&t), "wall bounce");
+    // The same, then a short final touch with no wall after it: a tap.
+    t.events
+        .extend([ev(30, "hand", Phase::Start), ev(31, "hand", Phase::End)]);
+    assert_eq!(contact_pattern(&t), "tap");
+    // A final touch of 5 steps: a push (an earlier wall does not count).
+    t.events
+        .extend([ev(40, "hand", Phase::Start), ev(45, "hand", Phase::End)]);
+    assert_eq!(contact_pattern(&t), "push");
 }

@@ -1,15 +1,32 @@
 //! `alpaca train-agent --app pusher`: distils the MPC expert ([`super::expert`])
-//! into the MLP policy ([`super::agent::MlpWeights`]) by behaviour cloning with
-//! DAgger relabelling.
+//! into the MLP policy ([`super::agent::MlpWeights`]) by DAgger with cost-sensitive
+//! labels.
 //!
-//! Round 0 rolls the expert out on fresh scenarios and records (features, expert
-//! action) at every visited state. Each later round rolls out a β-mixture of the
-//! expert and the current MLP (β halves every round, 0 in the last), relabels every
-//! visited state with the expert's action planned from that exact simulator state,
-//! aggregates the data and continues training. After each round the MLP is scored
-//! on held-out scenarios; the best round's weights are written (JSON) with the
-//! training record in `meta`. Rollouts run on rayon with the pure-Rust MLP; only
-//! the gradient steps use libtorch (its thread count is set explicitly).
+//! Round 0 rolls the expert out on fresh scenarios and records, at every visited
+//! state, the policy features and the MPC rollout cost of *every* controller
+//! primitive (not only the expert's pick). Each later round rolls out a β-mixture
+//! of the expert and the current MLP (β halves every round, 0 in the last),
+//! relabels every visited state with the costs planned from that exact simulator
+//! state, aggregates the data and continues training. The loss is the expected
+//! regret under the network's softmax (cost of a primitive minus the best, over
+//! τ = 0.03) plus 0.2 × the cross-entropy to the soft targets
+//! `softmax(−(cost − min cost)/τ)`: near-equal primitives share the probability,
+//! states where a wrong pick is costly weigh most. After each round the MLP is
+//! scored on 300 held-out scenarios; the best round's weights are written (JSON)
+//! with the training record in `meta` (per round: imitation regret / near-optimal
+//! share / agreement on the *new* states before fitting them, and on the training
+//! set). Rollouts run on rayon with the pure-Rust MLP; only the gradient steps use
+//! libtorch (one thread). Defaults (3 rounds × 150 episodes, 60 epochs) are what
+//! produced the shipped `models/pusher/policy.json` (about 14 min on one busy core).
+//!
+//! Findings (recorded so they are not re-tried blindly): the expert is robust to
+//! picking *any* primitive within 0.1 of the best cost (≈80% success) but not to a
+//! 3-step horizon (≈34%), so the policy must predict 10-step (0.5 s) contact
+//! outcomes; on states it has not trained on it picks a near-optimal primitive only
+//! ~55% of the time (~80% on its training set), whatever the width (128/256), the
+//! epochs, the loss (cost regression, soft cross-entropy, expected regret) or the
+//! features (adding each primitive's torques, desired point and a kinematic preview
+//! helped little). Held-out success stays at 30–36%.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -21,21 +38,76 @@ use rayon::prelude::*;
 use serde_json::json;
 use tch::nn::{self, Module, OptimizerConfig};
 
-use super::agent::{Layer, MlpWeights, N_FEATURES, features};
+use super::agent::{Layer, MlpWeights, N_FEATURES, N_PRIMITIVES, features};
 use super::expert::{CANDIDATES, Planner, control};
 use super::*;
 use crate::app::{Simulator, TrainOptions};
 
-const HIDDEN: i64 = 256;
+/// Hidden width (experiment knob: `$ALPACA_PUSHER_HIDDEN`, default 128).
+fn hidden() -> i64 {
+    std::env::var("ALPACA_PUSHER_HIDDEN")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|h| (8..=512).contains(h))
+        .unwrap_or(128)
+}
 
-/// Number of controller primitives (network outputs).
-const N_PRIMITIVES: usize = 12;
 /// Rollout costs above this are clipped in the labels (all equally bad).
 const COST_CLIP: f32 = 2.0;
+/// Temperature of the soft targets: `p_k ∝ exp(−(c_k − min c)/TAU)`.
+const TAU: f32 = 0.03;
+/// A choice whose rollout cost is within this of the best counts as near-optimal.
+const NEAR_OPTIMAL: f32 = 0.02;
 
-/// One labelled sample: policy features, minus every primitive's rollout cost (the
-/// regression target), and the index the expert chose.
+/// One labelled sample: policy features, every primitive's rollout cost (clipped),
+/// and the index the expert chose.
 type Sample = ([f32; N_FEATURES], [f32; N_PRIMITIVES], i64);
+
+/// Soft target of one sample: the softmax of minus the rollout costs over [`TAU`]
+/// (near-equal primitives share the probability; a clearly better one takes it).
+fn soft_target(costs: &[f32; N_PRIMITIVES]) -> [f32; N_PRIMITIVES] {
+    let m = costs.iter().copied().fold(f32::INFINITY, f32::min);
+    let mut p = [0.0f32; N_PRIMITIVES];
+    let mut z = 0.0;
+    for (p, c) in p.iter_mut().zip(costs) {
+        *p = (-(c - m) / TAU).exp();
+        z += *p;
+    }
+    for p in &mut p {
+        *p /= z.max(1e-12);
+    }
+    p
+}
+
+/// Regret of each primitive: its rollout cost minus the best one's.
+fn regrets(costs: &[f32; N_PRIMITIVES]) -> [f32; N_PRIMITIVES] {
+    let m = costs.iter().copied().fold(f32::INFINITY, f32::min);
+    costs.map(|c| c - m)
+}
+
+/// Weight of the cross-entropy term next to the expected regret (experiment knob:
+/// `$ALPACA_PUSHER_CE_WEIGHT`, default 0.2).
+fn ce_weight() -> f64 {
+    std::env::var("ALPACA_PUSHER_CE_WEIGHT")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.2)
+}
+
+/// Imitation quality of `w` on samples: (mean regret = cost of the network's choice
+/// minus the best cost, share of near-optimal choices, agreement with the expert).
+fn imitation(w: &MlpWeights, data: &[Sample]) -> (f64, f64, f64) {
+    let (mut regret, mut near, mut agree) = (0.0f64, 0usize, 0usize);
+    for (f, c, k) in data {
+        let j = w.choose_features(f);
+        let m = c.iter().copied().fold(f32::INFINITY, f32::min);
+        regret += (c[j] - m) as f64;
+        near += usize::from(c[j] - m <= NEAR_OPTIMAL);
+        agree += usize::from(j as i64 == *k);
+    }
+    let n = data.len().max(1) as f64;
+    (regret / n, near as f64 / n, agree as f64 / n)
+}
 
 /// Rolls one episode out, labelling every visited state with the expert's action.
 /// `policy`: `None` = expert only; `Some((w, beta))` = take the expert's action with
@@ -48,7 +120,6 @@ fn rollout(
     let mut sim = PusherSim::new();
     let mut planner = Planner::default();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut buf = (Vec::new(), Vec::new());
     let mut out = Vec::with_capacity(HORIZON);
     let Ok(obs) = sim.reset(scenario) else {
         return (out, false);
@@ -62,11 +133,11 @@ fn rollout(
         let expert = control(&s, [task[0], task[1]], &CANDIDATES[k]);
         let mut label = [0.0f32; N_PRIMITIVES];
         for (l, c) in label.iter_mut().zip(&costs) {
-            *l = -c.clamp(-1.0, COST_CLIP);
+            *l = c.clamp(-1.0, COST_CLIP);
         }
         out.push((features(&s, &task), label, k as i64));
         let a = match policy {
-            Some((w, beta)) if rng.random::<f32>() >= beta => w.act(&s, &task, &mut buf),
+            Some((w, beta)) if rng.random::<f32>() >= beta => w.act(&s, &task),
             _ => expert,
         };
         ev.clear();
@@ -83,11 +154,10 @@ fn score(w: &MlpWeights, scenarios: &[Scenario]) -> f64 {
         .par_iter()
         .map(|s| {
             let mut sim = PusherSim::new();
-            let mut buf = (Vec::new(), Vec::new());
             let Ok(obs) = sim.reset(s) else { return 0 };
             let mut ev = Vec::new();
             loop {
-                let a = w.act(sim.state(), &obs.task, &mut buf);
+                let a = w.act(sim.state(), &obs.task);
                 ev.clear();
                 if let (_, Some(o)) = sim.step_into(&a, &mut ev) {
                     return o.success as usize;
@@ -103,15 +173,20 @@ fn net(root: &nn::Path) -> nn::Sequential {
         .add(nn::linear(
             root / "l0",
             N_FEATURES as i64,
-            HIDDEN,
+            hidden(),
             Default::default(),
         ))
         .add_fn(|x| x.relu())
-        .add(nn::linear(root / "l1", HIDDEN, HIDDEN, Default::default()))
+        .add(nn::linear(
+            root / "l1",
+            hidden(),
+            hidden(),
+            Default::default(),
+        ))
         .add_fn(|x| x.relu())
         .add(nn::linear(
             root / "l2",
-            HIDDEN,
+            hidden(),
             CANDIDATES.len() as i64,
             Default::default(),
         ))
@@ -138,11 +213,7 @@ fn export(vs: &nn::VarStore, meta: serde_json::Value) -> Result<MlpWeights, AppE
             b: bias,
         });
     }
-    Ok(MlpWeights {
-        inputs: N_FEATURES,
-        layers,
-        meta,
-    })
+    Ok(MlpWeights::new(N_FEATURES, layers, meta))
 }
 
 fn sample_n(n: usize, seed: u64) -> Result<Vec<Scenario>, AppError> {
@@ -155,12 +226,12 @@ fn sample_n(n: usize, seed: u64) -> Result<Vec<Scenario>, AppError> {
 /// Runs the training; see the module docs. Returns the training record.
 pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
     let iterations = if opts.iterations == 0 {
-        5
+        3
     } else {
         opts.iterations
     };
     let episodes = if opts.episodes == 0 {
-        160
+        150
     } else {
         opts.episodes
     };
@@ -182,7 +253,7 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
     tch::set_num_threads(1);
     tch::manual_seed(opts.seed as i64);
     let t0 = Instant::now();
-    let held_out = sample_n(150, opts.seed ^ 0xdead_beef)?;
+    let held_out = sample_n(300, opts.seed ^ 0xdead_beef)?;
     let vs = nn::VarStore::new(tch::Device::Cpu);
     let model = net(&vs.root());
     let mut opt = nn::Adam::default()
@@ -222,31 +293,48 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
         });
         let rollout_success =
             results.iter().filter(|r| r.1).count() as f64 / results.len().max(1) as f64;
-        let new: usize = results.iter().map(|r| r.0.len()).sum();
-        data.extend(results.into_iter().flat_map(|r| r.0));
+        let fresh: Vec<Sample> = results.into_iter().flat_map(|r| r.0).collect();
+        let new = fresh.len();
+        // Imitation quality of the current network on the states it (with the
+        // expert) just visited, before it trains on them: an honest held-out figure.
+        let before = current.as_deref().map(|w| imitation(w, &fresh));
+        data.extend(fresh);
         let roll_s = t_roll.elapsed().as_secs_f64();
 
-        // Gradient steps on the aggregate.
+        // Gradient steps on the aggregate: cross-entropy against the soft targets.
         let t_fit = Instant::now();
         let n = data.len() as i64;
         let x: Vec<f32> = data.iter().flat_map(|d| d.0).collect();
-        let y: Vec<f32> = data.iter().flat_map(|d| d.1).collect();
-        let labels: Vec<i64> = data.iter().map(|d| d.2).collect();
+        let y: Vec<f32> = data.iter().flat_map(|d| soft_target(&d.1)).collect();
         let xs = tch::Tensor::from_slice(&x).reshape([n, N_FEATURES as i64]);
         let ys = tch::Tensor::from_slice(&y).reshape([n, N_PRIMITIVES as i64]);
-        let ks = tch::Tensor::from_slice(&labels);
+        let r: Vec<f32> = data.iter().flat_map(|d| regrets(&d.1)).collect();
+        let rs = tch::Tensor::from_slice(&r).reshape([n, N_PRIMITIVES as i64]);
+        let ce_w = ce_weight();
         let mut last_loss = 0.0;
-        for _ in 0..epochs {
+        for epoch in 0..epochs {
+            // Step the learning rate down over the last third of each round.
+            opt.set_lr(if 3 * epoch >= 2 * epochs { 3e-4 } else { 1e-3 });
             let perm = tch::Tensor::randperm(n, (tch::Kind::Int64, tch::Device::Cpu));
             let mut total = 0.0;
             let mut batches = 0;
             for start in (0..n).step_by(256) {
                 let len = (n - start).min(256);
                 let idx = perm.narrow(0, start, len);
-                let pred = model.forward(&xs.index_select(0, &idx));
-                let loss = (pred - ys.index_select(0, &idx))
-                    .square()
+                let logp = model
+                    .forward(&xs.index_select(0, &idx))
+                    .log_softmax(1, tch::Kind::Float);
+                // Expected regret under the policy's distribution (cost-sensitive:
+                // states where a wrong choice is costly weigh most) plus a small
+                // cross-entropy to the soft targets (shapes the near-ties).
+                let expected_regret = (logp.exp() * rs.index_select(0, &idx))
+                    .sum_dim_intlist(1, false, tch::Kind::Float)
+                    .mean(tch::Kind::Float)
+                    / f64::from(TAU);
+                let ce = -(ys.index_select(0, &idx) * logp)
+                    .sum_dim_intlist(1, false, tch::Kind::Float)
                     .mean(tch::Kind::Float);
+                let loss = expected_regret + ce * ce_w;
                 opt.backward_step(&loss);
                 total += loss.double_value(&[]);
                 batches += 1;
@@ -254,28 +342,16 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
             last_loss = total / batches.max(1) as f64;
         }
         let fit_s = t_fit.elapsed().as_secs_f64();
-        let accuracy = tch::no_grad(|| {
-            model
-                .forward(&xs)
-                .argmax(1, false)
-                .eq_tensor(&ks)
-                .to_kind(tch::Kind::Float)
-                .mean(tch::Kind::Float)
-                .double_value(&[])
-        });
         let weights = export(&vs, json!({}))?;
-        // The exported (pure-Rust) network must agree with the trained one.
-        let mut buf = (Vec::new(), Vec::new());
-        let probe = data.len().min(2000);
-        let rust_acc = data[..probe]
-            .iter()
-            .filter(|d| weights.choose_features(&d.0, &mut buf) as i64 == d.2)
-            .count() as f64
-            / probe.max(1) as f64;
+        let train_fit = imitation(&weights, &data);
         let held = pool.install(|| score(&weights, &held_out));
         let round = json!({
             "round": it, "beta": beta, "episodes": scenarios.len(), "new_samples": new,
-            "samples": data.len(), "rollout_success": rollout_success, "loss": last_loss, "train_agreement_with_expert": accuracy, "rust_accuracy_first_2000": rust_acc,
+            "samples": data.len(), "rollout_success": rollout_success, "loss": last_loss,
+            "new_states_before_fit": before.map(|(r, near, agree)| json!({
+                "regret": r, "near_optimal": near, "agreement_with_expert": agree })),
+            "train": json!({ "regret": train_fit.0, "near_optimal": train_fit.1,
+                "agreement_with_expert": train_fit.2 }),
             "held_out_success": held, "rollout_s": roll_s, "fit_s": fit_s,
         });
         eprintln!("{round}");
@@ -290,8 +366,11 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
     };
     let record = json!({
         "command": format!("alpaca train-agent --app pusher --seed {} --iterations {iterations} --episodes {episodes} --epochs {epochs}", opts.seed),
-        "method": "distillation of a cloned-simulator MPC expert (regression of every primitive's rollout cost, arg-max of minus cost) with DAgger relabelling",
-        "hidden": [HIDDEN, HIDDEN],
+        "method": "distillation of a cloned-simulator MPC expert: cross-entropy against soft targets softmax(-(cost - min cost)/tau) over the primitives' rollout costs, DAgger relabelling, arg-max at run time",
+        "tau": TAU,
+        "hidden": [hidden(), hidden()],
+        "ce_weight": ce_weight(),
+        "features": N_FEATURES,
         "best_held_out_success": held,
         "held_out_scenarios": held_out.len(),
         "rounds": rounds,
