@@ -244,6 +244,24 @@ struct FlatLayer {
     n_in: usize,
 }
 
+/// Dot product with 8 independent accumulators (a fixed summation order, so it is
+/// deterministic, and one the compiler turns into SIMD multiply-adds).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for i in 0..8 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    let mut z = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for (x, y) in ra.iter().zip(rb) {
+        z += x * y;
+    }
+    z
+}
+
 impl FlatLayer {
     /// `out[..b.len()] = relu?(w · x + b)`.
     fn forward(&self, x: &[f32], out: &mut [f32], relu: bool) {
@@ -252,10 +270,7 @@ impl FlatLayer {
             .zip(self.w.chunks_exact(self.n_in))
             .zip(&self.b)
         {
-            let mut z = *bias;
-            for (w, xi) in row.iter().zip(x) {
-                z += w * xi;
-            }
+            let z = *bias + dot(row, x);
             *o = if relu { z.max(0.0) } else { z };
         }
     }
