@@ -104,7 +104,10 @@ pub struct LiveRequest {
     pub outcomes: Option<Vec<OutcomeRequest>>,
     /// ET-GOA settings: `trigger` (`{"kind":"surprise","delta":0.05}` default, or
     /// `{"kind":"periodic","every":k}`), `samples` (default 100), `surprise`, `assess`.
-    /// Empty `surprise.sigma_floor` → 1% of each state dimension's nominal range.
+    /// Empty `surprise.sigma_floor` → 1% of each state dimension's nominal range;
+    /// empty `surprise.model_error` → the application's stored calibration
+    /// `models/<app>/etgoa-calibration.json` when it exists and was measured on the
+    /// loaded world model (see `calibration` in the status).
     #[serde(default)]
     pub monitor: Option<MonitorConfig>,
     /// World-model family (`vae` default, `ensemble`, `baseline`).
@@ -161,6 +164,8 @@ struct SessionState {
     compute_seconds: f64,
     end: Option<Value>,
     error: Option<String>,
+    /// The stored world-model calibration found for the session, and whether it applied.
+    calibration: Option<Value>,
 }
 
 type Reply = tokio::sync::oneshot::Sender<Result<StepReport, CompetencyError>>;
@@ -194,7 +199,7 @@ impl Session {
             "t": s.t, "observations": s.observations, "triggers": s.triggers,
             "assessments": s.assessments, "last_si": s.last_si,
             "compute_seconds": s.compute_seconds, "assessment": s.assessment,
-            "end": s.end, "error": s.error,
+            "end": s.end, "error": s.error, "calibration": s.calibration,
         })
     }
 
@@ -366,6 +371,9 @@ struct Plan {
     wait: Duration,
     max_steps: Option<usize>,
     initial: Observation,
+    /// The application's stored spread–skill calibration, used when the request gives
+    /// no `model_error` and it was measured on the loaded world model.
+    calibration: Option<crate::competency::cli::Calibration>,
 }
 
 fn build_plan(app: Arc<dyn Application>, req: LiveRequest) -> Result<Plan, ApiError> {
@@ -423,6 +431,20 @@ fn build_plan(app: Arc<dyn Application>, req: LiveRequest) -> Result<Plan, ApiEr
     }
     let policy = req.policy.unwrap_or_else(|| "agent".into());
     check_scenario(app.as_ref(), &req.scenario)?;
+    let calibration = if cfg.surprise.model_error.is_empty() {
+        let path = crate::competency::cli::Calibration::default_path(&models_dir(), &spec.app);
+        path.exists()
+            .then(|| crate::competency::cli::Calibration::read(&path))
+            .and_then(|r| {
+                r.map_err(|e| tracing::warn!(error = %format!("{e:#}"), "ignoring the ET-GOA calibration"))
+                    .ok()
+            })
+            .filter(|c| {
+                c.app == spec.app && c.model_error.iter().all(|r| r.len() == spec.state.len())
+            })
+    } else {
+        None
+    };
     let mut initial = app
         .initial_observation(&req.scenario)
         .map_err(scenario_error)?;
@@ -464,6 +486,7 @@ fn build_plan(app: Arc<dyn Application>, req: LiveRequest) -> Result<Plan, ApiEr
         wait: Duration::from_secs_f64(wait),
         max_steps: req.max_steps,
         initial,
+        calibration,
     })
 }
 
@@ -517,6 +540,7 @@ async fn create_live(
             compute_seconds: 0.0,
             end: None,
             error: None,
+            calibration: None,
         }),
         tx,
         stop: AtomicBool::new(false),
@@ -744,12 +768,24 @@ impl Worker {
                 return;
             }
         };
+        let mut cfg = plan.cfg.clone();
+        let version = model.lock().meta().version.clone();
+        if let Some(cal) = &plan.calibration {
+            let applied = cal.model_version == version;
+            if applied {
+                cfg.surprise.model_error = cal.model_error.clone();
+            }
+            self.session.state.lock().calibration = Some(json!({
+                "model_version": cal.model_version, "applied": applied,
+                "episodes": cal.episodes, "leads": cal.model_error.len(),
+            }));
+        }
         let forecaster = PwmForecaster::new(model, plan.scenario.clone(), plan.kind, plan.seed);
         let monitor = EtGoa::start(
             forecaster,
             plan.app.spec().clone(),
             plan.requests.clone(),
-            plan.cfg.clone(),
+            cfg,
             plan.initial.state.clone(),
             plan.initial.task.clone(),
         );

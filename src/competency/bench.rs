@@ -14,7 +14,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use super::CompetencyError;
-use super::etgoa::{EtGoa, Forecaster, MonitorConfig, ObservedStep, Trigger};
+use super::etgoa::{EtGoa, Forecaster, History, MonitorConfig, ObservedStep, Trigger};
 use super::outcomes::ResolvedOutcome;
 use crate::traj::Spec;
 
@@ -227,6 +227,88 @@ pub fn sweep<F: Forecaster>(
     Ok(rows)
 }
 
+/// Spread–skill calibration of a forecaster on recorded episodes (held out from the
+/// ones it is evaluated on): from every `stride`-th step of each episode, forecast
+/// `samples` trajectories from the observed history and compare, for each lead time
+/// ℓ = 1..=`max_lead` and state dimension d, the squared error of the forecast mean
+/// r² = (x − μ)² with the forecast's own variance s². The extra error the forecast
+/// does not know about is e_d(ℓ) = √max(0, mean r² − mean s²) — additive variance
+/// inflation as in ensemble-forecast calibration. Rows are made non-decreasing in ℓ
+/// (a running maximum: errors do not shrink with lead time, and sparse long leads
+/// stay conservative); leads never reached repeat the last row. `make(i)` builds the
+/// forecaster of episode i (its own scenario). Returns `[ℓ − 1][d]`.
+pub fn calibrate_model_error<F: Forecaster>(
+    episodes: &[RecordedEpisode],
+    mut make: impl FnMut(usize) -> Result<F, CompetencyError>,
+    samples: usize,
+    stride: usize,
+    max_lead: usize,
+) -> Result<Vec<Vec<f64>>, CompetencyError> {
+    let dim = episodes
+        .iter()
+        .find_map(|e| e.states.first().map(Vec::len))
+        .unwrap_or(0);
+    let max_lead = max_lead.max(1);
+    let mut r2 = vec![vec![0.0f64; dim]; max_lead];
+    let mut s2 = vec![vec![0.0f64; dim]; max_lead];
+    let mut count = vec![0usize; max_lead];
+    for (i, ep) in episodes.iter().enumerate() {
+        let mut f = make(i)?;
+        let t_end = ep.states.len().saturating_sub(1);
+        for t0 in (0..t_end).step_by(stride.max(1)) {
+            let h = History {
+                states: ep.states[..=t0].to_vec(),
+                tasks: ep.tasks[..=t0.min(ep.tasks.len().saturating_sub(1))].to_vec(),
+                actions: ep.actions[..t0.min(ep.actions.len())].to_vec(),
+            };
+            let fc = f.forecast(&h, samples)?;
+            for lead in 1..=max_lead {
+                let t = t0 + lead;
+                if t > t_end {
+                    break;
+                }
+                let pts = fc.points_at(t);
+                if pts.len() < 2 {
+                    break;
+                }
+                let n = pts.len() as f64;
+                for d in 0..dim {
+                    let mu = pts.iter().map(|p| f64::from(p[d])).sum::<f64>() / n;
+                    let var = pts
+                        .iter()
+                        .map(|p| (f64::from(p[d]) - mu).powi(2))
+                        .sum::<f64>()
+                        / (n - 1.0);
+                    r2[lead - 1][d] += (f64::from(ep.states[t][d]) - mu).powi(2);
+                    s2[lead - 1][d] += var;
+                }
+                count[lead - 1] += 1;
+            }
+        }
+    }
+    let mut out: Vec<Vec<f64>> = Vec::with_capacity(max_lead);
+    let mut prev = vec![0.0f64; dim];
+    for l in 0..max_lead {
+        let row: Vec<f64> = if count[l] == 0 {
+            prev.clone()
+        } else {
+            (0..dim)
+                .map(|d| {
+                    let c = count[l] as f64;
+                    ((r2[l][d] - s2[l][d]) / c).max(0.0).sqrt().max(prev[d])
+                })
+                .collect()
+        };
+        prev = row.clone();
+        out.push(row);
+    }
+    // Drop trailing rows equal to their predecessor (the last row serves longer leads).
+    while out.len() > 1 && out[out.len() - 1] == out[out.len() - 2] {
+        out.pop();
+    }
+    Ok(out)
+}
+
 fn mean_mse(a: &[Replay], b: &[Replay]) -> f64 {
     let (mut sum, mut n) = (0.0, 0usize);
     for (x, y) in a.iter().zip(b) {
@@ -291,6 +373,57 @@ mod tests {
             "{et:?}"
         );
         assert!(et.mse < 0.05, "{et:?}");
+    }
+
+    #[test]
+    fn calibration_finds_no_extra_error_in_an_exact_forecaster_and_some_in_a_biased_one() {
+        let sys = Drift::default();
+        let episodes: Vec<RecordedEpisode> = (0..3)
+            .map(|i| {
+                let states = sys.simulate(None, Some(i + 40));
+                RecordedEpisode {
+                    tasks: vec![vec![]; states.len()],
+                    actions: vec![vec![]; states.len() - 1],
+                    states,
+                }
+            })
+            .collect();
+        let exact = calibrate_model_error(
+            &episodes,
+            |i| Ok(DriftForecaster::new(sys.clone(), i as u64)),
+            200,
+            5,
+            10,
+        )
+        .unwrap();
+        // Exact model: the sample spread explains the error (up to Monte-Carlo noise).
+        for row in &exact {
+            assert!(row[0] < 0.5, "{exact:?}");
+        }
+        // A model that believes the drift is 20% faster is wrong by 0.2·v·ℓ·dt.
+        let biased = Drift {
+            drift: [sys.drift[0] * 1.2, sys.drift[1]],
+            ..sys.clone()
+        };
+        let cal = calibrate_model_error(
+            &episodes,
+            |i| Ok(DriftForecaster::new(biased.clone(), i as u64)),
+            200,
+            5,
+            10,
+        )
+        .unwrap();
+        assert_eq!(cal.len(), 10);
+        let expect = 0.2 * f64::from(sys.drift[0]) * 10.0;
+        assert!(
+            (cal[9][0] - expect).abs() < 0.5 * expect,
+            "{} vs {expect}",
+            cal[9][0]
+        );
+        assert!(
+            cal[9][0] > 2.0 * exact.last().unwrap()[0],
+            "{cal:?} {exact:?}"
+        );
     }
 
     #[test]

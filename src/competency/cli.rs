@@ -7,12 +7,12 @@ use std::sync::Arc;
 
 use anyhow::{Context, bail};
 
-use super::bench::{RecordedEpisode, SweepRow, SweepSetup, sweep};
+use super::bench::{RecordedEpisode, SweepRow, SweepSetup, calibrate_model_error, sweep};
 use super::forecasters::{PwmForecaster, SimulatorForecaster};
 use super::synthetic::{Drift, DriftForecaster};
 use super::{
     AssessConfig, Forecaster, GoaForm, History, MonitorConfig, OutcomeRequest, ProportionInterval,
-    SurpriseConfig, SurpriseMethod, assess, resolve_requests,
+    SurpriseConfig, SurpriseMethod, assess, fmt_num, resolve_requests,
 };
 use crate::app::{Application, EpisodeRequest, Expectations, Scenario, ScenarioRange, Spec};
 use crate::pwm::ModelKind;
@@ -62,6 +62,58 @@ impl From<MethodKind> for SurpriseMethod {
             MethodKind::Mahalanobis => SurpriseMethod::Mahalanobis,
             MethodKind::Kde => SurpriseMethod::Kde,
         }
+    }
+}
+
+/// Combination of the per-dimension Gaussian Surprise-Index tails.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum CorrectionKind {
+    /// Plain minimum over dimensions (published ET-GOA).
+    None,
+    /// Šidák: 1 − (1 − min)^k over k dimensions.
+    Sidak,
+}
+
+impl From<CorrectionKind> for super::DimCorrection {
+    fn from(k: CorrectionKind) -> Self {
+        match k {
+            CorrectionKind::None => super::DimCorrection::None,
+            CorrectionKind::Sidak => super::DimCorrection::Sidak,
+        }
+    }
+}
+
+/// A stored spread–skill calibration of an application's world model for ET-GOA
+/// (`alpaca bench etgoa --calibration-out`); the live sessions load
+/// `models/<app>/etgoa-calibration.json` when it exists.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct Calibration {
+    /// Application id.
+    pub app: String,
+    /// Version of the world model it was measured on.
+    pub model_version: String,
+    /// Held-out episodes used.
+    pub episodes: usize,
+    /// Forecast samples per calibration forecast.
+    pub samples: usize,
+    /// Forecasts from every `stride`-th step.
+    pub stride: usize,
+    /// Extra forecast error `[lead − 1][state dim]` (state units).
+    pub model_error: Vec<Vec<f64>>,
+}
+
+impl Calibration {
+    /// Reads a calibration file.
+    pub fn read(path: &std::path::Path) -> anyhow::Result<Calibration> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_str(&text)
+            .with_context(|| format!("{}: not an ET-GOA calibration", path.display()))
+    }
+
+    /// The default calibration file of an application.
+    pub fn default_path(models_dir: &std::path::Path, app: &str) -> PathBuf {
+        models_dir.join(app).join("etgoa-calibration.json")
     }
 }
 
@@ -310,6 +362,23 @@ pub struct BenchEtgoaArgs {
     /// Directory of trained world models.
     #[arg(long, default_value = "models")]
     pub models: PathBuf,
+    /// Combination of the per-dimension Gaussian tails (`none`: plain minimum, published; `sidak`).
+    #[arg(long, value_enum, default_value = "none")]
+    pub correction: CorrectionKind,
+    /// First calibrate the world model's extra forecast error on this many held-out
+    /// episodes (other scenarios than the swept ones); 0 = no inflation.
+    #[arg(long, default_value_t = 0)]
+    pub calibration_episodes: usize,
+    /// Calibration forecasts start at every k-th step.
+    #[arg(long, default_value_t = 5)]
+    pub calibration_stride: usize,
+    /// Write the calibration here (JSON; `models/<app>/etgoa-calibration.json` is what
+    /// live sessions load). With several apps, `{app}` in the path is replaced.
+    #[arg(long)]
+    pub calibration_out: Option<PathBuf>,
+    /// Use a stored calibration (`{app}` replaced) instead of calibrating.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
 }
 
 fn print_rows(rows: &[SweepRow]) -> anyhow::Result<()> {
@@ -366,6 +435,7 @@ pub fn run_bench_etgoa(args: BenchEtgoaArgs) -> anyhow::Result<()> {
         samples: args.samples,
         surprise: SurpriseConfig {
             method: args.method.into(),
+            correction: args.correction.into(),
             ..SurpriseConfig::default()
         },
         ..MonitorConfig::default()
@@ -436,6 +506,85 @@ fn bench_app(
     }
     let mut cfg = base.clone();
     cfg.surprise.sigma_floor = spec_floors(&spec, args.floor_frac);
+    let app_path = |p: &PathBuf| PathBuf::from(p.to_string_lossy().replace("{app}", id));
+    if let Some(path) = &args.calibration {
+        let cal = Calibration::read(&app_path(path))?;
+        if cal.app != id {
+            bail!("--calibration: the file is for `{}`, not `{id}`", cal.app);
+        }
+        cfg.surprise.model_error = cal.model_error;
+    } else if args.calibration_episodes > 0 {
+        let t0 = std::time::Instant::now();
+        let cal_scenarios = crate::app::cli::sample_scenarios(
+            app.as_ref(),
+            args.calibration_episodes,
+            args.seed.wrapping_add(1_000_003),
+            &ScenarioRange::default(),
+            args.stochastic,
+        )?;
+        let mut cal_eps = Vec::new();
+        for s in &cal_scenarios {
+            let t = crate::app::run_episode(
+                app.as_ref(),
+                &EpisodeRequest {
+                    scenario: s.clone(),
+                    policy: args.policy.clone(),
+                    expectations: Expectations::default(),
+                },
+            )?;
+            cal_eps.push(RecordedEpisode {
+                states: t.states,
+                tasks: t.tasks,
+                actions: t.actions,
+            });
+        }
+        let model_error = calibrate_model_error(
+            &cal_eps,
+            |i| {
+                Ok(PwmForecaster::new(
+                    model.clone(),
+                    cal_scenarios[i].clone(),
+                    kind,
+                    args.seed ^ 0xCA11_u64 ^ (i as u64) << 40,
+                ))
+            },
+            args.samples,
+            args.calibration_stride,
+            spec.horizon,
+        )?;
+        let version = model.lock().meta().version.clone();
+        let cal = Calibration {
+            app: id.to_string(),
+            model_version: version,
+            episodes: cal_eps.len(),
+            samples: args.samples,
+            stride: args.calibration_stride,
+            model_error,
+        };
+        let first = cal.model_error.first().cloned().unwrap_or_default();
+        let last = cal.model_error.last().cloned().unwrap_or_default();
+        eprintln!(
+            "# {id}: calibrated on {} held-out episodes in {:.1} s; extra error at lead 1 / lead {}+ per dim: {} / {}",
+            cal.episodes,
+            t0.elapsed().as_secs_f64(),
+            cal.model_error.len(),
+            first
+                .iter()
+                .map(|v| fmt_num(*v))
+                .collect::<Vec<_>>()
+                .join(","),
+            last.iter()
+                .map(|v| fmt_num(*v))
+                .collect::<Vec<_>>()
+                .join(",")
+        );
+        if let Some(out) = &args.calibration_out {
+            let out = app_path(out);
+            std::fs::write(&out, serde_json::to_string_pretty(&cal)?)
+                .with_context(|| format!("writing {}", out.display()))?;
+        }
+        cfg.surprise.model_error = cal.model_error;
+    }
     // One sweep per episode (each has its own scenario), merged into one row per δ.
     for (i, (scenario, ep)) in episodes.iter().enumerate() {
         let setup = SweepSetup {

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::CompetencyError;
 use super::outcomes::{AssessConfig, Assessment, ResolvedOutcome, assess, metric_value};
-use super::surprise::{Surprise, SurpriseConfig, surprise_index};
+use super::surprise::{Surprise, SurpriseConfig, surprise_index_at};
 use crate::traj::{Outcome, Spec};
 
 /// What has been observed of an episode so far: states and tasks for t = 0..=now,
@@ -234,6 +234,17 @@ impl<F: Forecaster> EtGoa<F> {
         initial_task: Vec<f32>,
     ) -> Result<Self, CompetencyError> {
         cfg.validate()?;
+        if let Some(l) = cfg
+            .surprise
+            .model_error
+            .iter()
+            .position(|r| r.len() != spec.state.len())
+        {
+            return Err(CompetencyError::field(
+                format!("surprise.model_error[{l}]"),
+                format!("needs one value per state dimension ({})", spec.state.len()),
+            ));
+        }
         check_vec("state", &initial_state, spec.state.len())?;
         check_vec("task", &initial_task, spec.task.len())?;
         let history = History::new(initial_state, initial_task);
@@ -307,7 +318,7 @@ impl<F: Forecaster> EtGoa<F> {
         } = obs;
         let points = self.forecast.points_at(t);
         let surprise = if points.len() >= 2 {
-            surprise_index(&points, &state, &self.cfg.surprise)?
+            surprise_index_at(&points, &state, &self.cfg.surprise, t - self.forecast.start)?
         } else {
             Surprise {
                 si: 0.0,

@@ -37,7 +37,9 @@ pub use outcomes::{
     fmt_num, metric_value, resolve_requests,
 };
 pub use stats::ProportionInterval;
-pub use surprise::{Surprise, SurpriseConfig, SurpriseMethod, surprise_index};
+pub use surprise::{
+    DimCorrection, Surprise, SurpriseConfig, SurpriseMethod, surprise_index, surprise_index_at,
+};
 
 /// Errors of the competency layer.
 #[derive(Debug, thiserror::Error)]

@@ -12,6 +12,18 @@
 //! - **KDE**: a Gaussian-kernel density f over the samples (Scott's bandwidth per
 //!   dimension, floored); SI = P_{Y∼f}(f(Y) < f(x)), the integral of f over the region
 //!   less probable than x, estimated with `kde_draws` seeded draws from f.
+//!
+//! Two optional refinements (off by default, so the default is the published
+//! estimator):
+//! - **Model-error inflation** (`model_error[lead−1][d]`, a standard deviation in
+//!   state units per forecast lead time): added in quadrature to the sample spread,
+//!   σ_d = max(√(s_d² + e_d(lead)²), floor_d). A world model's Monte-Carlo spread only
+//!   holds the uncertainty the model knows about; `e` is its measured extra error
+//!   (spread–skill calibration, [`super::bench::calibrate_model_error`]).
+//! - **Šidák correction** of the Gaussian minimum over k dimensions
+//!   (`correction: sidak`): SI = 1 − (1 − min_d SI_d)^k, the probability that the
+//!   smallest of k independent per-dimension tails is this small — a calibrated
+//!   joint tail probability, where the plain minimum fires k times too often.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -34,6 +46,17 @@ pub enum SurpriseMethod {
     Kde,
 }
 
+/// How the per-dimension Gaussian tails are combined.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum DimCorrection {
+    /// The plain minimum over dimensions (published).
+    #[default]
+    None,
+    /// Šidák: 1 − (1 − min)^k over k dimensions.
+    Sidak,
+}
+
 /// Settings of the Surprise Index.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields, default)]
@@ -48,6 +71,12 @@ pub struct SurpriseConfig {
     pub kde_draws: usize,
     /// Seed of the KDE draws.
     pub seed: u64,
+    /// Combination of the Gaussian per-dimension tails (default: plain minimum).
+    pub correction: DimCorrection,
+    /// Extra forecast error per lead time and dimension (`[lead − 1][d]`, state
+    /// units), added in quadrature to the sample spread; the last row serves longer
+    /// leads. Empty: none.
+    pub model_error: Vec<Vec<f64>>,
 }
 
 impl Default for SurpriseConfig {
@@ -58,6 +87,8 @@ impl Default for SurpriseConfig {
             default_floor: 1e-3,
             kde_draws: 1000,
             seed: 0,
+            correction: DimCorrection::None,
+            model_error: vec![],
         }
     }
 }
@@ -81,6 +112,14 @@ impl SurpriseConfig {
                 "must be a positive number",
             ));
         }
+        for (l, row) in self.model_error.iter().enumerate() {
+            if let Some(d) = row.iter().position(|e| !(e.is_finite() && *e >= 0.0)) {
+                return Err(CompetencyError::field(
+                    format!("surprise.model_error[{l}][{d}]"),
+                    "must be a finite number ≥ 0",
+                ));
+            }
+        }
         if self.method == SurpriseMethod::Kde && !(10..=100_000).contains(&self.kde_draws) {
             return Err(CompetencyError::field(
                 "surprise.kde_draws",
@@ -88,6 +127,14 @@ impl SurpriseConfig {
             ));
         }
         Ok(())
+    }
+
+    /// The model-error row for a lead time (1 = one step ahead); empty when none.
+    pub fn model_error_at(&self, lead: usize) -> &[f64] {
+        match self.model_error.len() {
+            0 => &[],
+            n => &self.model_error[lead.clamp(1, n) - 1],
+        }
     }
 
     fn floor(&self, d: usize) -> f64 {
@@ -113,11 +160,23 @@ pub struct Surprise {
     pub n: usize,
 }
 
-/// SI of observation `x` against forecast `points` (each of the same dimension as x).
+/// SI of observation `x` against forecast `points` (each of the same dimension as x),
+/// without model-error inflation.
 pub fn surprise_index<P: AsRef<[f32]>>(
     points: &[P],
     x: &[f32],
     cfg: &SurpriseConfig,
+) -> Result<Surprise, CompetencyError> {
+    surprise_index_at(points, x, cfg, 0)
+}
+
+/// SI of an observation `lead` steps after the forecast's start: the model-error row
+/// of that lead (if any) inflates the spread. `lead = 0` uses none.
+pub fn surprise_index_at<P: AsRef<[f32]>>(
+    points: &[P],
+    x: &[f32],
+    cfg: &SurpriseConfig,
+    lead: usize,
 ) -> Result<Surprise, CompetencyError> {
     let k = x.len();
     if k == 0 {
@@ -158,21 +217,32 @@ pub fn surprise_index<P: AsRef<[f32]>>(
                 / (nf - 1.0)
         })
         .collect();
-    let sigma: Vec<f64> = (0..k)
-        .map(|d| var[d].max(0.0).sqrt().max(cfg.floor(d)))
+    let extra = if lead == 0 {
+        &[][..]
+    } else {
+        cfg.model_error_at(lead)
+    };
+    let var: Vec<f64> = (0..k)
+        .map(|d| var[d].max(0.0) + extra.get(d).map_or(0.0, |e| e * e))
         .collect();
+    let sigma: Vec<f64> = (0..k).map(|d| var[d].sqrt().max(cfg.floor(d))).collect();
     let xd: Vec<f64> = x.iter().map(|v| f64::from(*v)).collect();
     match cfg.method {
         SurpriseMethod::Gaussian => {
             let per_dim: Vec<f64> = (0..k)
                 .map(|d| normal_two_sided_tail((xd[d] - mu[d]) / sigma[d]))
                 .collect();
-            let (dim, si) = per_dim
+            let (dim, min) = per_dim
                 .iter()
                 .copied()
                 .enumerate()
                 .min_by(|a, b| a.1.total_cmp(&b.1))
                 .unwrap_or((0, 1.0));
+            let si = match cfg.correction {
+                DimCorrection::None => min,
+                // 1 − (1 − m)^k, computed without cancellation for small m.
+                DimCorrection::Sidak => -(k as f64 * (-min).ln_1p()).exp_m1(),
+            };
             Ok(Surprise {
                 si,
                 dim: Some(dim),
@@ -404,6 +474,38 @@ mod tests {
             .si;
         assert!(kde < 0.01, "{kde}");
         assert!(gauss > 0.9, "{gauss}");
+    }
+
+    #[test]
+    fn sidak_correction_and_model_error_inflation() {
+        let pts: Vec<Vec<f32>> = grid_normal(2001)
+            .iter()
+            .map(|z| vec![*z as f32, *z as f32, *z as f32])
+            .collect();
+        let x = [1.96f32, 0.0, 0.0];
+        let plain = surprise_index(&pts, &x, &cfg(SurpriseMethod::Gaussian)).unwrap();
+        let c = SurpriseConfig {
+            correction: DimCorrection::Sidak,
+            ..cfg(SurpriseMethod::Gaussian)
+        };
+        let sidak = surprise_index(&pts, &x, &c).unwrap();
+        // 1 − 0.95³ ≈ 0.1426
+        assert!((sidak.si - (1.0 - (1.0 - plain.si).powi(3))).abs() < 1e-12);
+        assert!((sidak.si - 0.1426).abs() < 3e-3, "{}", sidak.si);
+        // An extra error of σ·√3 doubles the spread: 1.96σ becomes 0.98σ (SI ≈ 0.327).
+        let e = SurpriseConfig {
+            model_error: vec![vec![0.0; 3], vec![3f64.sqrt(), 0.0, 0.0]],
+            ..cfg(SurpriseMethod::Gaussian)
+        };
+        let lead1 = surprise_index_at(&pts, &x, &e, 1).unwrap();
+        assert!((lead1.si - plain.si).abs() < 1e-12);
+        let lead5 = surprise_index_at(&pts, &x, &e, 5).unwrap();
+        assert!((lead5.si - 0.327).abs() < 5e-3, "{}", lead5.si);
+        let bad = SurpriseConfig {
+            model_error: vec![vec![f64::NAN]],
+            ..SurpriseConfig::default()
+        };
+        assert!(bad.validate().is_err());
     }
 
     #[test]
