@@ -173,10 +173,16 @@ pub async fn shutdown_signal() {
     }
 }
 
+/// The server's tokio runtime. Every worker and blocking-pool thread sets libtorch's
+/// intra-op threads on start: with OpenMP the count is a per-thread setting, so the
+/// main thread's [`configure_torch`] alone would leave `spawn_blocking` forecasts
+/// running on all cores.
 fn runtime(settings: &Settings) -> anyhow::Result<tokio::runtime::Runtime> {
+    let torch_threads = settings.compute.torch_threads;
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(settings.server.worker_threads)
         .thread_name("alpaca-async")
+        .on_thread_start(move || tch::set_num_threads(torch_threads))
         .enable_all()
         .build()
         .context("starting the tokio runtime")
