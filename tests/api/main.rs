@@ -15,3 +15,4 @@ mod live;
 mod openapi;
 mod stream;
 mod torch;
+mod uav;

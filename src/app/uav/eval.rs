@@ -78,6 +78,35 @@ pub fn crashed(m: &Mission, s: &[f32]) -> bool {
     })
 }
 
+/// Control steps (1 s) after the reset during which the speed is not judged.
+pub const LAUNCH_STEPS: usize = 5;
+
+/// The states over which `min_speed` is measured: from [`LAUNCH_STEPS`] after the
+/// reset to the last state of the flight, without the final state when the
+/// episode ended in a crash.
+///
+/// Why: the reset state's ground speed is set by the scenario (start airspeed
+/// 12–16 m/s against up to 8 m/s of wind plus gusts, so 2–3 % of scenarios start
+/// below 7 m/s) and no action can change it; the agent needs well under 1 s to
+/// accelerate. The state in which a crash is detected is already the collision's
+/// (rapier has resolved the contact), so its speed is the impact's, not the
+/// flight's. The planner's minimum-speed term scores predicted states, which are
+/// all after the current one and never include a crash state (a predicted crash
+/// ends the rollout with its own penalty), so agent and metric measure the same
+/// thing. Episodes shorter than the launch window use their last flight state.
+pub fn flight_window<'a>(run: &'a [&'a Vec<f32>], crashed: bool) -> &'a [&'a Vec<f32>] {
+    if run.is_empty() {
+        return run;
+    }
+    let last = run.len() - 1;
+    let hi = if crashed {
+        last.saturating_sub(1)
+    } else {
+        last
+    };
+    &run[LAUNCH_STEPS.min(hi)..=hi]
+}
+
 /// An outcome with no states.
 pub fn empty_outcome(reason: &str) -> Outcome {
     Outcome {
@@ -95,7 +124,8 @@ pub fn empty_outcome(reason: &str) -> Outcome {
 ///
 /// Metrics: `time_to_goal` (s; the horizon time, 60 s, when no goal was reached),
 /// `distance_travelled` (m, path length), `battery_left` (fraction of a full
-/// battery), `min_speed` (m/s, minimum ground speed over the episode),
+/// battery), `min_speed` (m/s, minimum ground speed over the flight, see
+/// [`flight_window`]),
 /// `min_altitude` (m), `final_goal_distance` (m, to the nearer goal at the end),
 /// `goal_index` (0 or 1, −1 when none was reached).
 pub fn outcome_from_states(m: &Mission, states: &[Vec<f32>]) -> Outcome {
@@ -136,7 +166,7 @@ pub fn outcome_from_states(m: &Mission, states: &[Vec<f32>]) -> Outcome {
             .sqrt();
         path += d;
     }
-    let min_speed = run
+    let min_speed = flight_window(run, reason == "crash")
         .iter()
         .map(|s| ground_speed(s) as f64)
         .fold(f64::INFINITY, f64::min);

@@ -319,6 +319,48 @@ fn evaluate_finds_the_goal_in_predicted_states() {
 }
 
 #[test]
+fn min_speed_skips_the_launch_second_and_the_impact_state() {
+    let app = UavApp::new();
+    let s = base_scenario();
+    let mut st = vec![0.0f32; STATE_DIM];
+    st[idx::Z] = 60.0;
+    st[idx::VX] = 12.0;
+    st[idx::BATTERY] = 0.5;
+    let mut states = vec![st.clone(); 12];
+    // Slow start (set by the scenario), then 12 m/s, a dip to 9 m/s at step 8.
+    states[0][idx::VX] = 4.0;
+    states[3][idx::VX] = 6.0;
+    states[8][idx::VX] = 9.0;
+    let o = app.evaluate(&s, &states, &[]);
+    assert_eq!(o.reason, "incomplete");
+    assert!(
+        (o.metrics["min_speed"] - 9.0).abs() < 1e-4,
+        "{:?}",
+        o.metrics
+    );
+    // A crash: the impact state's speed is not the flight's.
+    let mut crash = states.clone();
+    crash[10][idx::Z] = 0.0;
+    crash[10][idx::VX] = 1.0;
+    let o = app.evaluate(&s, &crash, &[]);
+    assert_eq!(o.reason, "crash");
+    assert_eq!(o.steps, 10);
+    assert!(
+        (o.metrics["min_speed"] - 9.0).abs() < 1e-4,
+        "{:?}",
+        o.metrics
+    );
+    // A slow flight state after the launch second counts.
+    crash[9][idx::VX] = 5.0;
+    let o = app.evaluate(&s, &crash, &[]);
+    assert!(
+        (o.metrics["min_speed"] - 5.0).abs() < 1e-4,
+        "{:?}",
+        o.metrics
+    );
+}
+
+#[test]
 fn scene_has_the_geometric_elements_and_observables() {
     let app = UavApp::new();
     let mut s = base_scenario();

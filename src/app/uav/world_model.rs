@@ -252,6 +252,143 @@ impl WorldModel {
     }
 }
 
+/// The [`WorldModel`] prepared for the planner's inner loop: weights transposed
+/// (column `k` of a weight matrix is contiguous, so every gate update is an
+/// `axpy` over the 3·H gate rows that the compiler vectorises), the input
+/// normalisation folded into the input weights and bias, and the output
+/// de-normalisation folded into the readout. All buffers are allocated once in
+/// [`FastGru::new`]; a step allocates nothing. Numerically it equals
+/// [`WorldModel::step_hidden`]/[`WorldModel::readout`] up to float rounding
+/// (checked by a test).
+#[derive(Clone, Debug)]
+pub struct FastGru {
+    h: usize,
+    /// `[IN][3H]`: `w_ih[j][k] / in_std[k]` at `k·3H + j`.
+    w_ih_t: Vec<f32>,
+    /// `b_ih[j] − Σ_k w_ih[j][k]·in_mean[k]/in_std[k]`.
+    b_i: Vec<f32>,
+    /// `[H][3H]`.
+    w_hh_t: Vec<f32>,
+    b_hh: Vec<f32>,
+    /// `[H][OUT]`: `w_out[o][k]·out_std[o]`.
+    w_out_t: Vec<f32>,
+    /// `b_out[o]·out_std[o] + out_mean[o]`.
+    b_o: [f32; OUT_DIM],
+}
+
+/// Gate pre-activations of one GRU step (`3·MAX_HIDDEN` values, `3·H` used).
+pub type Gates = [f32; 3 * MAX_HIDDEN];
+
+#[inline]
+fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += a * xi;
+    }
+}
+
+impl FastGru {
+    /// Prepares `m` (which [`WorldModel::load`] has checked).
+    pub fn new(m: &WorldModel) -> Self {
+        let h = m.hidden;
+        let g = 3 * h;
+        let mut w_ih_t = vec![0.0; IN_DIM * g];
+        let mut b_i = m.b_ih.clone();
+        for j in 0..g {
+            for k in 0..IN_DIM {
+                let w = m.w_ih[j * IN_DIM + k] / m.in_std[k];
+                w_ih_t[k * g + j] = w;
+                b_i[j] -= w * m.in_mean[k];
+            }
+        }
+        let mut w_hh_t = vec![0.0; h * g];
+        for j in 0..g {
+            for k in 0..h {
+                w_hh_t[k * g + j] = m.w_hh[j * h + k];
+            }
+        }
+        let mut w_out_t = vec![0.0; h * OUT_DIM];
+        let mut b_o = [0.0; OUT_DIM];
+        for o in 0..OUT_DIM {
+            for k in 0..h {
+                w_out_t[k * OUT_DIM + o] = m.w_out[o * h + k] * m.out_std[o];
+            }
+            b_o[o] = m.b_out[o] * m.out_std[o] + m.out_mean[o];
+        }
+        Self {
+            h,
+            w_ih_t,
+            b_i,
+            w_hh_t,
+            b_hh: m.b_hh.clone(),
+            w_out_t,
+            b_o,
+        }
+    }
+
+    /// Hidden size.
+    pub fn hidden(&self) -> usize {
+        self.h
+    }
+
+    /// Input-gate pre-activations `W_ih·norm(x) + b_ih` for raw inputs `x`.
+    pub fn input_gates(&self, x: &[f32; IN_DIM], gi: &mut Gates) {
+        let g = 3 * self.h;
+        let gi = &mut gi[..g];
+        gi.copy_from_slice(&self.b_i);
+        for (k, &xk) in x.iter().enumerate() {
+            axpy(gi, xk, &self.w_ih_t[k * g..(k + 1) * g]);
+        }
+    }
+
+    /// Adds `v` × input column `k` to input-gate pre-activations (to vary one
+    /// input, e.g. an action component, from a shared base).
+    pub fn add_input(&self, k: usize, v: f32, gi: &mut Gates) {
+        let g = 3 * self.h;
+        axpy(&mut gi[..g], v, &self.w_ih_t[k * g..(k + 1) * g]);
+    }
+
+    /// Recurrent-gate pre-activations `W_hh·h + b_hh`.
+    pub fn hidden_gates(&self, h: &[f32], gh: &mut Gates) {
+        let g = 3 * self.h;
+        let gh = &mut gh[..g];
+        gh.copy_from_slice(&self.b_hh);
+        for (k, &hk) in h[..self.h].iter().enumerate() {
+            axpy(gh, hk, &self.w_hh_t[k * g..(k + 1) * g]);
+        }
+    }
+
+    /// The GRU update of `h` from both gate pre-activations (PyTorch order r, z, n).
+    /// `tanh` is evaluated as `2·σ(2x) − 1` (one `exp`; libm's `tanhf` goes
+    /// through the much slower `expm1f`), exact to float rounding (~1e-7).
+    pub fn update(&self, gi: &Gates, gh: &Gates, h: &mut [f32]) {
+        let hs = self.h;
+        for j in 0..hs {
+            let r = sigmoid(gi[j] + gh[j]);
+            let z = sigmoid(gi[hs + j] + gh[hs + j]);
+            let n = 2.0 * sigmoid(2.0 * (gi[2 * hs + j] + r * gh[2 * hs + j])) - 1.0;
+            h[j] = (1.0 - z) * n + z * h[j];
+        }
+    }
+
+    /// One GRU step on raw inputs, in place.
+    pub fn step(&self, x: &[f32; IN_DIM], h: &mut [f32]) {
+        let mut gi = [0.0f32; 3 * MAX_HIDDEN];
+        let mut gh = [0.0f32; 3 * MAX_HIDDEN];
+        self.input_gates(x, &mut gi);
+        self.hidden_gates(h, &mut gh);
+        self.update(&gi, &gh, h);
+    }
+
+    /// The predicted (de-normalised) state change read out of `h`.
+    pub fn readout(&self, h: &[f32]) -> [f32; OUT_DIM] {
+        let mut d = self.b_o;
+        for (k, &hk) in h[..self.h].iter().enumerate() {
+            axpy(&mut d, hk, &self.w_out_t[k * OUT_DIM..(k + 1) * OUT_DIM]);
+        }
+        d
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -285,5 +422,59 @@ mod tests {
             );
         }
         assert!((back[idx::BATTERY] - 0.79).abs() < 1e-6);
+    }
+
+    #[test]
+    fn fast_gru_matches_the_reference_step() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let h = 8;
+        let mut v = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
+            (0..n).map(|_| rng.random_range(lo..hi)).collect()
+        };
+        let m = WorldModel {
+            hidden: h,
+            in_mean: v(IN_DIM, -1.0, 1.0),
+            in_std: v(IN_DIM, 0.5, 2.0),
+            out_mean: v(OUT_DIM, -1.0, 1.0),
+            out_std: v(OUT_DIM, 0.5, 2.0),
+            w_ih: v(3 * h * IN_DIM, -0.5, 0.5),
+            w_hh: v(3 * h * h, -0.5, 0.5),
+            b_ih: v(3 * h, -0.5, 0.5),
+            b_hh: v(3 * h, -0.5, 0.5),
+            w_out: v(OUT_DIM * h, -0.5, 0.5),
+            b_out: v(OUT_DIM, -0.5, 0.5),
+            notes: String::new(),
+        };
+        m.check().unwrap();
+        let fast = FastGru::new(&m);
+        let mut h_ref = vec![0.0f32; h];
+        let mut h_fast = vec![0.0f32; h];
+        for t in 0..20 {
+            let mut x = [0.0f32; IN_DIM];
+            for (k, xk) in x.iter_mut().enumerate() {
+                *xk = ((t * 7 + k * 3) % 11) as f32 / 5.0 - 1.0;
+            }
+            m.step_hidden(&x, &mut h_ref);
+            // Via a shared base plus one varied input, as the planner does.
+            let mut gi = [0.0f32; 3 * MAX_HIDDEN];
+            let mut gh = [0.0f32; 3 * MAX_HIDDEN];
+            let last = x[IN_DIM - 1];
+            x[IN_DIM - 1] = 0.0;
+            fast.input_gates(&x, &mut gi);
+            fast.add_input(IN_DIM - 1, last, &mut gi);
+            fast.hidden_gates(&h_fast, &mut gh);
+            fast.update(&gi, &gh, &mut h_fast);
+            let (a, b) = (m.readout(&h_ref), fast.readout(&h_fast));
+            for k in 0..h {
+                assert!((h_ref[k] - h_fast[k]).abs() < 1e-4, "step {t} h[{k}]");
+            }
+            for k in 0..OUT_DIM {
+                assert!(
+                    (a[k] - b[k]).abs() < 1e-3 * (1.0 + a[k].abs()),
+                    "step {t} d[{k}]"
+                );
+            }
+        }
     }
 }
