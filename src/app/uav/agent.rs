@@ -36,8 +36,8 @@
 //!   − weight × `speed_weight` × Σ (u + u²), u = max(0, v_min + `speed_margin` −
 //!   ground speed), over the predicted states when `min_speed` is set (a hinge on
 //!   the predicted ground speed; the margin covers gusts and model error, the
-//!   linear part keeps small shortfalls from being negligible), and
-//!   + weight × `strategy_weight` × Σ score(predicted state) when a
+//!   linear part keeps small shortfalls from being negligible), plus
+//!   weight × `strategy_weight` × Σ score(predicted state) when a
 //!   `strategy_score` callback is given. The outcome metric `min_speed` that
 //!   judges the expectation is measured over the same kind of states (after the
 //!   1-s launch transient, without the impact state; see `eval::flight_window`).
