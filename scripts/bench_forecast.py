@@ -15,7 +15,6 @@ Needs a full `torch==2.15.0` (scripts/bench_forecast.sh creates .venv-bench).
 """
 import argparse
 import json
-import statistics
 import time
 
 import torch
@@ -113,18 +112,22 @@ def main():
     task = torch.full((1, K), 0.2)
     fn = forecast_loop if a.variant == "loop" else forecast_stacked
     fn(ens, agent, s0, task, a.samples, 5)  # warm-up
-    times = []
+    times, cpu = [], []
     for _ in range(max(1, a.reps)):
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         out = fn(ens, agent, s0, task, a.samples, a.steps)
         float(out.sum())
         times.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.thread_time() - c0) * 1e3)
     times.sort()
-    med = statistics.median(times)
+    cpu.sort()
+    med = times[len(times) // 2]
     print(json.dumps({
         "implementation": "python" if a.variant == "loop" else "python-stacked",
         "samples": a.samples, "steps": a.steps, "median_ms": med, "min_ms": times[0],
-        "samples_steps_per_s": a.samples * a.steps / (med / 1e3), "threads": a.threads,
+        "samples_steps_per_s": a.samples * a.steps / (med / 1e3),
+        "median_cpu_ms": cpu[len(cpu) // 2], "threads": a.threads,
         "torch": torch.__version__, "device": "cpu",
     }))
     if torch.cuda.is_available():

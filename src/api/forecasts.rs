@@ -3,14 +3,13 @@
 //! `GET /api/v1/apps/{app}/forecasts/{id}/image.svg` (fan chart).
 //!
 //! The world models are loaded once per (application, variant) from
-//! `$ALPACA_MODELS_DIR` (default `models/`) and kept in a [`ForecastService`] in
+//! `$ALPACA_MODELS_DIR` (default `models/`; see [`super::world_models::ModelsDir`]) and kept in a [`ForecastService`] in
 //! the state's extensions; forecasting runs on the blocking pool (libtorch never
 //! runs on the async executor; a `Forecaster` is `!Sync`, so each sits behind a
 //! mutex). The last [`KEEP`] forecasts' summaries are kept in memory for the
 //! fan-chart endpoint.
 
 use std::collections::{HashMap, VecDeque};
-use std::path::PathBuf;
 use std::sync::Mutex;
 
 use axum::extract::{Path, Query, State};
@@ -98,12 +97,6 @@ pub struct ForecastService {
     recent: Mutex<VecDeque<(String, Stored)>>,
 }
 
-fn models_dir() -> PathBuf {
-    std::env::var_os("ALPACA_MODELS_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from("models"))
-}
-
 fn pwm_error(e: PwmError) -> ApiError {
     match e {
         PwmError::Invalid(field, msg) => ApiError::invalid_field(field, msg),
@@ -124,16 +117,24 @@ impl ForecastService {
         &self,
         app: std::sync::Arc<dyn crate::app::Application>,
         stochastic: bool,
+        models_dir: &std::path::Path,
     ) -> Result<SharedForecaster, ApiError> {
         let key = (app.spec().app.clone(), stochastic);
         let mut map = lock(&self.forecasters);
         if let Some(f) = map.get(&key) {
             return Ok(f.clone());
         }
-        let f = Forecaster::load_default(app, &models_dir(), stochastic).map_err(pwm_error)?;
+        let f = Forecaster::load_default(app, models_dir, stochastic).map_err(pwm_error)?;
         let f = std::sync::Arc::new(Mutex::new(f));
         map.insert(key, f.clone());
         Ok(f)
+    }
+
+    /// Drops the loaded model of `(app, stochastic)` (a new version was installed):
+    /// the next forecast loads the artefact again. Forecasts in flight finish with
+    /// the old model.
+    pub fn invalidate(&self, app: &str, stochastic: bool) {
+        lock(&self.forecasters).remove(&(app.to_string(), stochastic));
     }
 }
 
@@ -195,7 +196,8 @@ async fn create_forecast(
     Path(app): Path<String>,
     Json(req): Json<ForecastRequest>,
 ) -> Result<(StatusCode, Json<Value>), ApiError> {
-    let app = crate::app::get(&app)?;
+    let app =
+        crate::pwm::resolve_app(&app).map_err(|_| ApiError::not_found("application", &app))?;
     let limits = ForecastLimits::default();
     let samples = req.samples.unwrap_or(100);
     if samples == 0 || samples > limits.max_samples {
@@ -218,9 +220,12 @@ async fn create_forecast(
         let service = service.clone();
         let app = app.clone();
         let stochastic = req.scenario.stochastic;
-        crate::telemetry::spawn_blocking_with_span(move || service.forecaster(app, stochastic))
-            .await
-            .map_err(ApiError::internal)??
+        let dir = super::world_models::models_dir(&st);
+        crate::telemetry::spawn_blocking_with_span(move || {
+            service.forecaster(app, stochastic, &dir)
+        })
+        .await
+        .map_err(ApiError::internal)??
     };
     let opts = ForecastOptions {
         samples,

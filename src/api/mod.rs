@@ -57,6 +57,7 @@ pub mod openapi;
 pub mod stream;
 pub mod tls;
 pub mod trajectories;
+pub mod world_models;
 
 use std::any::{Any, TypeId};
 use std::collections::HashMap;
@@ -189,6 +190,7 @@ pub fn v1_router() -> OpenApiRouter<AppState> {
         .merge(trajectories::router())
         .merge(assessments::router())
         .merge(live::router())
+        .merge(world_models::router())
 }
 
 /// The whole application: routes, fallbacks, middleware, state.

@@ -54,7 +54,9 @@ impl BatchPolicy for MlpAgent {
     fn act_batch(&self, states: &Tensor, tasks: &Tensor) -> Tensor {
         let mut x = Tensor::cat(&[states, tasks], 1);
         for (w, b) in &self.w {
-            x = b.addmm(&x, w).tanh();
+            let mut y = b.addmm(&x, w);
+            let _ = y.tanh_();
+            x = y;
         }
         x
     }
@@ -96,6 +98,14 @@ pub fn bench_model() -> (WorldModel, Spec) {
     (WorldModel { meta, nets }, spec)
 }
 
+/// CPU time consumed so far by the calling thread, ns (Linux
+/// `/proc/thread-self/schedstat`, first field). With one libtorch thread all the
+/// forecast's work runs on the calling thread.
+pub fn thread_cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
+}
+
 /// One measured configuration.
 #[derive(Clone, Debug, Serialize)]
 pub struct BenchRow {
@@ -115,6 +125,10 @@ pub struct BenchRow {
     pub min_ms: f64,
     /// Samples·steps per second (from the median).
     pub samples_steps_per_s: f64,
+    /// Median CPU time of the calling thread per forecast, ms (less sensitive than
+    /// wall time to other processes competing for the cores; `None` where
+    /// `/proc/thread-self/schedstat` is unavailable).
+    pub median_cpu_ms: Option<f64>,
     /// libtorch intra-op threads.
     pub threads: i32,
     /// Device.
@@ -141,15 +155,22 @@ pub fn run(
     };
     let _ = ro.run(&agent, kind, precision, &start, samples, steps.min(5), 0);
     let mut times = Vec::with_capacity(reps);
+    let mut cpu = Vec::with_capacity(reps);
     for r in 0..reps.max(1) {
+        let c0 = thread_cpu_ns();
         let t0 = Instant::now();
         let out = ro.run(&agent, kind, precision, &start, samples, steps, r as u64);
         // Touch the result so the work cannot be skipped.
         let _ = out.states.sum(Kind::Float).double_value(&[]);
         times.push(t0.elapsed().as_secs_f64() * 1e3);
+        if let (Some(a), Some(b)) = (c0, thread_cpu_ns()) {
+            cpu.push(b.saturating_sub(a) as f64 / 1e6);
+        }
     }
     times.sort_by(f64::total_cmp);
+    cpu.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
+    let median_cpu_ms = (!cpu.is_empty()).then(|| cpu[cpu.len() / 2]);
     BenchRow {
         implementation: "rust".into(),
         kind,
@@ -159,6 +180,7 @@ pub fn run(
         median_ms: median,
         min_ms: times[0],
         samples_steps_per_s: (samples * steps) as f64 / (median / 1e3),
+        median_cpu_ms,
         threads: tch::get_num_threads(),
         device: "cpu".into(),
     }

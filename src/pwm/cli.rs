@@ -9,10 +9,10 @@ use serde::Deserialize;
 
 use super::{
     EvalConfig, ForecastLimits, ForecastOptions, Forecaster, ModelConfig, ModelKind, Precision,
-    Threshold, TrainConfig, artefact_name, checkpoint_dir, evaluate_calibration, generate_data,
-    resolve_app, train,
+    Threshold, TrainConfig, artefact_name, checkpoint_dir, evaluate_calibration,
+    load_or_generate_data, resolve_app, train,
 };
-use crate::traj::{Scenario, Trajectory};
+use crate::traj::Scenario;
 
 fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
     let pb = if std::io::stderr().is_terminal() {
@@ -95,36 +95,27 @@ pub fn run_pwm_train(a: PwmTrainArgs) -> anyhow::Result<()> {
         let _ = std::fs::remove_dir_all(&ckpt);
     }
     std::fs::create_dir_all(&ckpt).with_context(|| format!("creating {}", ckpt.display()))?;
-    let data_file = ckpt.join(format!(
-        "trajectories-{}-{}-{}-{}.jsonl",
-        a.episodes, a.seed, a.agent_policy, a.agent_fraction
-    ));
-    let data: Vec<Trajectory> = if let Ok(text) = std::fs::read_to_string(&data_file) {
-        text.lines()
-            .filter(|l| !l.trim().is_empty())
-            .map(serde_json::from_str)
-            .collect::<Result<_, _>>()
-            .with_context(|| format!("reading cached data {}", data_file.display()))?
+    if !std::path::Path::new(&ckpt).join("checkpoint.json").exists() || a.fresh {
+        eprintln!("pwm train {}: starting", a.app);
     } else {
         eprintln!(
-            "simulating {} training episodes of `{}` …",
-            a.episodes, a.app
+            "pwm train {}: resuming from the checkpoint in {} if its settings match (--fresh to start over)",
+            a.app,
+            ckpt.display()
         );
-        let d = generate_data(
-            app.as_ref(),
-            a.episodes,
-            a.agent_fraction,
-            &a.agent_policy,
-            a.stochastic,
-            a.seed,
-        )?;
-        let mut f = std::io::BufWriter::new(std::fs::File::create(&data_file)?);
-        for t in &d {
-            serde_json::to_writer(&mut f, t)?;
-            writeln!(f)?;
-        }
-        d
-    };
+    }
+    let (data, simulated) = load_or_generate_data(
+        app.as_ref(),
+        &ckpt,
+        a.episodes,
+        a.agent_fraction,
+        &a.agent_policy,
+        a.stochastic,
+        a.seed,
+    )?;
+    if simulated {
+        eprintln!("simulated {} training episodes of `{}`", data.len(), a.app);
+    }
     let cfg = TrainConfig {
         model: ModelConfig {
             members: a.members,
@@ -557,17 +548,23 @@ pub fn run_bench_forecast(a: BenchForecastArgs) -> anyhow::Result<()> {
         };
         println!("{row}");
         let py_ms = row["median_ms"].as_f64().unwrap_or(f64::NAN);
+        let py_cpu = row["median_cpu_ms"].as_f64();
         let mut cmp = serde_json::json!({
             "comparison": format!("{n}x{t}"),
             "python_ms": py_ms,
+            "python_cpu_ms": py_cpu,
         });
         for r in &ours {
-            let key = format!(
-                "speedup_{}_{}",
+            let label = format!(
+                "{}_{}",
                 serde_json::to_value(r.kind)?.as_str().unwrap_or("?"),
                 serde_json::to_value(r.precision)?.as_str().unwrap_or("?")
             );
-            cmp[key] = serde_json::json!(py_ms / r.median_ms);
+            cmp[format!("ms_{label}")] = serde_json::json!(r.median_ms);
+            cmp[format!("speedup_{label}")] = serde_json::json!(py_ms / r.median_ms);
+            if let (Some(p), Some(c)) = (py_cpu, r.median_cpu_ms) {
+                cmp[format!("cpu_speedup_{label}")] = serde_json::json!(p / c);
+            }
         }
         println!("{cmp}");
         py_rows.push(row);

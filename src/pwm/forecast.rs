@@ -337,8 +337,8 @@ struct Folded {
 }
 
 struct FoldedInput {
-    w_s: Tensor,
-    w_a: Tensor,
+    /// State and action rows `[M, S+A, O]` (one matmul on `[ŝ, a]`).
+    w_sa: Tensor,
     w_k: Tensor,
     b0: Tensor,
 }
@@ -352,8 +352,7 @@ impl FoldedInput {
         let b0 = b - (mu * &inv).matmul(w); // [M,1,O]
         let i = w.size()[1];
         Self {
-            w_s: wt.narrow(1, 0, s).contiguous(),
-            w_a: wt.narrow(1, s, a).contiguous(),
+            w_sa: wt.narrow(1, 0, s + a).contiguous(),
             w_k: wt.narrow(1, s + a, i - s - a).contiguous(),
             b0,
         }
@@ -369,13 +368,14 @@ impl FoldedInput {
         self.b0.baddbmm(&k.contiguous(), &self.w_k, 1.0, 1.0)
     }
 
-    /// `[M, B, S]`, `[M, B, A]`, bias → `[M, B, O]`.
+    /// `[M, B, S]`, `[M, B, A]`, bias → `[M, B, O]`: one `baddbmm` on `[ŝ, a]`
+    /// (concatenating the two narrow inputs is far cheaper than a second pass over
+    /// the `[M, B, O]` output).
     fn project(&self, bias: &Tensor, s: &Tensor, a: &Tensor) -> Tensor {
-        let y = bias.baddbmm(s, &self.w_s, 1.0, 1.0);
-        if self.w_a.size()[1] == 0 {
-            return y;
+        if a.size().last().copied().unwrap_or(0) == 0 {
+            return bias.baddbmm(s, &self.w_sa, 1.0, 1.0);
         }
-        y.baddbmm(a, &self.w_a, 1.0, 1.0)
+        bias.baddbmm(&Tensor::cat(&[s, a], 2), &self.w_sa, 1.0, 1.0)
     }
 }
 

@@ -60,7 +60,10 @@ pub use forecast::{
 pub use model::{
     FORMAT_VERSION, ModelConfig, ModelMeta, TrainSummary, WorldModel, artefact_name, artefact_paths,
 };
-pub use train::{TrainConfig, TrainProgress, checkpoint_dir, generate_data, train};
+pub use train::{
+    TrainConfig, TrainProgress, checkpoint_dir, generate_data, load_or_generate_data, train,
+    train_with,
+};
 
 use crate::app::{AppError, Application};
 
@@ -82,6 +85,9 @@ pub enum PwmError {
     /// A bug.
     #[error("internal: {0}")]
     Internal(String),
+    /// Training was stopped on request (see [`train_with`]).
+    #[error("cancelled")]
+    Cancelled,
 }
 
 impl From<AppError> for PwmError {

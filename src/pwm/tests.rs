@@ -319,3 +319,57 @@ fn bf16_rollout_stays_close_to_f32() {
     }
     assert!((a.p_success - b.p_success).abs() < 0.1);
 }
+
+#[test]
+fn training_resumes_from_its_checkpoint_after_a_stop() {
+    tch::set_num_threads(1);
+    let app = app();
+    let data = generate_data(app.as_ref(), 24, 0.0, "agent", false, 9).unwrap();
+    let mut cfg = small_config(2);
+    cfg.model.members = 2;
+    let ckpt = tempfile::tempdir().unwrap();
+    // Stop as soon as the first epoch (of 3 × 2) has been checkpointed.
+    let epochs_seen = std::cell::Cell::new(0usize);
+    let r = train_with(
+        app.as_ref(),
+        &data,
+        &cfg,
+        false,
+        Some(ckpt.path()),
+        &mut |_| epochs_seen.set(epochs_seen.get() + 1),
+        &|| epochs_seen.get() >= 1,
+    );
+    assert!(matches!(r, Err(PwmError::Cancelled)), "{:?}", r.map(|_| ()));
+    assert!(ckpt.path().join("checkpoint.json").exists());
+    // The same run again resumes at epoch 2 and completes all phases.
+    let mut done = Vec::new();
+    let m = train(
+        app.as_ref(),
+        &data,
+        &cfg,
+        false,
+        Some(ckpt.path()),
+        &mut |p| done.push(p.done),
+    )
+    .unwrap();
+    assert_eq!(done, vec![2, 3, 4, 5, 6]);
+    assert_eq!(m.meta.training.ensemble_loss.len(), 2);
+    assert_eq!(m.meta.training.vae_loss.len(), 2);
+    assert_eq!(m.meta.training.baseline_loss.len(), 2);
+    // Other settings do not pick up that checkpoint: training starts over.
+    let mut other = cfg.clone();
+    other.seed += 1;
+    let mut first = None;
+    train(
+        app.as_ref(),
+        &data,
+        &other,
+        false,
+        Some(ckpt.path()),
+        &mut |p| {
+            first.get_or_insert(p.done);
+        },
+    )
+    .unwrap();
+    assert_eq!(first, Some(1));
+}

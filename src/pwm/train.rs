@@ -124,6 +124,55 @@ pub fn generate_data(
         .map_err(|e| PwmError::App(e.to_string()))
 }
 
+/// The training data of a run, cached as JSON lines in `dir` (the checkpoint
+/// directory) under a name made of the generation settings, so that a resumed run
+/// trains on exactly the same trajectories; generated with [`generate_data`] when
+/// absent. Returns the trajectories and whether they were freshly simulated.
+pub fn load_or_generate_data(
+    app: &dyn Application,
+    dir: &Path,
+    episodes: usize,
+    agent_fraction: f64,
+    agent_policy: &str,
+    stochastic: bool,
+    seed: u64,
+) -> Result<(Vec<Trajectory>, bool), PwmError> {
+    use std::io::Write;
+    let file = dir.join(format!(
+        "trajectories-{episodes}-{seed}-{agent_policy}-{agent_fraction}.jsonl"
+    ));
+    if let Ok(text) = std::fs::read_to_string(&file) {
+        let data = text
+            .lines()
+            .filter(|l| !l.trim().is_empty())
+            .map(serde_json::from_str)
+            .collect::<Result<Vec<Trajectory>, _>>()
+            .map_err(|e| PwmError::Io(format!("cached data {}: {e}", file.display())))?;
+        return Ok((data, false));
+    }
+    let data = generate_data(
+        app,
+        episodes,
+        agent_fraction,
+        agent_policy,
+        stochastic,
+        seed,
+    )?;
+    let io = |e: std::io::Error| PwmError::Io(format!("{}: {e}", file.display()));
+    std::fs::create_dir_all(dir).map_err(io)?;
+    let tmp = file.with_extension("jsonl.tmp");
+    {
+        let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(io)?);
+        for t in &data {
+            serde_json::to_writer(&mut f, t).map_err(|e| PwmError::Io(e.to_string()))?;
+            writeln!(f).map_err(io)?;
+        }
+        f.flush().map_err(io)?;
+    }
+    std::fs::rename(&tmp, &file).map_err(io)?;
+    Ok((data, true))
+}
+
 #[derive(Debug, Serialize, Deserialize)]
 struct Checkpoint {
     fingerprint: String,
@@ -156,6 +205,21 @@ pub fn train(
     stochastic: bool,
     checkpoint: Option<&Path>,
     progress: &mut dyn FnMut(&TrainProgress),
+) -> Result<WorldModel, PwmError> {
+    train_with(app, trajs, cfg, stochastic, checkpoint, progress, &|| false)
+}
+
+/// [`train`] that also polls `stop` after every mini-batch and returns
+/// [`PwmError::Cancelled`] once it answers true (the last completed epoch stays in
+/// the checkpoint, so a later run with the same data and settings resumes there).
+pub fn train_with(
+    app: &dyn Application,
+    trajs: &[Trajectory],
+    cfg: &TrainConfig,
+    stochastic: bool,
+    checkpoint: Option<&Path>,
+    progress: &mut dyn FnMut(&TrainProgress),
+    stop: &dyn Fn() -> bool,
 ) -> Result<WorldModel, PwmError> {
     let spec = app.spec();
     for (i, t) in trajs.iter().enumerate() {
@@ -241,6 +305,9 @@ pub fn train(
                 .collect();
             let mut tot = 0.0;
             for bi in 0..nb {
+                if stop() {
+                    return Err(PwmError::Cancelled);
+                }
                 let lo = bi * b;
                 let hi = ((bi + 1) * b).min(n);
                 let idx: Vec<Vec<i64>> = perms.iter().map(|p| p[lo..hi].to_vec()).collect();
@@ -313,6 +380,9 @@ pub fn train(
             p.shuffle(&mut r);
             let (mut tot, mut tot_kl) = (0.0, 0.0);
             for bi in 0..nb {
+                if stop() {
+                    return Err(PwmError::Cancelled);
+                }
                 let idx = &p[bi * b..((bi + 1) * b).min(n)];
                 let tb = batch_len(idx);
                 let x = Dataset::rows(&ds.x, idx).narrow(2, 0, tb);
@@ -371,6 +441,9 @@ pub fn train(
             p.shuffle(&mut r);
             let mut tot = 0.0;
             for bi in 0..nb {
+                if stop() {
+                    return Err(PwmError::Cancelled);
+                }
                 let idx = &p[bi * b..((bi + 1) * b).min(n)];
                 let tb = batch_len(idx);
                 let x = Dataset::rows(&ds.x, idx).narrow(2, 0, tb);

@@ -16,3 +16,4 @@ mod openapi;
 mod stream;
 mod torch;
 mod uav;
+mod world_models;
