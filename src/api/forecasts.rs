@@ -147,7 +147,11 @@ impl ForecastService {
         app: std::sync::Arc<dyn crate::app::Application>,
         stochastic: bool,
     ) -> Result<std::sync::Arc<Mutex<Forecaster>>, ApiError> {
-        self.forecaster(app, stochastic)
+        self.forecaster(
+            app,
+            stochastic,
+            &super::world_models::ModelsDir::from_env().0,
+        )
     }
 
     /// Keeps a forecast's per-step summary for the fan-chart endpoint (the last

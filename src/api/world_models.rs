@@ -127,14 +127,14 @@ struct Plan {
 }
 
 fn plan(req: TrainRequest, app: &dyn crate::app::Application) -> Result<Plan, ApiError> {
-    let bad = ApiError::invalid_field;
+    let bad = |field: &str, msg: String| ApiError::invalid_field(field, msg);
     let episodes = req.episodes.unwrap_or(300);
     if episodes == 0 || episodes > MAX_EPISODES {
         return Err(bad("episodes", format!("must be in 1..={MAX_EPISODES}")));
     }
     let agent_fraction = req.agent_fraction.unwrap_or(0.5);
     if !(0.0..=1.0).contains(&agent_fraction) {
-        return Err(bad("agent_fraction", "must be in [0, 1]"));
+        return Err(bad("agent_fraction", "must be in [0, 1]".into()));
     }
     let agent_policy = req.agent_policy.unwrap_or_else(|| "agent".into());
     if agent_fraction > 0.0 && app.agent(&agent_policy).is_err() {
@@ -149,19 +149,19 @@ fn plan(req: TrainRequest, app: &dyn crate::app::Application) -> Result<Plan, Ap
     }
     let batch = req.batch.unwrap_or(64);
     if batch == 0 || batch > 1024 {
-        return Err(bad("batch", "must be in 1..=1024"));
+        return Err(bad("batch", "must be in 1..=1024".into()));
     }
     let lr = req.lr.unwrap_or(2e-3);
     if !(lr.is_finite() && lr > 0.0 && lr <= 1.0) {
-        return Err(bad("lr", "must be in (0, 1]"));
+        return Err(bad("lr", "must be in (0, 1]".into()));
     }
     let members = req.members.unwrap_or(5);
     if !(1..=16).contains(&members) {
-        return Err(bad("members", "must be in 1..=16"));
+        return Err(bad("members", "must be in 1..=16".into()));
     }
     let hidden = req.hidden.unwrap_or(64);
     if !(4..=512).contains(&hidden) {
-        return Err(bad("hidden", "must be in 4..=512"));
+        return Err(bad("hidden", "must be in 4..=512".into()));
     }
     let cfg = TrainConfig {
         model: ModelConfig {
