@@ -70,6 +70,10 @@ pub struct TrainSummary {
     pub vae_kl: Vec<f64>,
     /// Baseline Gaussian negative log-likelihood per epoch.
     pub baseline_loss: Vec<f64>,
+    /// 1-based epoch whose baseline weights were kept when a later epoch ended
+    /// with a higher loss (`None`: the last epoch's weights).
+    #[serde(default)]
+    pub baseline_best_epoch: Option<usize>,
     /// Wall-clock seconds.
     pub wall_s: f64,
     /// Seed of data generation and training.

@@ -435,6 +435,16 @@ pub fn train_with(
             .build(&nets.vs, cfg.lr)
             .map_err(|e| PwmError::Internal(e.to_string()))?;
         let first = done - 2 * e;
+        // The Gaussian NLL can diverge late (a variance collapsing on a few large
+        // transitions): keep the weights of the epoch with the lowest mean loss.
+        let base_params = |nets: &Nets| -> Vec<Tensor> {
+            let b = &nets.base;
+            [&b.l1.w, &b.l1.b, &b.l2.w, &b.l2.b, &b.l3.w, &b.l3.b]
+                .iter()
+                .map(|t| t.shallow_clone())
+                .collect()
+        };
+        let mut best: Option<(f64, Vec<Tensor>)> = None;
         for epoch in first..e {
             let mut r = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xba5e ^ (epoch as u64 + 1));
             let mut p: Vec<i64> = (0..n as i64).collect();
@@ -463,6 +473,31 @@ pub fn train_with(
             }
             let loss = tot / nb as f64;
             summary.baseline_loss.push(loss);
+            if loss.is_finite() && best.as_ref().is_none_or(|(l, _)| loss < *l) {
+                let copies = tch::no_grad(|| {
+                    base_params(&nets)
+                        .iter()
+                        .map(|t| t.detach().copy())
+                        .collect()
+                });
+                best = Some((loss, copies));
+            }
+            let last = epoch + 1 == e;
+            if last
+                && let Some((bl, w)) = &best
+                && *bl < loss
+            {
+                tch::no_grad(|| {
+                    for (mut dst, src) in base_params(&nets).into_iter().zip(w) {
+                        dst.copy_(src);
+                    }
+                });
+                summary.baseline_best_epoch = summary
+                    .baseline_loss
+                    .iter()
+                    .position(|l| l == bl)
+                    .map(|i| i + 1);
+            }
             done = 2 * e + epoch + 1;
             save_ckpt(&nets, done, &summary)?;
             progress(&TrainProgress {
