@@ -44,14 +44,14 @@
 
 pub mod apps;
 pub mod assessments;
-pub mod conditions;
 pub mod auth;
+pub mod conditions;
 pub mod episodes;
 pub mod forecasts;
 pub mod health;
 pub mod jobs;
-pub mod live;
 pub mod json;
+pub mod live;
 pub mod metrics;
 pub mod openapi;
 pub mod stream;

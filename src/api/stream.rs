@@ -86,8 +86,7 @@ struct HubInner {
 /// it must be quick and must not block — validate and hand the work on). `Ok(ack)`
 /// fields are merged into the `accepted` status reply; `Err((code, message))`
 /// becomes an `error` reply. The socket stays open either way.
-pub type PublishHandler =
-    Arc<dyn Fn(&str, Value) -> Result<Value, (String, String)> + Send + Sync>;
+pub type PublishHandler = Arc<dyn Fn(&str, Value) -> Result<Value, (String, String)> + Send + Sync>;
 
 /// Counters for `/metrics`.
 #[derive(Clone, Copy, Debug, Default)]
