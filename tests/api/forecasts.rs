@@ -65,6 +65,34 @@ async fn forecast_validation_names_the_field() {
         .client
         .post(
             "/api/v1/apps/pusher/forecasts",
+            &json!({"scenario": pusher_scenario(), "horizon": 1_000_000, "policy": "random"}),
+        )
+        .await
+        .assert_error(422, "invalid_field");
+    assert_eq!(e["details"]["field"], "horizon");
+    let mut wrong_dim = pusher_scenario();
+    wrong_dim["params"]
+        .as_object_mut()
+        .expect("params object")
+        .remove("ball_radius");
+    let e = app
+        .client
+        .post(
+            "/api/v1/apps/pusher/forecasts",
+            &json!({"scenario": wrong_dim, "policy": "random"}),
+        )
+        .await
+        .assert_error(422, "invalid_field");
+    assert!(
+        e["details"]["field"]
+            .as_str()
+            .is_some_and(|f| f.starts_with("scenario")),
+        "{e}"
+    );
+    let e = app
+        .client
+        .post(
+            "/api/v1/apps/pusher/forecasts",
             &json!({"scenario": pusher_scenario(), "policy": "random",
                     "history": {"states": [[0.0, 1.0]], "actions": []}}),
         )
