@@ -87,6 +87,23 @@ struct Stored {
     summary: StepSummary,
 }
 
+impl Stored {
+    /// What the fan chart needs from a forecast of `spec`'s application.
+    fn new(spec: &crate::traj::Spec, f: &crate::pwm::Forecast) -> Self {
+        Self {
+            app: spec.app.clone(),
+            dims: spec
+                .state
+                .iter()
+                .map(|d| format!("{} [{}]", d.name, d.unit))
+                .collect(),
+            dt: spec.dt,
+            start_step: f.start_step,
+            summary: f.summary.clone(),
+        }
+    }
+}
+
 /// A loaded forecaster, shared between requests (one forecast at a time).
 type SharedForecaster = std::sync::Arc<Mutex<Forecaster>>;
 
@@ -157,17 +174,11 @@ impl ForecastService {
     /// Keeps a forecast's per-step summary for the fan-chart endpoint (the last
     /// [`KEEP`]) and returns its id: `GET /apps/{app}/forecasts/{id}/image.svg`.
     pub fn remember(&self, spec: &crate::traj::Spec, f: &crate::pwm::Forecast) -> String {
-        let stored = Stored {
-            app: spec.app.clone(),
-            dims: spec
-                .state
-                .iter()
-                .map(|d| format!("{} [{}]", d.name, d.unit))
-                .collect(),
-            dt: spec.dt,
-            start_step: f.start_step,
-            summary: f.summary.clone(),
-        };
+        self.keep(Stored::new(spec, f))
+    }
+
+    /// Appends `stored` under a new id, dropping the oldest beyond [`KEEP`].
+    fn keep(&self, stored: Stored) -> String {
         let id = uuid::Uuid::new_v4().to_string();
         let mut recent = lock(&self.recent);
         recent.push_back((id.clone(), stored));
@@ -248,32 +259,13 @@ async fn create_forecast(
             .history
             .as_ref()
             .map(|h| (h.states.as_slice(), h.actions.as_slice()));
-        fc.forecast_with(&req.scenario, history, &opts).map(|f| {
-            let stored = Stored {
-                app: spec.app.clone(),
-                dims: spec
-                    .state
-                    .iter()
-                    .map(|d| format!("{} [{}]", d.name, d.unit))
-                    .collect(),
-                dt: spec.dt,
-                start_step: f.start_step,
-                summary: f.summary.clone(),
-            };
-            (f.report(trajectories), stored)
-        })
+        fc.forecast_with(&req.scenario, history, &opts)
+            .map(|f| (f.report(trajectories), Stored::new(&spec, &f)))
     })
     .await
     .map_err(ApiError::internal)?
     .map_err(pwm_error)?;
-    let id = uuid::Uuid::new_v4().to_string();
-    {
-        let mut recent = lock(&service.recent);
-        recent.push_back((id.clone(), stored));
-        while recent.len() > KEEP {
-            recent.pop_front();
-        }
-    }
+    let id = service.keep(stored);
     let mut report = report;
     if let Some(o) = report.as_object_mut() {
         o.insert("id".into(), Value::String(id));
