@@ -742,18 +742,16 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn analysis_recovers_a_planted_geometric_condition() {
-        // 240 training samples: fewer distinct values than bins, so thresholds are
-        // exact midpoints (as in CART) and ties go to the earlier (simpler) feature.
-        let lines = planted_lines(320);
-        let scenes = scenes(None, &lines).unwrap();
-        let opts = AnalysisOptions {
-            label: "success".into(),
+    /// The analysis options of the planted-condition tests: `label` explained by a
+    /// tree of `max_depth` with 10-sample leaves, `success` as the performance, a
+    /// quarter held out, no hidden features.
+    fn planted_opts(label: &str, max_depth: usize) -> AnalysisOptions {
+        AnalysisOptions {
+            label: label.into(),
             classify: false,
             performance: Some("success".into()),
             params: TreeParams {
-                max_depth: 2,
+                max_depth,
                 min_samples_leaf: 10,
                 ..TreeParams::default()
             },
@@ -761,7 +759,16 @@ mod tests {
             test_fraction: 0.25,
             seed: 1,
             hidden: None,
-        };
+        }
+    }
+
+    #[test]
+    fn analysis_recovers_a_planted_geometric_condition() {
+        // 240 training samples: fewer distinct values than bins, so thresholds are
+        // exact midpoints (as in CART) and ties go to the earlier (simpler) feature.
+        let lines = planted_lines(320);
+        let scenes = scenes(None, &lines).unwrap();
+        let opts = planted_opts("success", 2);
         let a = analyse(&scenes, &lines, &opts).unwrap();
         assert!(a.features.generated > a.features.kept && a.features.kept > 0);
         let acc = a.held_out.accuracy.unwrap();
@@ -896,18 +903,8 @@ mod tests {
     fn a_hidden_parameter_is_found_through_the_hidden_features() {
         let mut lines = hidden_mass_lines(300);
         let opts = AnalysisOptions {
-            label: "success".into(),
-            classify: false,
-            performance: Some("success".into()),
-            params: TreeParams {
-                max_depth: 1,
-                min_samples_leaf: 10,
-                ..TreeParams::default()
-            },
-            features: FeatureConfig::default(),
-            test_fraction: 0.25,
-            seed: 1,
             hidden: Some(HiddenConfig::default()),
+            ..planted_opts("success", 1)
         };
         // Observable: the mass is a feature and the tree splits on it.
         let sc = scenes(None, &lines).unwrap();
@@ -960,20 +957,7 @@ mod tests {
     fn regression_tree_fits_the_planted_step_exactly() {
         let lines = planted_lines(1280);
         let scenes = scenes(None, &lines).unwrap();
-        let opts = AnalysisOptions {
-            label: "time".into(),
-            classify: false,
-            performance: Some("success".into()),
-            params: TreeParams {
-                max_depth: 2,
-                min_samples_leaf: 10,
-                ..TreeParams::default()
-            },
-            features: FeatureConfig::default(),
-            test_fraction: 0.25,
-            seed: 1,
-            hidden: None,
-        };
+        let opts = planted_opts("time", 2);
         let reg = analyse(&scenes, &lines, &opts).unwrap();
         assert_eq!(reg.task, "regression");
         let class = analyse(
