@@ -562,6 +562,17 @@ mod tests {
     /// States and actions of one episode.
     type Episode = (Vec<Vec<f32>>, Vec<Vec<f32>>);
 
+    /// Borrowed views of test episodes, as `learn_hidden` takes them.
+    fn views_of(trajs: &[Episode]) -> Vec<TrajectoryView<'_>> {
+        trajs
+            .iter()
+            .map(|(s, a)| TrajectoryView {
+                states: s,
+                actions: a,
+            })
+            .collect()
+    }
+
     fn unit(state: &mut u64) -> f64 {
         *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = *state;
@@ -613,13 +624,7 @@ mod tests {
     #[test]
     fn hidden_mass_is_recovered_by_the_first_component() {
         let (trajs, masses) = point_mass(120, 60, 3, 2.0);
-        let views: Vec<TrajectoryView> = trajs
-            .iter()
-            .map(|(s, a)| TrajectoryView {
-                states: s,
-                actions: a,
-            })
-            .collect();
+        let views = views_of(&trajs);
         let known = BTreeMap::from([("mass".to_string(), masses.clone())]);
         let cfg = HiddenConfig {
             unobserved: vec![4],
@@ -649,13 +654,7 @@ mod tests {
     fn without_a_hidden_parameter_the_split_halves_disagree() {
         // Every trajectory has the same mass: the corrections are estimation noise.
         let (trajs, _) = point_mass(80, 60, 9, 0.0);
-        let views: Vec<TrajectoryView> = trajs
-            .iter()
-            .map(|(s, a)| TrajectoryView {
-                states: s,
-                actions: a,
-            })
-            .collect();
+        let views = views_of(&trajs);
         let cfg = HiddenConfig {
             unobserved: vec![4],
             ..HiddenConfig::default()
@@ -671,13 +670,7 @@ mod tests {
     #[test]
     fn bad_inputs_name_the_field() {
         let (trajs, _) = point_mass(10, 3, 1, 2.0);
-        let views: Vec<TrajectoryView> = trajs
-            .iter()
-            .map(|(s, a)| TrajectoryView {
-                states: s,
-                actions: a,
-            })
-            .collect();
+        let views = views_of(&trajs);
         let e = learn_hidden(&views, &HiddenConfig::default(), &BTreeMap::new())
             .unwrap_err()
             .to_string();
@@ -693,13 +686,7 @@ mod tests {
                 .contains("hidden.components")
         );
         let (trajs, _) = point_mass(10, 20, 1, 2.0);
-        let views: Vec<TrajectoryView> = trajs
-            .iter()
-            .map(|(s, a)| TrajectoryView {
-                states: s,
-                actions: a,
-            })
-            .collect();
+        let views = views_of(&trajs);
         let far = HiddenConfig {
             unobserved: vec![9],
             ..HiddenConfig::default()
