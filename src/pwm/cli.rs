@@ -453,6 +453,10 @@ pub struct BenchForecastArgs {
     /// Skip the PyTorch-Python reference.
     #[arg(long)]
     pub no_python: bool,
+    /// Which of our configurations to time, comma separated: `ensemble-f32`,
+    /// `ensemble-bf16` (skipped on CPUs without native bfloat16), `vae`.
+    #[arg(long, default_value = "ensemble-f32,ensemble-bf16,vae")]
+    pub kinds: String,
 }
 
 fn parse_sizes(s: &str) -> anyhow::Result<Vec<(usize, usize)>> {
@@ -482,31 +486,27 @@ pub fn run_bench_forecast(a: BenchForecastArgs) -> anyhow::Result<()> {
     tch::set_num_threads(a.threads.max(1));
     tch::set_num_interop_threads(1);
     let sizes = parse_sizes(&a.sizes)?;
+    let configs = a
+        .kinds
+        .split(',')
+        .map(|k| match k.trim() {
+            "ensemble-f32" => Ok((ModelKind::Ensemble, Precision::F32)),
+            "ensemble-bf16" => Ok((ModelKind::Ensemble, Precision::Bf16)),
+            "vae" => Ok((ModelKind::Vae, Precision::Auto)),
+            other => bail!(
+                "--kinds: unknown configuration `{other}` (expected ensemble-f32, ensemble-bf16, vae)"
+            ),
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let mut py_rows: Vec<serde_json::Value> = Vec::new();
     for &(n, t) in &sizes {
-        let mut ours = vec![super::bench::run(
-            ModelKind::Ensemble,
-            Precision::F32,
-            n,
-            t,
-            a.reps,
-        )];
-        if super::cpu_has_bf16() {
-            ours.push(super::bench::run(
-                ModelKind::Ensemble,
-                Precision::Bf16,
-                n,
-                t,
-                a.reps,
-            ));
+        let mut ours = Vec::new();
+        for (kind, precision) in &configs {
+            if *precision == Precision::Bf16 && !super::cpu_has_bf16() {
+                continue;
+            }
+            ours.push(super::bench::run(*kind, *precision, n, t, a.reps));
         }
-        ours.push(super::bench::run(
-            ModelKind::Vae,
-            Precision::Auto,
-            n,
-            t,
-            a.reps,
-        ));
         for r in &ours {
             println!("{}", serde_json::to_string(r)?);
         }

@@ -17,8 +17,11 @@
 //!
 //! To do less per step, the input standardisation is folded into the first layer's
 //! weights, the constant task's contribution into its bias, and the output
-//! de-normalisation into the heads' weights, so a member step is: two `baddbmm` for
-//! the input projection, one GRU cell, one `baddbmm` that adds Δ̂ to ŝ.
+//! de-normalisation into the heads' weights, so a member step is: one `baddbmm` for
+//! the input projection (into a buffer allocated once), one fused GRU cell
+//! ([`super::fused`]: the recurrent multiply in libtorch — bfloat16 on CPUs with
+//! native bfloat16 matrix instructions, see [`Precision`] — and all gate arithmetic in
+//! one in-place pass of Rust), one `baddbmm` that adds Δ̂ to ŝ.
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -33,6 +36,7 @@ use tch::{Kind, Tensor};
 
 use super::PwmError;
 use super::data::Normalizer;
+use super::fused::{FusedGru, FusedWeights};
 use super::model::{Nets, WorldModel};
 use super::nn::{StackedGru, StackedLinear};
 use crate::app::{Agent, Application, BatchPolicy, Expectations, Observation};
@@ -316,8 +320,6 @@ struct Folded {
     /// Ensemble input projection: state, action, task parts `[M, ·, 3H]` and bias `[M, 1, 3H]`.
     ens_in: FoldedInput,
     ens_gru: StackedGru,
-    /// Ensemble head with de-normalisation: `ŝ += h W + b`.
-    ens_out: StackedLinear,
     dec_in: FoldedInput,
     dec_gru: StackedGru,
     dec_h1: StackedLinear,
@@ -327,8 +329,9 @@ struct Folded {
     base_l2: StackedLinear,
     /// Baseline head: mean part de-normalised (Δ mean added), log-variance unchanged.
     base_l3: StackedLinear,
-    /// bfloat16 copy of the ensemble's GRU (recurrent matmul).
-    ens_gru_bf: StackedGru,
+    /// The ensemble's and the decoder's recurrent weights for the fused cell.
+    ens_fw: FusedWeights,
+    dec_fw: FusedWeights,
     d_std: Tensor,
     s: i64,
     a: i64,
@@ -413,10 +416,11 @@ impl Folded {
                 &nets.base.l3.b * &scale2 + shift3,
             );
             Self {
-                ens_gru_bf: nets.ens.gru.to_kind(Kind::BFloat16),
+                ens_fw: FusedWeights::new(&ens_in.w_sa, &nets.ens.gru, true)
+                    .with_head(&ens_out.w, &ens_out.b),
+                dec_fw: FusedWeights::new(&dec_in.w_sa, &nets.vae.dec, false),
                 ens_in,
                 ens_gru: copy_gru(&nets.ens.gru),
-                ens_out,
                 dec_in,
                 dec_gru: copy_gru(&nets.vae.dec),
                 dec_h1: lin(
@@ -567,50 +571,48 @@ impl Rollouter {
                 hd = f.dec_gru.cell(&f.dec_in.project(&dec_b, &s, &a), &hd);
             }
         }
-        let mut h = h.expand([m, g, hh], false).contiguous();
-        let mut hd = hd.expand([1, nn, hv], false).contiguous();
+        let mut ens = FusedGru::new(&f.ens_fw, &ens_b, &h.expand([m, g, hh], false), a_dim, bf16);
+        let mut dec = FusedGru::new(
+            &f.dec_fw,
+            &dec_b,
+            &hd.expand([1, nn, hv], false),
+            a_dim,
+            false,
+        );
         let s0 = start.states.last().map(Vec::as_slice).unwrap_or(&[]);
-        let mut s = Tensor::from_slice(s0)
-            .view([1, 1, -1])
-            .expand([m, g, s_dim], false)
-            .contiguous();
-        let mut states = Vec::with_capacity(horizon + 1);
-        let mut actions = Vec::with_capacity(horizon);
-        states.push(s.view([nn, s_dim]));
+        // The whole trajectory is allocated once; each step writes its slice.
+        let states = Tensor::empty([horizon as i64 + 1, nn, s_dim], fl);
+        let actions = Tensor::empty([horizon as i64, nn, a_dim], fl);
+        states.get(0).copy_(&Tensor::from_slice(s0).view([1, -1]));
         for t in 0..horizon {
+            let ti = t as i64;
+            let s = states.get(ti).view([m, g, s_dim]);
             let a2 = policy
-                .act_batch(&s.view([nn, s_dim]), &tasks2)
+                .act_batch(&states.get(ti), &tasks2)
                 .to_kind(Kind::Float)
                 .clamp_tensor(Some(&self.act_lo), Some(&self.act_hi));
+            actions.get(ti).copy_(&a2);
+            let a3 = actions.get(ti).view([m, g, a_dim]);
+            let mut next = states.get(ti + 1).view([m, g, s_dim]);
             match kind {
                 ModelKind::Ensemble | ModelKind::Vae => {
-                    let a3 = a2.view([m, g, a_dim]);
-                    // ŝ + Δ̂_m (de-normalised).
-                    let gi = f.ens_in.project(&ens_b, &s, &a3);
-                    h = f
-                        .ens_gru
-                        .cell_inference(gi, &h, bf16.then_some(&f.ens_gru_bf));
-                    let mut next = (&s + &f.ens_out.b).baddbmm(&h, &f.ens_out.w, 1.0, 1.0);
+                    // ŝ + Δ̂_m (de-normalised), written into the next step's slice.
+                    ens.step_with_head(&f.ens_fw, &s, &a3, &mut next);
                     if let (Some(es), Some(ez)) = (&eps_s, &eps_z) {
-                        let s1 = s.view([1, nn, s_dim]);
-                        let a1 = a2.view([1, nn, a_dim]);
-                        hd =
-                            f.dec_gru
-                                .cell_inference(f.dec_in.project(&dec_b, &s1, &a1), &hd, None);
-                        let z = ez.get(t as i64).unsqueeze(0);
+                        dec.step(&f.dec_fw, &s.view([1, nn, s_dim]), &a3.view([1, nn, a_dim]));
+                        let z = ez.get(ti).unsqueeze(0);
                         let o = f
                             .dec_h2
-                            .forward(&f.dec_h1.forward(&Tensor::cat(&[&hd, &z], -1)).tanh());
+                            .forward(&f.dec_h1.forward(&Tensor::cat(&[&dec.h, &z], -1)).tanh());
                         let o = o.split_with_sizes([s_dim, s_dim], 2);
                         let lv = o[1].clamp(super::model::LOGVAR_MIN, super::model::LOGVAR_MAX);
-                        let r = &o[0] + (lv * 0.5).exp() * es.get(t as i64).unsqueeze(0);
+                        let r = &o[0] + (lv * 0.5).exp() * es.get(ti).unsqueeze(0);
                         next += r.view([m, g, s_dim]);
                     }
-                    s = next;
                 }
                 ModelKind::Baseline => {
                     let s1 = s.view([1, nn, s_dim]);
-                    let a1 = a2.view([1, nn, a_dim]);
+                    let a1 = a3.view([1, nn, a_dim]);
                     let o = f.base_l3.forward(
                         &f.base_l2
                             .forward(&f.base_in.project(&base_b, &s1, &a1).relu())
@@ -620,20 +622,12 @@ impl Rollouter {
                     let lv = o[1].clamp(super::model::LOGVAR_MIN, super::model::LOGVAR_MAX);
                     let mut d = o[0].shallow_clone();
                     if let Some(es) = &eps_s {
-                        d += (lv * 0.5).exp() * es.get(t as i64).unsqueeze(0);
+                        d += (lv * 0.5).exp() * es.get(ti).unsqueeze(0);
                     }
-                    s = (s1 + d).view([m, g, s_dim]);
+                    next.copy_(&(s1 + d).view([m, g, s_dim]));
                 }
             }
-            actions.push(a2);
-            states.push(s.view([nn, s_dim]));
         }
-        let states = Tensor::stack(&states, 0);
-        let actions = if actions.is_empty() {
-            Tensor::zeros([0, nn, a_dim], fl)
-        } else {
-            Tensor::stack(&actions, 0)
-        };
         Rollout {
             states,
             actions,

@@ -44,6 +44,7 @@ pub mod cli;
 mod data;
 mod eval;
 mod forecast;
+mod fused;
 mod model;
 mod nn;
 pub mod toy;

@@ -94,39 +94,6 @@ impl StackedGru {
         &n + &rz[1] * (h - &n)
     }
 
-    /// Inference-only step (no autograd): consumes `gi` and works in place, with
-    /// fused `addcmul`/`lerp` — 6 kernels instead of 9 allocations. With `bf16`
-    /// (this cell's weights converted by [`Self::to_kind`]), the recurrent matmul runs
-    /// in bfloat16 and the gates in float32; `h` stays float32.
-    pub fn cell_inference(&self, gi: Tensor, h: &Tensor, bf16: Option<&StackedGru>) -> Tensor {
-        let hh = self.hidden;
-        let gh = match bf16 {
-            Some(b) => b
-                .b_hh
-                .baddbmm(&h.to_kind(tch::Kind::BFloat16), &b.w_hh, 1.0, 1.0)
-                .to_kind(tch::Kind::Float),
-            None => self.b_hh.baddbmm(h, &self.w_hh, 1.0, 1.0),
-        };
-        let mut gi = gi.split_with_sizes([2 * hh, hh], 2);
-        let mut gh = gh.split_with_sizes([2 * hh, hh], 2);
-        let _ = gh[0].g_add_(&gi[0]).sigmoid_();
-        let rz = gh[0].chunk(2, 2);
-        let _ = gi[1].addcmul_(&rz[0], &gh[1]).tanh_();
-        // n + z * (h - n)
-        gi[1].lerp_tensor(h, &rz[1])
-    }
-
-    /// The same cell with weights converted to `kind` (e.g. bfloat16).
-    pub fn to_kind(&self, kind: tch::Kind) -> Self {
-        Self {
-            w_ih: self.w_ih.detach().to_kind(kind),
-            w_hh: self.w_hh.detach().to_kind(kind),
-            b_ih: self.b_ih.detach().to_kind(kind),
-            b_hh: self.b_hh.detach().to_kind(kind),
-            hidden: self.hidden,
-        }
-    }
-
     /// Runs a whole teacher-forced sequence `[M, B, T, in]` from a zero state and
     /// returns all hidden states `[M, B, T, H]`.
     pub fn seq(&self, x: &Tensor) -> Tensor {

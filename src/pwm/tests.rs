@@ -373,3 +373,69 @@ fn training_resumes_from_its_checkpoint_after_a_stop() {
     .unwrap();
     assert_eq!(first, Some(1));
 }
+
+/// The fused rollout (one in-place Rust pass per GRU step, head included) against a
+/// plain reference built from the training-side layers, float32: same trajectories.
+#[test]
+fn fused_rollout_matches_the_reference_loop() {
+    use super::bench::{BENCH_A, BENCH_K, BENCH_S, MlpAgent, bench_model};
+    use super::forecast::{Rollouter, Start};
+    use crate::app::BatchPolicy;
+    tch::set_num_threads(1);
+    let (model, spec) = bench_model();
+    let agent = MlpAgent::new(BENCH_S, BENCH_K, BENCH_A, 5);
+    let s0 = vec![
+        (0..BENCH_S)
+            .map(|i| 0.1 * i as f32 - 0.3)
+            .collect::<Vec<f32>>(),
+    ];
+    let task = vec![0.2f32, -0.1, 0.4];
+    let start = Start {
+        states: &s0,
+        actions: &[],
+        task: &task,
+    };
+    let (n, steps) = (10usize, 12usize);
+    let ro = Rollouter::new(&model, &spec);
+    let out = ro.run(
+        &agent,
+        ModelKind::Ensemble,
+        Precision::F32,
+        &start,
+        n,
+        steps,
+        3,
+    );
+    let (m, g) = (out.members, out.groups);
+    tch::no_grad(|| {
+        let ens = &model.nets.ens;
+        let (mu, sd) = model.meta.norm.in_tensors();
+        let (dmu, dsd) = model.meta.norm.d_tensors();
+        let fl = (tch::Kind::Float, tch::Device::Cpu);
+        let mut s = tch::Tensor::from_slice(&s0[0])
+            .view([1, 1, -1])
+            .expand([m, g, -1], false)
+            .contiguous();
+        let k = tch::Tensor::from_slice(&task)
+            .view([1, 1, -1])
+            .expand([m, g, -1], false);
+        let tasks2 = k.reshape([m * g, -1]);
+        let mut h = tch::Tensor::zeros([m, g, ens.gru.hidden], fl);
+        let mut worst = 0f64;
+        for t in 0..steps {
+            let a = agent
+                .act_batch(&s.view([m * g, -1]), &tasks2)
+                .clamp(-1.0, 1.0)
+                .view([m, g, -1]);
+            let x = (tch::Tensor::cat(&[&s, &a, &k.contiguous()], 2) - &mu) / &sd;
+            h = ens.gru.cell(&ens.gru.input_proj(&x), &h);
+            s = &s + ens.head.forward(&h) * &dsd + &dmu;
+            let got = out.states.get(t as i64 + 1).view([m, g, -1]);
+            worst = worst.max((&got - &s).abs().max().double_value(&[]));
+        }
+        assert!(
+            worst < 1e-4,
+            "fused rollout differs from the reference by {worst}"
+        );
+    });
+}
