@@ -36,7 +36,7 @@ use tch::{Kind, Tensor};
 
 use super::PwmError;
 use super::data::Normalizer;
-use super::fused::{FusedGru, FusedWeights};
+use super::fused::{FusedGru, FusedWeights, VaeHead};
 use super::model::{Nets, WorldModel};
 use super::nn::{StackedGru, StackedLinear};
 use crate::app::{Agent, Application, BatchPolicy, Expectations, Observation};
@@ -322,9 +322,9 @@ struct Folded {
     ens_gru: StackedGru,
     dec_in: FoldedInput,
     dec_gru: StackedGru,
-    dec_h1: StackedLinear,
-    /// VAE head: mean part scaled to state units, log-variance part unchanged.
-    dec_h2: StackedLinear,
+    /// VAE generative head (mean part scaled to state units, log-variance part
+    /// unchanged), evaluated by the fused residual pass.
+    dec_head: VaeHead,
     base_in: FoldedInput,
     base_l2: StackedLinear,
     /// Baseline head: mean part de-normalised (Δ mean added), log-variance unchanged.
@@ -423,11 +423,13 @@ impl Folded {
                 ens_gru: copy_gru(&nets.ens.gru),
                 dec_in,
                 dec_gru: copy_gru(&nets.vae.dec),
-                dec_h1: lin(
-                    nets.vae.dec_h1.w.detach().copy(),
-                    nets.vae.dec_h1.b.detach().copy(),
+                dec_head: VaeHead::new(
+                    &nets.vae.dec_h1.w,
+                    &nets.vae.dec_h1.b,
+                    &dec_h2.w,
+                    &dec_h2.b,
+                    (super::model::LOGVAR_MIN, super::model::LOGVAR_MAX),
                 ),
-                dec_h2,
                 base_in,
                 base_l2: lin(
                     nets.base.l2.w.detach().copy(),
@@ -600,14 +602,9 @@ impl Rollouter {
                     ens.step_with_head(&f.ens_fw, &s, &a3, &mut next);
                     if let (Some(es), Some(ez)) = (&eps_s, &eps_z) {
                         dec.step(&f.dec_fw, &s.view([1, nn, s_dim]), &a3.view([1, nn, a_dim]));
-                        let z = ez.get(ti).unsqueeze(0);
-                        let o = f
-                            .dec_h2
-                            .forward(&f.dec_h1.forward(&Tensor::cat(&[&dec.h, &z], -1)).tanh());
-                        let o = o.split_with_sizes([s_dim, s_dim], 2);
-                        let lv = o[1].clamp(super::model::LOGVAR_MIN, super::model::LOGVAR_MAX);
-                        let r = &o[0] + (lv * 0.5).exp() * es.get(ti).unsqueeze(0);
-                        next += r.view([m, g, s_dim]);
+                        // r ~ p(r | ŝ_0:t, a_0:t, z_t), added to the slice in place.
+                        f.dec_head
+                            .add_residual(&dec.h, &ez.get(ti), &es.get(ti), &mut next);
                     }
                 }
                 ModelKind::Baseline => {

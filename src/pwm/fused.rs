@@ -153,11 +153,24 @@ fn project<const FMA: bool>(x: &[f32], xa: &[f32], w: &[f32], b: &[f32], gi: &mu
         }
         gi[j0..j0 + BLOCK].copy_from_slice(&acc);
     }
-    if full < g3 {
-        gi[full..].copy_from_slice(&b[full..]);
+    // Then 16 columns at a time (one register), then a scalar tail.
+    let full16 = full + (g3 - full) / 16 * 16;
+    for j0 in (full..full16).step_by(16) {
+        let mut acc = [0f32; 16];
+        acc.copy_from_slice(&b[j0..j0 + 16]);
         for (k, &xk) in x.iter().chain(xa).enumerate() {
-            let wk = &w[k * g3 + full..(k + 1) * g3];
-            for (g, &wv) in gi[full..].iter_mut().zip(wk) {
+            let wk = &w[k * g3 + j0..k * g3 + j0 + 16];
+            for (a, &wv) in acc.iter_mut().zip(wk) {
+                *a = madd::<FMA>(xk, wv, *a);
+            }
+        }
+        gi[j0..j0 + 16].copy_from_slice(&acc);
+    }
+    if full16 < g3 {
+        gi[full16..].copy_from_slice(&b[full16..]);
+        for (k, &xk) in x.iter().chain(xa).enumerate() {
+            let wk = &w[k * g3 + full16..(k + 1) * g3];
+            for (g, &wv) in gi[full16..].iter_mut().zip(wk) {
                 *g = madd::<FMA>(xk, wv, *g);
             }
         }
@@ -337,6 +350,160 @@ dispatch!(
     from_bf16,
     "The fused GRU pass with bfloat16 recurrent projections (bits as `u16`)."
 );
+
+/// Weights of the VAE's generative head for [`vae_residual`] (float32, row-major):
+/// `y = tanh([h, z] W1 + b1)`, `[μ, log σ²] = y W2 + b2` (μ already in state units).
+pub(crate) struct VaeHead {
+    w1: Tensor,
+    b1: Tensor,
+    w2: Tensor,
+    b2: Tensor,
+    /// Unpadded output width `2S` (`w2`, `b2` are zero-padded to a multiple of 16).
+    n_out: usize,
+    /// Clamp range of the log-variance.
+    lv: (f32, f32),
+}
+
+impl VaeHead {
+    /// From single-member stacked layers `W1` `[1, H+L, H1]`, `b1` `[1, 1, H1]`, `W2`
+    /// `[1, H1, 2S]`, `b2` `[1, 1, 2S]` and the log-variance clamp.
+    pub fn new(w1: &Tensor, b1: &Tensor, w2: &Tensor, b2: &Tensor, lv: (f64, f64)) -> Self {
+        let f = |t: &Tensor| t.detach().to_kind(Kind::Float).contiguous();
+        // Output columns padded with zeros to a multiple of 16 (whole registers).
+        let o = w2.size()[2];
+        let pad = (16 - o % 16) % 16;
+        let padded = |t: &Tensor| {
+            let t = f(t);
+            if pad == 0 {
+                return t;
+            }
+            let mut sz = t.size();
+            *sz.last_mut().unwrap_or(&mut 0) = pad;
+            Tensor::cat(&[t, Tensor::zeros(sz, (Kind::Float, tch::Device::Cpu))], -1).contiguous()
+        };
+        Self {
+            w1: f(w1),
+            b1: f(b1),
+            w2: padded(w2),
+            b2: padded(b2),
+            n_out: o as usize,
+            lv: (lv.0 as f32, lv.1 as f32),
+        }
+    }
+
+    /// `next += μ + exp(½ clamp(log σ²)) ∘ ε` for every row, from the decoder state
+    /// `h` `[N, H]`, latents `z` `[N, L]` and scaled noise `eps` `[N, S]`; `next`
+    /// `[N, S]` contiguous float32 (e.g. a slice of the trajectory tensor).
+    pub fn add_residual(&self, h: &Tensor, z: &Tensor, eps: &Tensor, next: &mut Tensor) {
+        let c = |t: &Tensor| t.to_kind(Kind::Float).contiguous();
+        let (h, z, eps) = (c(h), c(z), c(eps));
+        let n_s = eps.size().last().copied().unwrap_or(0) as usize;
+        let n_h1 = self.b1.numel();
+        let rows = next.numel() / n_s.max(1);
+        assert_eq!(self.n_out, 2 * n_s, "head output");
+        let n_o = self.b2.numel();
+        assert_eq!(eps.numel(), rows * n_s, "noise size");
+        // SAFETY: `next` is a distinct contiguous float32 tensor the caller lends
+        // mutably; every other operand is a separate tensor, only read.
+        unsafe {
+            let out: &mut [f32] = slice_mut(next, Kind::Float);
+            let (hs, zs, es) = (
+                slice(&h, Kind::Float),
+                slice(&z, Kind::Float),
+                slice(&eps, Kind::Float),
+            );
+            let w = (
+                slice(&self.w1, Kind::Float),
+                slice(&self.b1, Kind::Float),
+                slice(&self.w2, Kind::Float),
+                slice(&self.b2, Kind::Float),
+            );
+            let n_in = hs.len() / rows.max(1);
+            let n_z = zs.len() / rows.max(1);
+            assert_eq!(w.0.len(), (n_in + n_z) * n_h1, "W1 size");
+            assert_eq!(w.2.len(), n_h1 * n_o, "W2 size");
+            let d = VaeDims {
+                rows,
+                n_in,
+                n_z,
+                n_h1,
+                n_s,
+                n_o,
+                lv: self.lv,
+            };
+            vae_residual(d, (hs, zs, es), w, out);
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+struct VaeDims {
+    rows: usize,
+    n_in: usize,
+    n_z: usize,
+    n_h1: usize,
+    n_s: usize,
+    /// Padded output width (≥ 2S).
+    n_o: usize,
+    lv: (f32, f32),
+}
+
+type VaeIn<'a> = (&'a [f32], &'a [f32], &'a [f32]);
+type VaeW<'a> = (&'a [f32], &'a [f32], &'a [f32], &'a [f32]);
+
+#[inline(always)]
+fn vae_body<const FMA: bool>(d: VaeDims, x: VaeIn<'_>, w: VaeW<'_>, out: &mut [f32]) {
+    let (hs, zs, es) = x;
+    let (w1, b1, w2, b2) = w;
+    let mut y = vec![0f32; d.n_h1];
+    let mut o = vec![0f32; d.n_o];
+    for r in 0..d.rows {
+        let h = &hs[r * d.n_in..(r + 1) * d.n_in];
+        let z = &zs[r * d.n_z..(r + 1) * d.n_z];
+        project::<FMA>(h, z, w1, b1, &mut y);
+        for v in y.iter_mut() {
+            *v = tanh::<FMA>(*v);
+        }
+        project::<FMA>(&y, &[], w2, b2, &mut o);
+        let (mu, lv) = o[..2 * d.n_s].split_at(d.n_s);
+        let e = &es[r * d.n_s..(r + 1) * d.n_s];
+        for (((y, &m), &l), &e) in out[r * d.n_s..(r + 1) * d.n_s]
+            .iter_mut()
+            .zip(mu)
+            .zip(lv)
+            .zip(e)
+        {
+            *y += madd::<FMA>(exp_approx::<FMA>(0.5 * l.clamp(d.lv.0, d.lv.1)), e, m);
+        }
+    }
+}
+
+/// The VAE residual pass (see [`VaeHead::add_residual`]), AVX-512 / AVX2 chosen at run time.
+fn vae_residual(d: VaeDims, x: VaeIn<'_>, w: VaeW<'_>, out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
+        fn avx512(d: VaeDims, x: VaeIn<'_>, w: VaeW<'_>, out: &mut [f32]) {
+            vae_body::<true>(d, x, w, out)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        fn avx2(d: VaeDims, x: VaeIn<'_>, w: VaeW<'_>, out: &mut [f32]) {
+            vae_body::<true>(d, x, w, out)
+        }
+        if std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512bw")
+            && std::is_x86_feature_detected!("avx512vl")
+        {
+            // SAFETY: the CPU has the features the function was compiled for.
+            return unsafe { avx512(d, x, w, out) };
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: as above.
+            return unsafe { avx2(d, x, w, out) };
+        }
+    }
+    vae_body::<false>(d, x, w, out)
+}
 
 /// A contiguous CPU tensor of `kind` viewed as a mutable slice.
 ///
@@ -620,5 +787,32 @@ mod tests {
                 assert!(err_y < 1e-4, "bf16={bf16}: head max error {err_y}");
             }
         });
+    }
+
+    /// The fused VAE residual against the libtorch layers it replaces.
+    #[test]
+    fn vae_residual_matches_libtorch() {
+        tch::manual_seed(4);
+        let fl = (Kind::Float, tch::Device::Cpu);
+        let (n, hv, l, h1, ns) = (29, 16, 3, 12, 5);
+        let w1 = Tensor::randn([1, hv + l, h1], fl) * 0.3;
+        let b1 = Tensor::randn([1, 1, h1], fl) * 0.1;
+        let w2 = Tensor::randn([1, h1, 2 * ns], fl) * 0.3;
+        let b2 = Tensor::randn([1, 1, 2 * ns], fl) * 0.1;
+        let h = Tensor::randn([1, n, hv], fl).tanh();
+        let z = Tensor::randn([1, n, l], fl);
+        let eps = Tensor::randn([1, n, ns], fl) * 0.05;
+        let base = Tensor::randn([1, n, ns], fl);
+        let head = VaeHead::new(&w1, &b1, &w2, &b2, (-4.0, 1.0));
+        let mut got = base.copy();
+        head.add_residual(&h, &z, &eps, &mut got);
+        let y = b1
+            .baddbmm(&Tensor::cat(&[&h, &z], -1), &w1, 1.0, 1.0)
+            .tanh();
+        let o = b2.baddbmm(&y, &w2, 1.0, 1.0);
+        let o = o.split_with_sizes([ns, ns], 2);
+        let want = &base + &o[0] + (o[1].clamp(-4.0, 1.0) * 0.5).exp() * &eps;
+        let err = (&got - &want).abs().max().double_value(&[]);
+        assert!(err < 1e-5, "max error {err}");
     }
 }
