@@ -8,7 +8,7 @@
 //! `h W_hh` in libtorch (MKL for float32, oneDNN/AMX for bfloat16; `bmm` without bias
 //! into a buffer allocated once — `baddbmm` would first copy the broadcast bias over
 //! the whole output) and does everything else in one pass of plain Rust per sample
-//! ([`gates_f32`], [`gates_bf16`]): the narrow input projection `x W_ih + b_ih`
+//! ([`gates`]): the narrow input projection `x W_ih + b_ih`
 //! (`x` is `[ŝ, a]`, a dozen columns) into a row buffer that stays in L1, the two
 //! biases, the gates, the in-place update of the hidden state and the bfloat16 copy
 //! of it that the next step's multiply reads. Nothing is allocated per step.
@@ -96,8 +96,9 @@ pub(crate) struct Dims {
     pub hidden: usize,
 }
 
-/// Borrowed operands of one fused pass (row-major, `G` the storage of `gh`).
-pub(crate) struct Operands<'a, G> {
+/// Borrowed operands of one fused pass (row-major; `P` is `&[G]` for the storage
+/// `G` of the recurrent projections, or `()` before they are attached).
+pub(crate) struct Operands<'a, P> {
     /// First part of the inputs `[M·B, I − I_a]` (e.g. the state).
     pub x: &'a [f32],
     /// Second part `[M·B, I_a]` (e.g. the action; may be empty).
@@ -107,12 +108,27 @@ pub(crate) struct Operands<'a, G> {
     /// Input biases `[M, 3H]`.
     pub b_in: &'a [f32],
     /// Recurrent projections without bias `[M·B, 3H]`.
-    pub gh: &'a [G],
+    pub gh: P,
     /// Recurrent biases `[M, 3H]`.
     pub b_hh: &'a [f32],
     /// Optional output head: transposed weights `[M, S, H]` and bias `[M, S]`; with
     /// it the pass also writes `out = x[.., ..S] + b + h' W` (`[M·B, S]`).
     pub head: Option<(&'a [f32], &'a [f32])>,
+}
+
+impl<'a> Operands<'a, ()> {
+    /// The same operands with the recurrent projections attached.
+    fn with_gh<G>(&self, gh: &'a [G]) -> Operands<'a, &'a [G]> {
+        Operands {
+            x: self.x,
+            xa: self.xa,
+            w_in: self.w_in,
+            b_in: self.b_in,
+            gh,
+            b_hh: self.b_hh,
+            head: self.head,
+        }
+    }
 }
 
 /// `Σ a_j b_j` with 16 independent lanes (vectorisable, fixed summation order).
@@ -178,14 +194,13 @@ fn project<const FMA: bool>(x: &[f32], xa: &[f32], w: &[f32], b: &[f32], gi: &mu
 }
 
 #[inline(always)]
-fn gates_body<G: Copy, const FMA: bool>(
+fn gates_body<G: Load, const FMA: bool>(
     d: Dims,
-    o: &Operands<'_, G>,
+    o: &Operands<'_, &[G]>,
     h: &mut [f32],
     mut hb: Option<&mut [u16]>,
     mut out: Option<&mut [f32]>,
     gi: &mut [f32],
-    load: impl Fn(G) -> f32 + Copy,
 ) {
     let (n_h, n_i) = (d.hidden, d.input);
     let n_x = n_i - d.input_a;
@@ -205,7 +220,7 @@ fn gates_body<G: Copy, const FMA: bool>(
             // r, z pre-activations: gi + gh + b_hh, then the sigmoid, in place in `gi`.
             let (gi_rz, gi_n) = gi.split_at_mut(2 * n_h);
             for ((g, &u), &b) in gi_rz.iter_mut().zip(gh_rz).zip(bh_rz) {
-                *g = sigmoid::<FMA>(*g + load(u) + b);
+                *g = sigmoid::<FMA>(*g + u.load() + b);
             }
             let (gi_r, gi_z) = gi_rz.split_at(n_h);
             let hr = &mut h[row * n_h..(row + 1) * n_h];
@@ -216,7 +231,7 @@ fn gates_body<G: Copy, const FMA: bool>(
                 .zip(gh_n)
                 .zip(bh_n.iter().zip(gi_n.iter()))
             {
-                let n = tanh::<FMA>(madd::<FMA>(r, load(u) + b, i));
+                let n = tanh::<FMA>(madd::<FMA>(r, u.load() + b, i));
                 *hj = madd::<FMA>(z, *hj - n, n);
             }
             if let Some(hb) = hb.as_deref_mut() {
@@ -244,7 +259,7 @@ fn gates_body<G: Copy, const FMA: bool>(
 
 fn check<G>(
     d: Dims,
-    o: &Operands<'_, G>,
+    o: &Operands<'_, &[G]>,
     h: &[f32],
     hb: &Option<&mut [u16]>,
     out: &Option<&mut [f32]>,
@@ -280,76 +295,105 @@ fn check<G>(
     }
 }
 
-macro_rules! dispatch {
-    ($name:ident, $g:ty, $load:expr, $doc:literal) => {
-        #[doc = $doc]
-        ///
-        /// Updates `h` `[M·B, H]` in place (and writes its bfloat16 copy to `hb`, and
-        /// the head's output to `out`); `gi` is a scratch row of `3H`. Panics if the lengths disagree (a
-        /// programming error, not user input).
-        pub(crate) fn $name(
-            d: Dims,
-            o: &Operands<'_, $g>,
-            h: &mut [f32],
-            hb: Option<&mut [u16]>,
-            out: Option<&mut [f32]>,
-            gi: &mut [f32],
-        ) {
-            check(d, o, h, &hb, &out);
-            assert_eq!(gi.len(), 3 * d.hidden, "scratch size");
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
-                fn avx512(
-                    d: Dims,
-                    o: &Operands<'_, $g>,
-                    h: &mut [f32],
-                    hb: Option<&mut [u16]>,
-                    out: Option<&mut [f32]>,
-                    gi: &mut [f32],
-                ) {
-                    gates_body::<_, true>(d, o, h, hb, out, gi, $load)
-                }
-                #[target_feature(enable = "avx2,fma")]
-                fn avx2(
-                    d: Dims,
-                    o: &Operands<'_, $g>,
-                    h: &mut [f32],
-                    hb: Option<&mut [u16]>,
-                    out: Option<&mut [f32]>,
-                    gi: &mut [f32],
-                ) {
-                    gates_body::<_, true>(d, o, h, hb, out, gi, $load)
-                }
-                if std::is_x86_feature_detected!("avx512f")
-                    && std::is_x86_feature_detected!("avx512bw")
-                    && std::is_x86_feature_detected!("avx512vl")
-                {
-                    // SAFETY: the CPU has the features the function was compiled for.
-                    return unsafe { avx512(d, o, h, hb, out, gi) };
-                }
-                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                    // SAFETY: as above.
-                    return unsafe { avx2(d, o, h, hb, out, gi) };
-                }
-            }
-            gates_body::<_, false>(d, o, h, hb, out, gi, $load)
-        }
-    };
+/// How a stored recurrent projection reads as float32.
+pub(crate) trait Load: Copy {
+    /// The value as float32.
+    fn load(self) -> f32;
 }
 
-dispatch!(
-    gates_f32,
-    f32,
-    |x: f32| x,
-    "The fused GRU pass with float32 recurrent projections."
-);
-dispatch!(
-    gates_bf16,
-    u16,
-    from_bf16,
-    "The fused GRU pass with bfloat16 recurrent projections (bits as `u16`)."
-);
+impl Load for f32 {
+    #[inline(always)]
+    fn load(self) -> f32 {
+        self
+    }
+}
+
+/// bfloat16 bits.
+impl Load for u16 {
+    #[inline(always)]
+    fn load(self) -> f32 {
+        from_bf16(self)
+    }
+}
+
+/// The widest vector extension of this CPU that the passes are built for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Isa {
+    Avx512,
+    Avx2,
+    Portable,
+}
+
+/// Detected once per process.
+fn isa() -> Isa {
+    static ISA: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
+    *ISA.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f")
+                && std::is_x86_feature_detected!("avx512bw")
+                && std::is_x86_feature_detected!("avx512vl")
+            {
+                return Isa::Avx512;
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                return Isa::Avx2;
+            }
+        }
+        Isa::Portable
+    })
+}
+
+/// Calls `$body::<…, FMA>(args)` compiled for AVX-512, for AVX2+FMA or portably,
+/// whichever [`isa`] says this CPU runs (the same source, vectorised by the compiler
+/// for each target).
+macro_rules! multiversion {
+    ($body:ident::<$($g:ident: $bound:path),*>($($arg:ident: $ty:ty),*)) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
+            fn avx512<$($g: $bound),*>($($arg: $ty),*) {
+                $body::<$($g,)* true>($($arg),*)
+            }
+            #[target_feature(enable = "avx2,fma")]
+            fn avx2<$($g: $bound),*>($($arg: $ty),*) {
+                $body::<$($g,)* true>($($arg),*)
+            }
+            match isa() {
+                // SAFETY: `isa()` checked that the CPU has the features each
+                // function was compiled for.
+                Isa::Avx512 => return unsafe { avx512::<$($g),*>($($arg),*) },
+                Isa::Avx2 => return unsafe { avx2::<$($g),*>($($arg),*) },
+                Isa::Portable => {}
+            }
+        }
+        $body::<$($g,)* false>($($arg),*)
+    }};
+}
+
+/// The fused GRU pass: updates `h` `[M·B, H]` in place (and writes its bfloat16 copy
+/// to `hb`, and the head's output to `out`); `gi` is a scratch row of `3H`; `G` is the
+/// storage of the recurrent projections (`f32`, or `u16` bfloat16 bits). Panics if
+/// the lengths disagree (a programming error, not user input).
+pub(crate) fn gates<G: Load>(
+    d: Dims,
+    o: &Operands<'_, &[G]>,
+    h: &mut [f32],
+    hb: Option<&mut [u16]>,
+    out: Option<&mut [f32]>,
+    gi: &mut [f32],
+) {
+    check(d, o, h, &hb, &out);
+    assert_eq!(gi.len(), 3 * d.hidden, "scratch size");
+    multiversion!(gates_body::<G: Load>(
+        d: Dims,
+        o: &Operands<'_, &[G]>,
+        h: &mut [f32],
+        hb: Option<&mut [u16]>,
+        out: Option<&mut [f32]>,
+        gi: &mut [f32]
+    ))
+}
 
 /// Weights of the VAE's generative head for [`vae_residual`] (float32, row-major):
 /// `y = tanh([h, z] W1 + b1)`, `[μ, log σ²] = y W2 + b2` (μ already in state units).
@@ -478,31 +522,9 @@ fn vae_body<const FMA: bool>(d: VaeDims, x: VaeIn<'_>, w: VaeW<'_>, out: &mut [f
     }
 }
 
-/// The VAE residual pass (see [`VaeHead::add_residual`]), AVX-512 / AVX2 chosen at run time.
+/// The VAE residual pass (see [`VaeHead::add_residual`]).
 fn vae_residual(d: VaeDims, x: VaeIn<'_>, w: VaeW<'_>, out: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
-        fn avx512(d: VaeDims, x: VaeIn<'_>, w: VaeW<'_>, out: &mut [f32]) {
-            vae_body::<true>(d, x, w, out)
-        }
-        #[target_feature(enable = "avx2,fma")]
-        fn avx2(d: VaeDims, x: VaeIn<'_>, w: VaeW<'_>, out: &mut [f32]) {
-            vae_body::<true>(d, x, w, out)
-        }
-        if std::is_x86_feature_detected!("avx512f")
-            && std::is_x86_feature_detected!("avx512bw")
-            && std::is_x86_feature_detected!("avx512vl")
-        {
-            // SAFETY: the CPU has the features the function was compiled for.
-            return unsafe { avx512(d, x, w, out) };
-        }
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: as above.
-            return unsafe { avx2(d, x, w, out) };
-        }
-    }
-    vae_body::<false>(d, x, w, out)
+    multiversion!(vae_body::<>(d: VaeDims, x: VaeIn<'_>, w: VaeW<'_>, out: &mut [f32]))
 }
 
 /// A contiguous CPU tensor of `kind` viewed as a mutable slice.
@@ -682,37 +704,21 @@ impl FusedGru {
                 (Some((wt, b)), Some(_)) => Some((slice(wt, Kind::Float), slice(b, Kind::Float))),
                 _ => None,
             };
-            let xa_s = slice(&xa, Kind::Float);
-            let (xs, w_in, b_in, b_hh) = (
-                slice(&x, Kind::Float),
-                slice(&w.w_in, Kind::Float),
-                slice(&self.b_in, Kind::Float),
-                slice(&w.b_hh, Kind::Float),
-            );
+            let o = Operands {
+                x: slice(&x, Kind::Float),
+                xa: slice(&xa, Kind::Float),
+                w_in: slice(&w.w_in, Kind::Float),
+                b_in: slice(&self.b_in, Kind::Float),
+                gh: (),
+                b_hh: slice(&w.b_hh, Kind::Float),
+                head,
+            };
             if hb.is_some() {
-                let gh = slice(&self.gh, Kind::BFloat16);
-                let o = Operands {
-                    x: xs,
-                    xa: xa_s,
-                    w_in,
-                    b_in,
-                    gh,
-                    b_hh,
-                    head,
-                };
-                gates_bf16(self.dims, &o, h, hb, out, &mut self.scratch);
+                let gh: &[u16] = slice(&self.gh, Kind::BFloat16);
+                gates(self.dims, &o.with_gh(gh), h, hb, out, &mut self.scratch);
             } else {
-                let gh = slice(&self.gh, Kind::Float);
-                let o = Operands {
-                    x: xs,
-                    xa: xa_s,
-                    w_in,
-                    b_in,
-                    gh,
-                    b_hh,
-                    head,
-                };
-                gates_f32(self.dims, &o, h, None, out, &mut self.scratch);
+                let gh: &[f32] = slice(&self.gh, Kind::Float);
+                gates(self.dims, &o.with_gh(gh), h, None, out, &mut self.scratch);
             }
         }
     }
