@@ -6,21 +6,36 @@
 //!
 //! The MLP sees [`N_FEATURES`] normalised features computed from the 12-D state and
 //! the 2-D task ([`features`]: the state and task, and what each controller
-//! primitive would do now) and has two ReLU hidden layers. Its output is one logit
-//! per controller primitive of the expert ([`super::expert::CANDIDATES`]), trained
-//! (see `train.rs`) on the MPC's rollout cost of every primitive: cost-sensitive
-//! (expected regret under the softmax) plus cross-entropy to soft targets
-//! `softmax(−(cost − min cost)/τ)`. The policy applies the arg-max primitive's
-//! control law (inverse kinematics + speed-capped PD, bounded torques), so the
-//! network distils the *planning* (the MPC's evaluation of each primitive from
-//! here) while the feedback laws are shared with the expert. The result is a
-//! deterministic feed-forward map from state and task to torques that needs no
-//! simulator or rollouts; the per-step forward is plain Rust over flat row-major
-//! weights on stack buffers (no heap allocation). **Status:** it reaches well under
-//! the expert's success (about a third of episodes; the expert about 85%): the
-//! 10-step rollout cost that separates the primitives is hard to predict from the
-//! state (see `train.rs` and the issue notes). Weights are JSON
-//! (`models/pusher/policy.json`), written by `alpaca train-agent --app pusher`.
+//! primitive would do now and over a 0.5 s kinematic [`preview`]) and has two ReLU
+//! hidden layers. Its output is one logit per controller primitive of the expert
+//! ([`super::expert::CANDIDATES`], 8: three push directions × push/strike depth,
+//! two sweeps), trained (see `train.rs`) on the MPC's rollout cost of every
+//! primitive: cost-sensitive (expected regret under the softmax) plus cross-entropy
+//! to soft targets `softmax(−(cost − min cost)/τ)`. The network works in a
+//! canonical frame: the pen, arm and controllers are symmetric under the square's
+//! 8 rotations/reflections about the shoulder ([`Symmetry`]), so every state is
+//! mapped to the eighth with the ball at a bearing in [0°, 45°] and the pick is
+//! mapped back (a reflection swaps mirrored primitives); the network only has to
+//! learn one eighth of the state space (a test checks the equivariance). The policy
+//! applies the arg-max primitive's control law (inverse kinematics + speed-capped
+//! PD, bounded torques), so the network distils the *planning* (the MPC's
+//! evaluation of each primitive from here) while the feedback laws are shared with
+//! the expert. The result is a deterministic feed-forward map from state and task
+//! to torques that needs no simulator or rollouts; the per-step forward is plain
+//! Rust over flat row-major weights on stack buffers (no heap allocation).
+//!
+//! **Status (measured, release build, shared 2-core machine):** `alpaca simulate
+//! --app pusher --policy agent --episodes 1000 --seed 2026 --summary --no-output`
+//! gives **45.7%** success (timeout 44.5%, out of reach 9.8%; contact patterns push
+//! 59.3%, tap 21.3%, wall bounce 14.1%, no contact 5.3%) — better than the previous
+//! 12-primitive agent (34.5%) but still far below the expert (about 85% on 100
+//! episodes) and the 80–95% target: on states it has not trained on the network
+//! picks a near-optimal primitive (within 0.02 of the best rollout cost) only about
+//! 69% of the time, and its misses are the precise strikes the expert times with
+//! exact rollouts (see `train.rs`). `scripts/bench_pusher.sh 100`: 9.3 ms per
+//! 200-step agent episode on one core (random actions 4.1 ms, 5.3× the PyBullet
+//! baseline in the same run). Weights are JSON (`models/pusher/policy.json`),
+//! written by `alpaca train-agent --app pusher`.
 //! [`expectation_bias`] is the hook for [`Expectations`] (`min_speed`).
 
 use std::path::{Path, PathBuf};
@@ -42,10 +57,12 @@ pub const N_BASE_FEATURES: usize = 30;
 pub const PER_PRIMITIVE: usize = 4 + N_PREVIEW;
 /// Features of a primitive's kinematic preview ([`preview`]).
 pub const N_PREVIEW: usize = 6;
-/// Control steps a [`preview`] looks ahead.
-pub const PREVIEW_STEPS: usize = 10;
+/// Steps of a [`preview`] (each [`PREVIEW_DT`] long: 0.5 s in all).
+pub const PREVIEW_STEPS: usize = 5;
+/// Length of one [`preview`] step (s): two control steps.
+pub const PREVIEW_DT: f32 = 0.1;
 /// Number of controller primitives (network outputs).
-pub const N_PRIMITIVES: usize = 12;
+pub const N_PRIMITIVES: usize = 8;
 /// Number of MLP input features.
 pub const N_FEATURES: usize = N_BASE_FEATURES + PER_PRIMITIVE * N_PRIMITIVES;
 /// Widest layer the per-step forward supports (checked on load).
@@ -55,18 +72,24 @@ pub const MAX_WIDTH: usize = 512;
 /// state (angles as sin/cos), relative positions, the ball→target direction, the
 /// hand's position in that direction's frame, and the joint errors to the
 /// inverse-kinematics solutions (both elbow signs) that put the hand behind the
-/// ball. Second block (4 per controller primitive of [`super::expert::CANDIDATES`]):
-/// the torques that primitive would apply now (over the bounds) and its desired
-/// hand point relative to the hand (over 10 cm, clamped to ±6), so the network sees
-/// what each of its choices would do. All are deterministic functions of the 12-D
-/// state and 2-D task.
+/// ball. Second block ([`PER_PRIMITIVE`] per controller primitive of
+/// [`super::expert::CANDIDATES`]): the torques that primitive would apply now (over
+/// the bounds), its desired hand point relative to the hand (over 10 cm, clamped to
+/// ±6) and its [`preview`], so the network sees what each of its choices would do.
+/// Everything is computed in the canonical frame of [`Symmetry`] (the primitive
+/// blocks indexed in that frame), so symmetric states get identical features. All
+/// are deterministic functions of the 12-D state and 2-D task.
 pub fn features(s: &[f32], task: &[f32]) -> [f32; N_FEATURES] {
+    let sym = Symmetry::canonical_for(s);
+    let (cs, ct) = (sym.state(s), sym.task(task));
+    canonical_features(&cs, ct)
+}
+
+/// [`features`] of a state and task already in the canonical frame of [`Symmetry`].
+fn canonical_features(s: &[f32; STATE_DIM], task: [f32; 2]) -> [f32; N_FEATURES] {
     use super::geometry::{HAND_RADIUS, inverse_kinematics, wrap_angle};
     use std::f32::consts::PI;
-    let (tx, ty) = (
-        task.first().copied().unwrap_or(0.0),
-        task.get(1).copied().unwrap_or(0.0),
-    );
+    let (tx, ty) = (task[0], task[1]);
     let (bx, by) = (s[S_BALL_X], s[S_BALL_Y]);
     let (hx, hy) = (s[S_HAND_X], s[S_HAND_Y]);
     let (dx, dy) = (tx - bx, ty - by);
@@ -119,29 +142,37 @@ pub fn features(s: &[f32], task: &[f32]) -> [f32; N_FEATURES] {
         .take(N_PRIMITIVES)
         .enumerate()
     {
-        let tau = super::expert::control(s, target, c);
         let p = super::expert::desired_point(s, target, c);
+        let sp = super::expert::setpoint_towards(s, p, c);
+        let tau = super::expert::pd(s, sp);
         let o = N_BASE_FEATURES + PER_PRIMITIVE * k;
         f[o] = tau[0] / TORQUE_MAX[0];
         f[o + 1] = tau[1] / TORQUE_MAX[1];
         f[o + 2] = ((p[0] - hx) / 0.1).clamp(-6.0, 6.0);
         f[o + 3] = ((p[1] - hy) / 0.1).clamp(-6.0, 6.0);
-        f[o + 4..o + 4 + N_PREVIEW].copy_from_slice(&preview(s, target, c));
+        f[o + 4..o + 4 + N_PREVIEW].copy_from_slice(&preview(s, target, c, sp));
     }
     f
 }
 
-/// A cheap kinematic preview of one controller primitive, [`PREVIEW_STEPS`] control
-/// steps ahead: the joints are assumed to move at the speeds the PD law steers to
+/// A cheap kinematic preview of one controller primitive, [`PREVIEW_STEPS`] steps
+/// of [`PREVIEW_DT`] (0.5 s, the expert's planning horizon) ahead: the joints are
+/// assumed to move at the speeds the PD law steers to
 /// ([`super::expert::target_speeds`]; no inertia, no torque limit) and the ball to
 /// stay put. Features: the hand's end point relative to the ball (over 10 cm,
 /// clamped to ±6), the closest hand–ball gap (over 5 cm, clamped to [−2, 6]), and at
 /// the first step the hand reaches the ball: a flag, how well the hand→ball
 /// direction points at the target (cosine), and when (fraction of the preview).
 /// It gives the network a notion of each primitive's near future that the present
-/// torques cannot; the simulator is not consulted.
-pub fn preview(s0: &[f32], target: [f32; 2], c: &super::expert::Candidate) -> [f32; N_PREVIEW] {
-    use super::geometry::{DT, ELBOW_LIMIT, HAND_RADIUS, forward_kinematics, wrap_angle};
+/// torques cannot; the simulator is not consulted. `first` is the candidate's
+/// set-point in `s0` ([`super::expert::setpoint`]), which the caller has computed.
+pub fn preview(
+    s0: &[f32],
+    target: [f32; 2],
+    c: &super::expert::Candidate,
+    first: [f32; 2],
+) -> [f32; N_PREVIEW] {
+    use super::geometry::{ELBOW_LIMIT, HAND_RADIUS, forward_kinematics, wrap_angle};
     let mut s = [0.0f32; STATE_DIM];
     let n = s0.len().min(STATE_DIM);
     s[..n].copy_from_slice(&s0[..n]);
@@ -153,10 +184,14 @@ pub fn preview(s0: &[f32], target: [f32; 2], c: &super::expert::Candidate) -> [f
     let mut min_gap = f32::INFINITY;
     let mut hit: Option<(f32, usize)> = None;
     for step in 0..PREVIEW_STEPS {
-        let sp = super::expert::setpoint(&s, target, c);
+        let sp = if step == 0 {
+            first
+        } else {
+            super::expert::setpoint(&s, target, c)
+        };
         let w = super::expert::target_speeds(&s, sp);
-        s[S_Q1] = wrap_angle(s[S_Q1] + w[0] * DT);
-        s[S_Q2] = (s[S_Q2] + w[1] * DT).clamp(-ELBOW_LIMIT, ELBOW_LIMIT);
+        s[S_Q1] = wrap_angle(s[S_Q1] + w[0] * PREVIEW_DT);
+        s[S_Q2] = (s[S_Q2] + w[1] * PREVIEW_DT).clamp(-ELBOW_LIMIT, ELBOW_LIMIT);
         s[S_DQ1] = w[0];
         s[S_DQ2] = w[1];
         let (_, h) = forward_kinematics(s[S_Q1], s[S_Q2]);
@@ -184,6 +219,121 @@ pub fn preview(s0: &[f32], target: [f32; 2], c: &super::expert::Candidate) -> [f
         when,
     ]
 }
+
+/// A symmetry of the square pen about the shoulder (the dihedral group of the
+/// square: a rotation by `k`·90°, then optionally the reflection `y → −y`). The
+/// whole problem (walls, arm, controllers) is invariant under it, so the policy
+/// maps every state into one canonical eighth of the pen (ball bearing in
+/// [0°, 45°]) before its network sees it, and maps the chosen primitive back
+/// (a reflection swaps the primitives with opposite angle or sweep direction):
+/// the network only has to learn an eighth of the state space.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Symmetry {
+    /// Quarter turns (0–3) the frame is rotated by (clockwise, to bring the ball near +x).
+    pub k: u8,
+    /// Whether `y` is negated after the rotation.
+    pub reflect: bool,
+}
+
+impl Symmetry {
+    /// The symmetry that puts the ball of state `s` at a bearing in [0, π/4].
+    pub fn canonical_for(s: &[f32]) -> Self {
+        use std::f32::consts::FRAC_PI_2;
+        let (x, y) = (s[S_BALL_X], s[S_BALL_Y]);
+        let th = y.atan2(x);
+        let k = ((th / FRAC_PI_2).round() as i32).rem_euclid(4) as u8;
+        let p = rotate([x, y], k);
+        Symmetry {
+            k,
+            reflect: p[1] < 0.0,
+        }
+    }
+
+    /// A point (or vector) in the canonical frame.
+    pub fn point(&self, p: [f32; 2]) -> [f32; 2] {
+        let q = rotate(p, self.k);
+        if self.reflect { [q[0], -q[1]] } else { q }
+    }
+
+    /// The 12-D state in the canonical frame.
+    pub fn state(&self, s: &[f32]) -> [f32; STATE_DIM] {
+        use super::geometry::wrap_angle;
+        let mut o = [0.0f32; STATE_DIM];
+        let n = s.len().min(STATE_DIM);
+        o[..n].copy_from_slice(&s[..n]);
+        let q1 = wrap_angle(o[S_Q1] - f32::from(self.k) * std::f32::consts::FRAC_PI_2);
+        let b = self.point([o[S_BALL_X], o[S_BALL_Y]]);
+        let v = self.point([o[S_BALL_VX], o[S_BALL_VY]]);
+        let h = self.point([o[S_HAND_X], o[S_HAND_Y]]);
+        let m = if self.reflect { -1.0 } else { 1.0 };
+        o[S_Q1] = m * q1;
+        o[S_Q2] *= m;
+        o[S_DQ1] *= m;
+        o[S_DQ2] *= m;
+        [o[S_BALL_X], o[S_BALL_Y]] = b;
+        [o[S_BALL_VX], o[S_BALL_VY]] = v;
+        [o[S_HAND_X], o[S_HAND_Y]] = h;
+        o
+    }
+
+    /// The task (target position) in the canonical frame.
+    pub fn task(&self, task: &[f32]) -> [f32; 2] {
+        self.point([
+            task.first().copied().unwrap_or(0.0),
+            task.get(1).copied().unwrap_or(0.0),
+        ])
+    }
+
+    /// The original-frame index of the primitive that is primitive `j` in the
+    /// canonical frame (a reflection swaps opposite angles and sweep directions).
+    pub fn primitive(&self, j: usize) -> usize {
+        if self.reflect {
+            MIRROR.get(j).copied().unwrap_or(j)
+        } else {
+            j
+        }
+    }
+
+    /// Canonical-frame logits (as the network gives them) indexed like
+    /// [`super::expert::CANDIDATES`] in the original frame.
+    pub fn original_logits(&self, z: &[f32; N_PRIMITIVES]) -> [f32; N_PRIMITIVES] {
+        let mut o = *z;
+        for (j, v) in z.iter().enumerate() {
+            if let Some(x) = o.get_mut(self.primitive(j)) {
+                *x = *v;
+            }
+        }
+        o
+    }
+}
+
+/// `p` rotated clockwise by `k` quarter turns (exact: swaps and sign flips only).
+fn rotate(p: [f32; 2], k: u8) -> [f32; 2] {
+    match k % 4 {
+        0 => p,
+        1 => [p[1], -p[0]],
+        2 => [-p[0], -p[1]],
+        _ => [-p[1], p[0]],
+    }
+}
+
+/// For every primitive, the index of its mirror image (opposite angle, opposite
+/// sweep direction, opposite elbow side); itself when none is in the library.
+static MIRROR: std::sync::LazyLock<Vec<usize>> = std::sync::LazyLock::new(|| {
+    let c = &*super::expert::CANDIDATES;
+    (0..c.len())
+        .map(|i| {
+            c.iter()
+                .position(|d| {
+                    d.sweep == -c[i].sweep
+                        && d.angle == -c[i].angle
+                        && d.reach_through == c[i].reach_through
+                        && d.elbow == -c[i].elbow
+                })
+                .unwrap_or(i)
+        })
+        .collect()
+});
 
 /// Uniformly random torques inside the bounds, seeded by the scenario's seed.
 pub struct RandomAgent {
@@ -392,12 +542,20 @@ impl MlpWeights {
         o
     }
 
-    /// Index of the controller primitive the network picks for one state and task.
-    pub fn choose(&self, state: &[f32], task: &[f32]) -> usize {
-        self.choose_features(&features(state, task))
+    /// One logit per controller primitive, indexed like
+    /// [`super::expert::CANDIDATES`] (the network runs in the canonical frame of
+    /// [`Symmetry`]; this maps its output back).
+    pub fn primitive_logits(&self, state: &[f32], task: &[f32]) -> [f32; N_PRIMITIVES] {
+        Symmetry::canonical_for(state).original_logits(&self.logits(&features(state, task)))
     }
 
-    /// Index of the primitive the network picks for precomputed [`features`].
+    /// Index of the controller primitive the network picks for one state and task.
+    pub fn choose(&self, state: &[f32], task: &[f32]) -> usize {
+        argmax(&self.primitive_logits(state, task))
+    }
+
+    /// Index, in the canonical frame, of the primitive the network picks for
+    /// precomputed [`features`].
     pub fn choose_features(&self, f: &[f32]) -> usize {
         argmax(&self.logits(f))
     }
@@ -416,7 +574,7 @@ impl MlpWeights {
         task: &[f32],
         bias: &[f32; N_PRIMITIVES],
     ) -> [f32; 2] {
-        let mut z = self.logits(&features(state, task));
+        let mut z = self.primitive_logits(state, task);
         for (z, b) in z.iter_mut().zip(bias) {
             *z += b;
         }
@@ -599,8 +757,10 @@ impl BatchPolicy for TchPolicy {
                     raw.get(k * i..k * (i + 1)),
                 ) {
                     (Some(st), Some(tk), Some(o)) => {
-                        let c = &super::expert::CANDIDATES
-                            [argmax(o).min(super::expert::CANDIDATES.len() - 1)];
+                        let j = argmax(o).min(super::expert::CANDIDATES.len() - 1);
+                        let k = Symmetry::canonical_for(st).primitive(j);
+                        let c =
+                            &super::expert::CANDIDATES[k.min(super::expert::CANDIDATES.len() - 1)];
                         out.extend_from_slice(&super::expert::control(st, [tk[0], tk[1]], c))
                     }
                     _ => out.extend_from_slice(&[0.0, 0.0]),

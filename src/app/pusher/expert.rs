@@ -11,7 +11,7 @@
 //! We plan in the simulator itself because it is exact and cheap here (tens of µs
 //! per control step), and a learned model would need its own data and training
 //! loop before it could plan; with an exact model a handful of structured
-//! candidates (approach angle × push depth, plus two sweeps; the elbow keeps its side, since a
+//! candidates (3 approach angles × 2 push depths, plus two sweeps: 8; the elbow keeps its side, since a
 //! feed-forward policy cannot commit to an elbow flip the way a replanning expert can) plan as well as hundreds of
 //! random sequences, which keeps DAgger relabelling affordable on two cores.
 //!
@@ -47,7 +47,7 @@ pub static CANDIDATES: std::sync::LazyLock<Vec<Candidate>> = std::sync::LazyLock
 /// The candidate library.
 pub fn candidates() -> Vec<Candidate> {
     let mut v = Vec::new();
-    for &angle in &[-0.5f32, -0.25, 0.0, 0.25, 0.5] {
+    for &angle in &[-0.5f32, 0.0, 0.5] {
         for &reach_through in &[0.04f32, 0.15] {
             v.push(Candidate {
                 sweep: 0.0,
@@ -75,13 +75,18 @@ pub fn control(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
 
 /// The controller's joint set-point `[q1* − q1, q2*]` (what [`pd`] tracks).
 pub fn setpoint(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
+    setpoint_towards(s, desired_point(s, target, c), c)
+}
+
+/// The set-point for candidate `c` given its desired hand point `p` (from
+/// [`desired_point`]; lets callers that need both compute the point once).
+pub fn setpoint_towards(s: &[f32], p: [f32; 2], c: &Candidate) -> [f32; 2] {
     if c.sweep != 0.0 {
         // Sweeps go through the ball on purpose.
-        let p = desired_point(s, target, c);
         let (q1d, q2d) = inverse_kinematics(p, 1.0);
         return [wrap_angle(q1d - s[S_Q1]), q2d];
     }
-    head_setpoint(s, desired_point(s, target, c), c.elbow)
+    head_setpoint(s, p, c.elbow)
 }
 
 /// The joint speeds `[ω1*, ω2*]` [`pd`] steers towards for a set-point.

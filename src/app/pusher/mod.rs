@@ -294,7 +294,7 @@ impl Application for Pusher {
             }
             other => Err(AppError::field(
                 "policy",
-                format!("unknown policy `{other}` (agent, random, expert)"),
+                format!("unknown policy `{other}` (agent, random, expert, primitive:<k>)"),
             )),
         }
     }

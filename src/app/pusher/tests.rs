@@ -359,6 +359,48 @@ fn plain_rust_and_tch_forwards_agree_on_visited_states() {
 }
 
 #[test]
+fn the_policy_is_equivariant_under_the_pens_symmetries() {
+    // Rotating the pen by quarter turns or mirroring it changes nothing for the
+    // policy but the direction of its pick: same features, mirrored primitive.
+    let app = Pusher::new();
+    let w = app.weights().unwrap();
+    let mirror = agent::Symmetry {
+        k: 0,
+        reflect: true,
+    };
+    let mut states = Vec::new();
+    for sc in &sample(3, 18, false) {
+        let t = run(sc, "agent");
+        for st in t.states.iter().step_by(11) {
+            states.push((st.clone(), t.tasks[0].clone()));
+        }
+    }
+    let (mut same, mut total) = (0, 0);
+    for (s, task) in &states {
+        let f = agent::features(s, task);
+        let k = w.choose(s, task);
+        for g in 0..8u8 {
+            let sym = agent::Symmetry {
+                k: g % 4,
+                reflect: g >= 4,
+            };
+            let (gs, gt) = (sym.state(s), sym.task(task));
+            let gf = agent::features(&gs, &gt);
+            for (a, b) in f.iter().zip(&gf) {
+                assert!((a - b).abs() < 1e-3, "feature {a} vs {b} under {sym:?}");
+            }
+            let want = if sym.reflect { mirror.primitive(k) } else { k };
+            same += usize::from(w.choose(&gs, &gt) == want);
+            total += 1;
+        }
+    }
+    assert!(total > 50);
+    // Float noise (the shoulder angle is shifted by a multiple of π/2) may flip a
+    // near-tie now and then; demand near-total agreement.
+    assert!(same * 100 >= total * 97, "{same}/{total} mirrored picks");
+}
+
+#[test]
 fn min_speed_expectation_shifts_the_agent_towards_strikes() {
     use crate::app::Expectations;
     let none = agent::expectation_bias(&Expectations::default());
@@ -395,7 +437,7 @@ fn min_speed_expectation_shifts_the_agent_towards_strikes() {
     };
     let a = plain.act(&obs, &strong);
     let k = agent::argmax(&{
-        let mut z = w.logits(&agent::features(&obs.state, &obs.task));
+        let mut z = w.primitive_logits(&obs.state, &obs.task);
         for (z, b) in z.iter_mut().zip(agent::expectation_bias(&strong)) {
             *z += b;
         }

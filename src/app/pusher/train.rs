@@ -15,18 +15,33 @@
 //! scored on 300 held-out scenarios; the best round's weights are written (JSON)
 //! with the training record in `meta` (per round: imitation regret / near-optimal
 //! share / agreement on the *new* states before fitting them, and on the training
-//! set). Rollouts run on rayon with the pure-Rust MLP; only the gradient steps use
-//! libtorch (one thread). Defaults (3 rounds × 150 episodes, 60 epochs) are what
-//! produced the shipped `models/pusher/policy.json` (about 14 min on one busy core).
+//! set). Labels and features are in the policy's canonical frame
+//! ([`super::agent::Symmetry`]: each state's costs are permuted like its mirrored
+//! primitives). Rollouts and relabelling run on rayon (`--threads`) with the
+//! pure-Rust MLP; only the gradient steps use libtorch (one thread). Defaults
+//! (6 rounds × 200 episodes, 60 epochs, 128 hidden units) are what produced the
+//! shipped `models/pusher/policy.json`: `alpaca train-agent --app pusher --threads 2`
+//! (seed 0) took 557 s on the busy shared 2-core machine, 136 k labelled states;
+//! held-out success per round 30, 32, 37, 40, 42, 43% (the last is shipped).
 //!
 //! Findings (recorded so they are not re-tried blindly): the expert is robust to
 //! picking *any* primitive within 0.1 of the best cost (≈80% success) but not to a
 //! 3-step horizon (≈34%), so the policy must predict 10-step (0.5 s) contact
-//! outcomes; on states it has not trained on it picks a near-optimal primitive only
-//! ~55% of the time (~80% on its training set), whatever the width (128/256), the
-//! epochs, the loss (cost regression, soft cross-entropy, expected regret) or the
-//! features (adding each primitive's torques, desired point and a kinematic preview
-//! helped little). Held-out success stays at 30–36%.
+//! outcomes. What helped: fewer primitives (8 instead of 12; the expert keeps
+//! ≈85%), the symmetry canonicalisation, more DAgger data (held-out success grows
+//! slowly with the rounds: 30% → 43% over 6 rounds). What did not (held-out
+//! success on 300 scenarios within noise of, or below, the same run without it):
+//! earlier sessions' loss/width/epoch/feature variants; a hand-speed cap on pushes
+//! (speed ∝ distance to the target; expert 77%, agent ≈40%); a rigid-body preview
+//! of the arm with an impact model of the ball and the expert's end cost as a
+//! feature (greedy on that predicted cost: 28%); a fixed tie-break among
+//! near-optimal primitives as hard labels; a rollout cost without the step bonus
+//! for entering the target; a tighter lined-up window before driving through the
+//! ball (single primitives 41–47% instead of 27–39%, but the expert fell to 74% and
+//! the agent to ≈30%). Typical miss: the expert strikes the ball straight into the
+//! 5 cm target from 20 cm; the network picks nearly the same primitives but the
+//! ball passes the target by a centimetre — precision a stateless picker of
+//! open-loop strikes does not reach from the state alone.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -38,7 +53,7 @@ use rayon::prelude::*;
 use serde_json::json;
 use tch::nn::{self, Module, OptimizerConfig};
 
-use super::agent::{Layer, MlpWeights, N_FEATURES, N_PRIMITIVES, features};
+use super::agent::{Layer, MlpWeights, N_FEATURES, N_PRIMITIVES, Symmetry, features};
 use super::expert::{CANDIDATES, Planner, control};
 use super::*;
 use crate::app::{Simulator, TrainOptions};
@@ -131,11 +146,17 @@ fn rollout(
         let s = *sim.state();
         let k = planner.plan_costs(&sim, &mut costs);
         let expert = control(&s, [task[0], task[1]], &CANDIDATES[k]);
+        // Labels in the network's canonical frame (see `Symmetry`).
+        let sym = Symmetry::canonical_for(&s);
         let mut label = [0.0f32; N_PRIMITIVES];
-        for (l, c) in label.iter_mut().zip(&costs) {
-            *l = c.clamp(-1.0, COST_CLIP);
+        for (j, l) in label.iter_mut().enumerate() {
+            *l = costs
+                .get(sym.primitive(j))
+                .copied()
+                .unwrap_or(COST_CLIP)
+                .clamp(-1.0, COST_CLIP);
         }
-        out.push((features(&s, &task), label, k as i64));
+        out.push((features(&s, &task), label, sym.primitive(k) as i64));
         let a = match policy {
             Some((w, beta)) if rng.random::<f32>() >= beta => w.act(&s, &task),
             _ => expert,
@@ -226,12 +247,12 @@ fn sample_n(n: usize, seed: u64) -> Result<Vec<Scenario>, AppError> {
 /// Runs the training; see the module docs. Returns the training record.
 pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
     let iterations = if opts.iterations == 0 {
-        3
+        6
     } else {
         opts.iterations
     };
     let episodes = if opts.episodes == 0 {
-        150
+        200
     } else {
         opts.episodes
     };
