@@ -28,13 +28,13 @@
 //! --app pusher --policy agent --episodes 1000 --seed 2026 --summary --no-output`
 //! gives **45.7%** success (timeout 44.5%, out of reach 9.8%; contact patterns push
 //! 59.3%, tap 21.3%, wall bounce 14.1%, no contact 5.3%) — better than the previous
-//! 12-primitive agent (34.5%) but still far below the expert (about 85% on 100
-//! episodes) and the 80–95% target: on states it has not trained on the network
+//! 12-primitive agent (34.5%) but still far below the expert (81% on 100 episodes
+//! of seed 2026, 85% of seed 7) and the 80–95% target: on states it has not trained on the network
 //! picks a near-optimal primitive (within 0.02 of the best rollout cost) only about
 //! 69% of the time, and its misses are the precise strikes the expert times with
 //! exact rollouts (see `train.rs`). `scripts/bench_pusher.sh 100`: 9.3 ms per
 //! 200-step agent episode on one core (random actions 4.1 ms, 5.3× the PyBullet
-//! baseline in the same run). Weights are JSON (`models/pusher/policy.json`),
+//! baseline in the same run; a second run at lower load: 7.1 ms, 3.0 ms, 5.0×). Weights are JSON (`models/pusher/policy.json`),
 //! written by `alpaca train-agent --app pusher`.
 //! [`expectation_bias`] is the hook for [`Expectations`] (`min_speed`).
 
