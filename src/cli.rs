@@ -69,6 +69,8 @@ pub enum PwmCmd {
     Train(pwm::cli::PwmTrainArgs),
     /// Evaluate calibration (Brier score) against the real simulator.
     Eval(pwm::cli::PwmEvalArgs),
+    /// Diagnose a world model: batch-policy fidelity, outcome evaluation, compounding error.
+    Diagnose(pwm::cli::PwmDiagnoseArgs),
 }
 
 /// `alpaca bench …`
@@ -100,6 +102,7 @@ pub fn main() -> anyhow::Result<()> {
         Command::TrainAgent(a) => app::cli::run_train_agent(a),
         Command::Pwm(PwmCmd::Train(a)) => pwm::cli::run_pwm_train(a),
         Command::Pwm(PwmCmd::Eval(a)) => pwm::cli::run_pwm_eval(a),
+        Command::Pwm(PwmCmd::Diagnose(a)) => pwm::cli::run_pwm_diagnose(a),
         Command::Forecast(a) => pwm::cli::run_forecast(a),
         Command::Logic(a) => logic::cli::run_logic(a),
         Command::Conditions(a) => conditions::cli::run_conditions(a),

@@ -82,20 +82,21 @@ pub struct TrainRequest {
     /// Train on the stochastic simulator variant (default true).
     #[serde(default)]
     pub stochastic: Option<bool>,
-    /// Training episodes to simulate (default 300, at most 5000).
+    /// Training episodes to simulate (at most 5000; default: as many as it takes
+    /// to collect `pwm::DEFAULT_TRANSITIONS` transitions, like `alpaca pwm train`).
     #[serde(default)]
     pub episodes: Option<usize>,
-    /// Fraction of the episodes driven by `agent_policy` (default 0.5), the rest
-    /// with random actions.
+    /// Fraction of the episodes driven by `agent_policy` (default
+    /// `pwm::DEFAULT_AGENT_FRACTION`, 0.5), the rest with random actions.
     #[serde(default)]
     pub agent_fraction: Option<f64>,
     /// Policy of the agent-driven episodes (default `agent`, the trained agent).
     #[serde(default)]
     pub agent_policy: Option<String>,
-    /// Epochs per phase (default 8, at most 200).
+    /// Epochs per phase (default `pwm::DEFAULT_EPOCHS`, 30; at most 200).
     #[serde(default)]
     pub epochs: Option<usize>,
-    /// Mini-batch size in trajectories (default 64).
+    /// Mini-batch size in training windows (default `pwm::DEFAULT_BATCH`, 32).
     #[serde(default)]
     pub batch: Option<usize>,
     /// Adam learning rate (default 0.002).
@@ -104,7 +105,7 @@ pub struct TrainRequest {
     /// Ensemble members (default 5).
     #[serde(default)]
     pub members: Option<i64>,
-    /// GRU hidden size of each member (default 64).
+    /// GRU hidden size of each member (default `pwm::DEFAULT_HIDDEN`, 64).
     #[serde(default)]
     pub hidden: Option<i64>,
     /// Seed of data generation and training (default 1).
@@ -128,11 +129,17 @@ struct Plan {
 
 fn plan(req: TrainRequest, app: &dyn crate::app::Application) -> Result<Plan, ApiError> {
     let bad = |field: &str, msg: String| ApiError::invalid_field(field, msg);
-    let episodes = req.episodes.unwrap_or(300);
-    if episodes == 0 || episodes > MAX_EPISODES {
-        return Err(bad("episodes", format!("must be in 1..={MAX_EPISODES}")));
-    }
-    let agent_fraction = req.agent_fraction.unwrap_or(0.5);
+    let episodes = match req.episodes {
+        Some(e) if e == 0 || e > MAX_EPISODES => {
+            return Err(bad("episodes", format!("must be in 1..={MAX_EPISODES}")));
+        }
+        Some(e) => e,
+        // 0: a transition budget (see `load_or_generate_data`).
+        None => 0,
+    };
+    let agent_fraction = req
+        .agent_fraction
+        .unwrap_or(crate::pwm::DEFAULT_AGENT_FRACTION);
     if !(0.0..=1.0).contains(&agent_fraction) {
         return Err(bad("agent_fraction", "must be in [0, 1]".into()));
     }
@@ -143,11 +150,11 @@ fn plan(req: TrainRequest, app: &dyn crate::app::Application) -> Result<Plan, Ap
             format!("`{agent_policy}` is not a policy of this application"),
         ));
     }
-    let epochs = req.epochs.unwrap_or(8);
+    let epochs = req.epochs.unwrap_or(crate::pwm::DEFAULT_EPOCHS);
     if epochs == 0 || epochs > MAX_EPOCHS {
         return Err(bad("epochs", format!("must be in 1..={MAX_EPOCHS}")));
     }
-    let batch = req.batch.unwrap_or(64);
+    let batch = req.batch.unwrap_or(crate::pwm::DEFAULT_BATCH);
     if batch == 0 || batch > 1024 {
         return Err(bad("batch", "must be in 1..=1024".into()));
     }
@@ -159,7 +166,7 @@ fn plan(req: TrainRequest, app: &dyn crate::app::Application) -> Result<Plan, Ap
     if !(1..=16).contains(&members) {
         return Err(bad("members", "must be in 1..=16".into()));
     }
-    let hidden = req.hidden.unwrap_or(64);
+    let hidden = req.hidden.unwrap_or(crate::pwm::DEFAULT_HIDDEN);
     if !(4..=512).contains(&hidden) {
         return Err(bad("hidden", "must be in 4..=512".into()));
     }
@@ -278,12 +285,20 @@ async fn start_training(
             }
             ctx.progress(
                 0.0,
-                format!("simulating {} training episodes", plan.episodes),
+                if plan.episodes > 0 {
+                    format!("simulating {} training episodes", plan.episodes)
+                } else {
+                    format!(
+                        "simulating {} training transitions",
+                        crate::pwm::DEFAULT_TRANSITIONS
+                    )
+                },
             );
             let (data, _) = load_or_generate_data(
                 app.as_ref(),
                 &ckpt,
                 plan.episodes,
+                crate::pwm::DEFAULT_TRANSITIONS,
                 plan.agent_fraction,
                 &plan.agent_policy,
                 plan.stochastic,

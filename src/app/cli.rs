@@ -379,6 +379,10 @@ pub struct TrainAgentArgs {
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// Only re-derive the batch policy (the agent's copy used in world-model
+    /// forecasts) from the current agent.
+    #[arg(long)]
+    pub batch_policy_only: bool,
 }
 
 /// Runs `train-agent` through the application's [`Application::train_agent`] hook.
@@ -392,6 +396,7 @@ pub fn run_train_agent(args: TrainAgentArgs) -> anyhow::Result<()> {
         episodes: args.episodes,
         epochs: args.epochs,
         threads: args.threads,
+        batch_policy_only: args.batch_policy_only,
     };
     let report = app.train_agent(&opts)?;
     println!("{}", serde_json::to_string_pretty(&report)?);

@@ -231,6 +231,10 @@ pub struct TrainOptions {
     pub epochs: usize,
     /// Worker threads (rayon and libtorch); 0 = all cores.
     pub threads: usize,
+    /// Only re-derive the agent's batch policy (the forecasting copy of the agent)
+    /// from the current agent, leaving the agent itself unchanged; applications
+    /// whose batch policy is the agent's own network ignore it.
+    pub batch_policy_only: bool,
 }
 
 /// All built-in applications, sorted by id.

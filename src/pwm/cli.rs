@@ -38,21 +38,34 @@ pub struct PwmTrainArgs {
     /// Train on the stochastic simulator variant (writes `pwm-stochastic.*`).
     #[arg(long)]
     pub stochastic: bool,
-    /// Training episodes to simulate.
-    #[arg(long, default_value_t = 300)]
-    pub episodes: usize,
+    /// Training episodes to simulate (default: as many as `--transitions` needs).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Transitions (steps) of training data to simulate when `--episodes` is not given.
+    #[arg(long, default_value_t = super::DEFAULT_TRANSITIONS)]
+    pub transitions: usize,
     /// Fraction of episodes driven by the agent (the rest use random actions).
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = super::DEFAULT_AGENT_FRACTION)]
     pub agent_fraction: f64,
     /// Policy of the agent-driven episodes (`agent` = the trained agent; e.g. `pilot`).
     #[arg(long, default_value = "agent")]
     pub agent_policy: String,
     /// Epochs of each phase (ensemble, VAE, baseline).
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = super::DEFAULT_EPOCHS)]
     pub epochs: usize,
-    /// Mini-batch size (trajectories).
-    #[arg(long, default_value_t = 64)]
+    /// Mini-batch size of the recurrent models (training windows).
+    #[arg(long, default_value_t = super::DEFAULT_BATCH)]
     pub batch: usize,
+    /// Training-window length (steps, burn-in included) of the recurrent models;
+    /// 0 = whole trajectories.
+    #[arg(long, default_value_t = 64)]
+    pub window: usize,
+    /// Burn-in steps (no loss) of a window that does not start the trajectory.
+    #[arg(long, default_value_t = 16)]
+    pub burn_in: usize,
+    /// Mini-batch size (transitions) of the Gaussian baseline.
+    #[arg(long, default_value_t = 256)]
+    pub baseline_batch: usize,
     /// Learning rate (Adam).
     #[arg(long, default_value_t = 2e-3)]
     pub lr: f64,
@@ -60,7 +73,7 @@ pub struct PwmTrainArgs {
     #[arg(long, default_value_t = 5)]
     pub members: i64,
     /// GRU hidden size of each member.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = super::DEFAULT_HIDDEN)]
     pub hidden: i64,
     /// KL weight β of the VAE.
     #[arg(long, default_value_t = 1.0)]
@@ -107,7 +120,8 @@ pub fn run_pwm_train(a: PwmTrainArgs) -> anyhow::Result<()> {
     let (data, simulated) = load_or_generate_data(
         app.as_ref(),
         &ckpt,
-        a.episodes,
+        a.episodes.unwrap_or(0),
+        a.transitions,
         a.agent_fraction,
         &a.agent_policy,
         a.stochastic,
@@ -128,6 +142,9 @@ pub fn run_pwm_train(a: PwmTrainArgs) -> anyhow::Result<()> {
         batch: a.batch,
         lr: a.lr,
         seed: a.seed,
+        window: a.window,
+        burn_in: a.burn_in,
+        baseline_batch: a.baseline_batch,
         ..TrainConfig::default()
     };
     let pb = progress_bar((3 * a.epochs) as u64, &format!("pwm train {}", a.app));
@@ -572,5 +589,46 @@ pub fn run_bench_forecast(a: BenchForecastArgs) -> anyhow::Result<()> {
     if tch::Cuda::is_available() {
         eprintln!("bench: CUDA is available but this benchmark runs on the CPU only");
     }
+    Ok(())
+}
+
+/// Arguments of `alpaca pwm diagnose`.
+#[derive(Debug, clap::Args)]
+pub struct PwmDiagnoseArgs {
+    /// Application id.
+    #[arg(long)]
+    pub app: String,
+    /// Stochastic simulator variant (and model).
+    #[arg(long)]
+    pub stochastic: bool,
+    /// Fresh agent episodes.
+    #[arg(long, default_value_t = 40)]
+    pub episodes: usize,
+    /// Seed of the scenario stream.
+    #[arg(long, default_value_t = 77_001)]
+    pub seed: u64,
+    /// Directory of trained artefacts.
+    #[arg(long, default_value = "models")]
+    pub models: PathBuf,
+    /// libtorch threads.
+    #[arg(long, default_value_t = 1)]
+    pub threads: i32,
+}
+
+/// Runs `alpaca pwm diagnose` and prints its report as one JSON object.
+pub fn run_pwm_diagnose(a: PwmDiagnoseArgs) -> anyhow::Result<()> {
+    tch::set_num_threads(a.threads.max(1));
+    tch::set_num_interop_threads(1);
+    let app = resolve_app(&a.app)?;
+    let dir = a.models.join(&a.app);
+    let model = super::WorldModel::load(&dir, artefact_name(a.stochastic), app.spec())?;
+    let cfg = super::DiagConfig {
+        episodes: a.episodes,
+        stochastic: a.stochastic,
+        seed: a.seed,
+        ..Default::default()
+    };
+    let r = super::diagnose(app.as_ref(), &model, &cfg)?;
+    println!("{}", serde_json::to_string(&r)?);
     Ok(())
 }

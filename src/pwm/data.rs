@@ -4,11 +4,17 @@
 //! The model input at step `t` is `x_t = [s_t, a_t, task_t]` (actions clamped to the
 //! spec's bounds, as the simulator does); the target is the state change
 //! `Δ_t = s_{t+1} − s_t`. Inputs and targets are standardised with the training
-//! set's per-dimension mean and standard deviation (a standard deviation below
-//! 1e-6 — a constant dimension — is replaced by 1).
+//! set's per-dimension mean and standard deviation. An input dimension with a
+//! standard deviation below 1e-6 (a constant) gets 1. A state dimension whose
+//! change never varies in the training data (e.g. the UAV's payload and
+//! temperature, constant during a flight) gets a Δ standard deviation of 0: its
+//! normalised target is 0 and every model predicts exactly the training mean
+//! change for it (0 for a constant), with no noise, so a forecast cannot drift
+//! along a dimension the data never saw move. (Artefacts written before this
+//! rule carry 1 there and keep their behaviour.)
 
 use serde::{Deserialize, Serialize};
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 use crate::traj::{Spec, Trajectory};
 
@@ -21,12 +27,13 @@ pub struct Normalizer {
     pub in_std: Vec<f32>,
     /// Mean of the state change Δ.
     pub d_mean: Vec<f32>,
-    /// Standard deviation of the state change Δ.
+    /// Standard deviation of the state change Δ (0 for a dimension whose change
+    /// never varied in the training data).
     pub d_std: Vec<f32>,
 }
 
-/// Mean and standard deviation of rows (population), std floored to 1 when ~0.
-fn mean_std(rows: impl Iterator<Item = Vec<f64>>, dim: usize) -> (Vec<f32>, Vec<f32>) {
+/// Mean and standard deviation of rows (population); a std below 1e-6 becomes `floor`.
+fn mean_std(rows: impl Iterator<Item = Vec<f64>>, dim: usize, floor: f32) -> (Vec<f32>, Vec<f32>) {
     let mut n = 0f64;
     let mut s = vec![0f64; dim];
     let mut ss = vec![0f64; dim];
@@ -45,7 +52,7 @@ fn mean_std(rows: impl Iterator<Item = Vec<f64>>, dim: usize) -> (Vec<f32>, Vec<
         .map(|(q, m)| {
             let var = (q / n - m * m).max(0.0);
             let sd = var.sqrt();
-            if sd < 1e-6 { 1.0 } else { sd as f32 }
+            if sd < 1e-6 { floor } else { sd as f32 }
         })
         .collect();
     (mean.iter().map(|&v| v as f32).collect(), std)
@@ -103,12 +110,14 @@ impl Normalizer {
                 .iter()
                 .flat_map(|t| (0..t.actions.len()).map(move |k| input_row(spec, t, k))),
             i,
+            1.0,
         );
         let (d_mean, d_std) = mean_std(
             trajs
                 .iter()
                 .flat_map(|t| (0..t.actions.len()).map(move |k| delta_row(t, k))),
             spec.state.len(),
+            0.0,
         );
         Self {
             in_mean,
@@ -142,8 +151,6 @@ pub(crate) struct Dataset {
     pub x: Tensor,
     /// Normalised deltas `[N, T, S]`.
     pub y: Tensor,
-    /// 1 where a step exists, 0 for padding `[N, T, 1]`.
-    pub mask: Tensor,
     /// Number of trajectories.
     pub n: i64,
 }
@@ -158,7 +165,6 @@ impl Dataset {
         let s = norm.d_mean.len();
         let mut x = vec![0f32; n * tmax * i];
         let mut y = vec![0f32; n * tmax * s];
-        let mut m = vec![0f32; n * tmax];
         for (j, t) in trajs.iter().enumerate() {
             for k in 0..t.actions.len() {
                 let base = (j * tmax + k) * i;
@@ -167,31 +173,19 @@ impl Dataset {
                 }
                 let base = (j * tmax + k) * s;
                 for (d, v) in delta_row(t, k).iter().enumerate() {
-                    y[base + d] = ((*v as f32) - norm.d_mean[d]) / norm.d_std[d];
+                    y[base + d] = if norm.d_std[d] > 0.0 {
+                        ((*v as f32) - norm.d_mean[d]) / norm.d_std[d]
+                    } else {
+                        0.0
+                    };
                 }
-                m[j * tmax + k] = 1.0;
             }
         }
         let (n, tmax) = (n as i64, tmax as i64);
         Self {
             x: Tensor::from_slice(&x).view([n, tmax, i as i64]),
             y: Tensor::from_slice(&y).view([n, tmax, s as i64]),
-            mask: Tensor::from_slice(&m).view([n, tmax, 1]),
             n,
         }
-    }
-
-    /// Rows `idx` of a `[N, …]` tensor, as `[1, B, …]`.
-    pub fn rows(t: &Tensor, idx: &[i64]) -> Tensor {
-        t.index_select(0, &Tensor::from_slice(idx)).unsqueeze(0)
-    }
-
-    /// Stacks per-member index lists into `[M, B, …]`.
-    pub fn member_rows(t: &Tensor, idx: &[Vec<i64>]) -> Tensor {
-        let parts: Vec<Tensor> = idx
-            .iter()
-            .map(|i| t.index_select(0, &Tensor::from_slice(i)))
-            .collect();
-        Tensor::stack(&parts, 0).to_kind(Kind::Float)
     }
 }

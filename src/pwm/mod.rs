@@ -42,6 +42,7 @@
 pub(crate) mod bench;
 pub mod cli;
 mod data;
+mod diag;
 mod eval;
 mod forecast;
 mod fused;
@@ -53,6 +54,7 @@ mod train;
 use std::sync::Arc;
 
 pub use data::Normalizer;
+pub use diag::{DiagConfig, DiagReport, LeadError, diagnose};
 pub use eval::{CalibrationReport, EvalConfig, ReliabilityBin, evaluate_calibration};
 pub use forecast::{
     AgentPool, CmpOp, Forecast, ForecastLimits, ForecastOptions, Forecaster, HistoryRef,
@@ -62,8 +64,9 @@ pub use model::{
     FORMAT_VERSION, ModelConfig, ModelMeta, TrainSummary, WorldModel, artefact_name, artefact_paths,
 };
 pub use train::{
-    TrainConfig, TrainProgress, checkpoint_dir, generate_data, load_or_generate_data, train,
-    train_with,
+    DEFAULT_AGENT_FRACTION, DEFAULT_BATCH, DEFAULT_EPOCHS, DEFAULT_HIDDEN, DEFAULT_TRANSITIONS,
+    TrainConfig, TrainProgress, checkpoint_dir, generate_data, generate_data_until,
+    load_or_generate_data, train, train_with,
 };
 
 use crate::app::{AppError, Application};

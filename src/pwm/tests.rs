@@ -439,3 +439,88 @@ fn fused_rollout_matches_the_reference_loop() {
         );
     });
 }
+
+#[test]
+fn training_windows_score_every_step_exactly_once() {
+    use super::train::make_spans;
+    let lengths = [1i64, 5, 64, 65, 100, 300, 0, 47];
+    for (window, burn_in) in [(64usize, 16usize), (16, 4), (10, 9), (0, 0), (8, 0)] {
+        let spans = make_spans(&lengths, window, burn_in);
+        for (j, &t) in lengths.iter().enumerate() {
+            let mut scored = vec![0u32; t.max(0) as usize];
+            for s in spans.iter().filter(|s| s.traj == j as i64) {
+                assert!(s.start >= 0 && s.start + s.len <= t, "{s:?} inside {t}");
+                if window > 0 {
+                    assert!(s.len <= window as i64, "{s:?} longer than {window}");
+                }
+                // A window that does not start at step 0 warms up on at least
+                // `burn_in` true steps.
+                if s.start > 0 {
+                    assert!(s.skip >= burn_in as i64, "{s:?} burn-in");
+                } else {
+                    assert_eq!(s.skip, 0);
+                }
+                for p in s.skip..s.len {
+                    scored[(s.start + p) as usize] += 1;
+                }
+            }
+            assert!(
+                scored.iter().all(|&c| c == 1),
+                "window {window}/{burn_in}, length {t}: {scored:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn data_until_a_transition_budget_interleaves_agent_episodes() {
+    let app = app();
+    let data = generate_data_until(app.as_ref(), 500, 1000, 0.5, "agent", true, 3).unwrap();
+    let steps: usize = data.iter().map(|t| t.len()).sum();
+    assert!(steps >= 500, "{steps} transitions");
+    // Chunks of 32 episodes: the budget is not overshot by more than one chunk.
+    let without_last_chunk: usize = data[..data.len().saturating_sub(32)]
+        .iter()
+        .map(|t| t.len())
+        .sum();
+    assert!(without_last_chunk < 500, "{without_last_chunk}");
+    let agent = data.iter().filter(|t| t.policy != "random").count();
+    assert!(
+        agent.abs_diff(data.len() / 2) <= 1,
+        "{agent} of {}",
+        data.len()
+    );
+    assert_eq!(data[0].policy, "random");
+    assert_ne!(data[1].policy, "random");
+}
+
+#[test]
+fn a_state_dimension_that_never_changes_gets_a_zero_delta_scale() {
+    // Data of the toy with a third, constant state column appended (like the UAV's
+    // payload): its Δ std is 0 (so every model predicts no change and no noise
+    // there), its normalised targets are 0, and the moving dims are unaffected.
+    let app = app();
+    let mut data = generate_data(app.as_ref(), 6, 0.0, "agent", true, 4).unwrap();
+    for t in &mut data {
+        for s in &mut t.states {
+            s.push(0.7);
+        }
+    }
+    let mut spec = app.spec().clone();
+    spec.state
+        .push(crate::traj::Dim::new("c", "", 0.0, 1.0, "constant"));
+    let norm = Normalizer::fit(&spec, &data);
+    assert_eq!(norm.d_std[2], 0.0);
+    assert_eq!(norm.d_mean[2], 0.0);
+    assert!(
+        norm.d_std[0] > 0.0 && norm.d_std[1] > 0.0,
+        "{:?}",
+        norm.d_std
+    );
+    // Inputs keep the floor of 1 (a constant input is centred, not divided by 0).
+    assert_eq!(norm.in_std[2], 1.0);
+    let ds = super::data::Dataset::build(&spec, &norm, &data);
+    let y = ds.y.narrow(2, 2, 1);
+    assert_eq!(y.abs().max().double_value(&[]), 0.0);
+    assert!(ds.y.isfinite().all().int64_value(&[]) == 1);
+}

@@ -19,7 +19,24 @@
 //!    `warmup` fraction of epochs, and *free bits* (Kingma et al. 2016): the KL of
 //!    each latent dimension (averaged over the batch and steps) is only penalised
 //!    above `free_bits` nats.
-//! 4. **Gaussian baseline**: Markovian MLP → mean and log-variance of Δ, Gaussian NLL.
+//! 4. **Gaussian baseline**: Markovian MLP → mean and log-variance of Δ, Gaussian NLL,
+//!    on mini-batches of single transitions (`baseline_batch`; it has no memory, so
+//!    it needs no sequences).
+//!
+//! **Training windows** (truncated backpropagation through time with burn-in, a
+//! simplification of whole-sequence training made for speed): the recurrent models
+//! (phases 1 and 3) train on windows of `window` steps cut from the trajectories,
+//! whose scored steps tile every trajectory exactly once. A trajectory's first
+//! window starts at its first step from a zero state, exactly as a forecast from
+//! `s_0` does; every later window starts `burn_in` (or more) steps before its first
+//! scored step, and those leading steps only warm the recurrent state up on true
+//! data (no loss), so the model still learns to use its memory of the past. Windows
+//! are grouped by length (buckets of 8 steps) so that a mini-batch pads little:
+//! whole-trajectory batches padded every episode to the longest in the batch (UAV:
+//! 300 steps for a mean of ~62, ≈5× wasted compute), and gave only
+//! `trajectories / batch` gradient steps per epoch. Gradients do not flow into the
+//! burn-in, so dependencies longer than a window are learned only through the
+//! burn-in's warm state. Phase 2 (the residuals) runs over whole trajectories.
 //!
 //! Simplification: the optimiser (Adam) state is not checkpointed; a resumed run
 //! restarts Adam's moments at the next epoch.
@@ -48,7 +65,7 @@ pub struct TrainConfig {
     pub model: ModelConfig,
     /// Epochs of each phase (ensemble, VAE, baseline).
     pub epochs: usize,
-    /// Mini-batch size (trajectories).
+    /// Mini-batch size of the recurrent phases (training windows, see `window`).
     pub batch: usize,
     /// Adam learning rate.
     pub lr: f64,
@@ -56,6 +73,30 @@ pub struct TrainConfig {
     pub warmup: f64,
     /// Seed of initialisation and batch order.
     pub seed: u64,
+    /// Length (steps) of the training windows of the recurrent models, burn-in
+    /// included; 0 trains on whole trajectories (truncated backpropagation
+    /// through time, see the module docs).
+    #[serde(default = "default_window")]
+    pub window: usize,
+    /// Leading steps of a window that only warm up the recurrent state (no loss),
+    /// for windows that do not start at the trajectory's first step.
+    #[serde(default = "default_burn_in")]
+    pub burn_in: usize,
+    /// Mini-batch size (transitions) of the Markovian baseline.
+    #[serde(default = "default_baseline_batch")]
+    pub baseline_batch: usize,
+}
+
+fn default_window() -> usize {
+    64
+}
+
+fn default_burn_in() -> usize {
+    16
+}
+
+fn default_baseline_batch() -> usize {
+    256
 }
 
 impl Default for TrainConfig {
@@ -67,6 +108,9 @@ impl Default for TrainConfig {
             lr: 2e-3,
             warmup: 0.3,
             seed: 1,
+            window: default_window(),
+            burn_in: default_burn_in(),
+            baseline_batch: default_baseline_batch(),
         }
     }
 }
@@ -124,22 +168,98 @@ pub fn generate_data(
         .map_err(|e| PwmError::App(e.to_string()))
 }
 
+/// Cap on the episodes [`load_or_generate_data`] simulates for a transition budget.
+const MAX_EPISODES_UNTIL: usize = 5000;
+
+/// Default transition budget of the training data (see [`generate_data_until`]).
+/// The defaults below are those of `alpaca pwm train` and of the training job,
+/// sized so that training (data simulation included) takes well under 20 minutes
+/// per application on the 2-core machine.
+pub const DEFAULT_TRANSITIONS: usize = 40_000;
+/// Default fraction of the training episodes driven by the agent (the forecasts run
+/// the agent in the loop, so its state distribution must be in the data).
+pub const DEFAULT_AGENT_FRACTION: f64 = 0.5;
+/// Default epochs per phase.
+pub const DEFAULT_EPOCHS: usize = 30;
+/// Default mini-batch size (training windows) of the recurrent phases.
+pub const DEFAULT_BATCH: usize = 32;
+/// Default GRU hidden size of the ensemble members.
+pub const DEFAULT_HIDDEN: i64 = 64;
+
+/// Generates training episodes until they hold at least `min_transitions`
+/// transitions (at most `max_episodes` episodes), in chunks of 32 scenarios from
+/// the default range; episode `i` is driven by `agent_policy` when
+/// `⌊(i+1)·f⌋ > ⌊i·f⌋` for `f = agent_fraction` (evenly interleaved), else by random
+/// actions. A budget in transitions rather than episodes makes the training cost
+/// the same for applications whose episodes differ in length (UAV flights end
+/// after ~60 steps on average, Pusher episodes after ~180).
+pub fn generate_data_until(
+    app: &dyn Application,
+    min_transitions: usize,
+    max_episodes: usize,
+    agent_fraction: f64,
+    agent_policy: &str,
+    stochastic: bool,
+    seed: u64,
+) -> Result<Vec<Trajectory>, PwmError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let range = app.default_range();
+    let f = if app.agent(agent_policy).is_ok() {
+        agent_fraction.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let mut out: Vec<Trajectory> = Vec::new();
+    let mut total = 0usize;
+    while total < min_transitions.max(1) && out.len() < max_episodes {
+        let lo = out.len();
+        let hi = (lo + 32).min(max_episodes);
+        let mut reqs = Vec::with_capacity(hi - lo);
+        for i in lo..hi {
+            let scenario = app
+                .sample_scenario(&mut rng, &range, stochastic)
+                .map_err(|e| PwmError::App(e.to_string()))?;
+            let agent = ((i + 1) as f64 * f).floor() > (i as f64 * f).floor();
+            reqs.push(EpisodeRequest {
+                scenario,
+                policy: if agent { agent_policy } else { "random" }.into(),
+                expectations: Expectations::default(),
+            });
+        }
+        for r in run_episodes_parallel(app, &reqs) {
+            let t = r.map_err(|e| PwmError::App(e.to_string()))?;
+            total += t.len();
+            out.push(t);
+        }
+    }
+    Ok(out)
+}
+
 /// The training data of a run, cached as JSON lines in `dir` (the checkpoint
 /// directory) under a name made of the generation settings, so that a resumed run
-/// trains on exactly the same trajectories; generated with [`generate_data`] when
-/// absent. Returns the trajectories and whether they were freshly simulated.
+/// trains on exactly the same trajectories; generated when absent: `episodes`
+/// episodes with [`generate_data`], or, when `episodes` is 0, episodes until
+/// `min_transitions` transitions with [`generate_data_until`]. Returns the
+/// trajectories and whether they were freshly simulated.
+#[allow(clippy::too_many_arguments)]
 pub fn load_or_generate_data(
     app: &dyn Application,
     dir: &Path,
     episodes: usize,
+    min_transitions: usize,
     agent_fraction: f64,
     agent_policy: &str,
     stochastic: bool,
     seed: u64,
 ) -> Result<(Vec<Trajectory>, bool), PwmError> {
     use std::io::Write;
+    let size = if episodes > 0 {
+        episodes.to_string()
+    } else {
+        format!("t{min_transitions}")
+    };
     let file = dir.join(format!(
-        "trajectories-{episodes}-{seed}-{agent_policy}-{agent_fraction}.jsonl"
+        "trajectories-{size}-{seed}-{agent_policy}-{agent_fraction}.jsonl"
     ));
     if let Ok(text) = std::fs::read_to_string(&file) {
         let data = text
@@ -150,14 +270,26 @@ pub fn load_or_generate_data(
             .map_err(|e| PwmError::Io(format!("cached data {}: {e}", file.display())))?;
         return Ok((data, false));
     }
-    let data = generate_data(
-        app,
-        episodes,
-        agent_fraction,
-        agent_policy,
-        stochastic,
-        seed,
-    )?;
+    let data = if episodes > 0 {
+        generate_data(
+            app,
+            episodes,
+            agent_fraction,
+            agent_policy,
+            stochastic,
+            seed,
+        )?
+    } else {
+        generate_data_until(
+            app,
+            min_transitions,
+            MAX_EPISODES_UNTIL,
+            agent_fraction,
+            agent_policy,
+            stochastic,
+            seed,
+        )?
+    };
     let io = |e: std::io::Error| PwmError::Io(format!("{}: {e}", file.display()));
     std::fs::create_dir_all(dir).map_err(io)?;
     let tmp = file.with_extension("jsonl.tmp");
@@ -282,9 +414,12 @@ pub fn train_with(
     };
     let b = cfg.batch.max(1);
     let n = ds.n as usize;
-    let nb = n.div_ceil(b);
     let m = cfg.model.members as usize;
-    let batch_len = |idx: &[i64]| idx.iter().map(|&i| lengths[i as usize]).max().unwrap_or(1);
+    let tmax = ds.x.size()[1];
+    let spans = make_spans(&lengths, cfg.window, cfg.burn_in);
+    let buckets = bucket_spans(&spans);
+    let flat_x = flat_rows(&ds.x);
+    let flat_y = flat_rows(&ds.y);
 
     // Phase 1: ensemble.
     if done < cfg.epochs {
@@ -293,28 +428,40 @@ pub fn train_with(
             .map_err(|e| PwmError::Internal(e.to_string()))?;
         let first = done;
         for epoch in first..cfg.epochs {
-            let perms: Vec<Vec<i64>> = (0..m)
+            let mut shared = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xe75e ^ (epoch as u64 + 1));
+            let mut own: Vec<ChaCha8Rng> = (0..m)
                 .map(|k| {
-                    let mut r = ChaCha8Rng::seed_from_u64(
+                    ChaCha8Rng::seed_from_u64(
                         cfg.seed ^ ((k as u64 + 1) << 32) ^ (epoch as u64 + 1),
-                    );
-                    let mut p: Vec<i64> = (0..n as i64).collect();
-                    p.shuffle(&mut r);
-                    p
+                    )
                 })
                 .collect();
+            let batches = epoch_batches(&buckets, b, &mut shared, &mut own);
+            let nb = batches.len().max(1);
             let mut tot = 0.0;
-            for bi in 0..nb {
+            for per_member in &batches {
                 if stop() {
                     return Err(PwmError::Cancelled);
                 }
-                let lo = bi * b;
-                let hi = ((bi + 1) * b).min(n);
-                let idx: Vec<Vec<i64>> = perms.iter().map(|p| p[lo..hi].to_vec()).collect();
-                let tb = idx.iter().map(|i| batch_len(i)).max().unwrap_or(1);
-                let x = Dataset::member_rows(&ds.x, &idx).narrow(2, 0, tb);
-                let y = Dataset::member_rows(&ds.y, &idx).narrow(2, 0, tb);
-                let mk = Dataset::member_rows(&ds.mask, &idx).narrow(2, 0, tb);
+                let tb = per_member
+                    .iter()
+                    .flat_map(|ix| ix.iter().map(|&i| spans[i].len))
+                    .max()
+                    .unwrap_or(1);
+                let gather_m = |flat: &Tensor| {
+                    let parts: Vec<Tensor> = per_member
+                        .iter()
+                        .map(|ix| gather(flat, &spans, ix, tb, tmax))
+                        .collect();
+                    Tensor::stack(&parts, 0)
+                };
+                let x = gather_m(&flat_x);
+                let y = gather_m(&flat_y);
+                let masks: Vec<Tensor> = per_member
+                    .iter()
+                    .map(|ix| loss_mask(&spans, ix, tb))
+                    .collect();
+                let mk = Tensor::stack(&masks, 0);
                 let h = nets.ens.gru.seq(&x);
                 let pred = nets.ens.head.forward_seq(&h);
                 let se = (pred - y).square().sum_dim_intlist(-1, true, Kind::Float);
@@ -341,28 +488,35 @@ pub fn train_with(
         }
     }
 
-    // Phase 2: residuals and epistemic spread on the training data.
+    // Phase 2: residuals and epistemic spread on the training data, over whole
+    // trajectories (the recurrent state starts at each trajectory's first step, as in
+    // a forecast), in batches of similar length.
     let (resid, evar) = tch::no_grad(|| {
-        let mut rs = Vec::new();
-        let mut vs = Vec::new();
-        for bi in 0..nb {
-            let lo = (bi * b) as i64;
-            let hi = (((bi + 1) * b).min(n)) as i64;
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by_key(|&i| lengths[i]);
+        let s_dim = ds.y.size()[2];
+        let resid = Tensor::zeros([ds.n, tmax, s_dim], (Kind::Float, tch::Device::Cpu));
+        let evar = Tensor::zeros([ds.n, tmax, s_dim], (Kind::Float, tch::Device::Cpu));
+        for chunk in order.chunks(b.max(16)) {
+            let tb = chunk.iter().map(|&i| lengths[i]).max().unwrap_or(1);
+            let idx = Tensor::from_slice(&chunk.iter().map(|&i| i as i64).collect::<Vec<_>>());
             let x =
-                ds.x.narrow(0, lo, hi - lo)
+                ds.x.index_select(0, &idx)
+                    .narrow(1, 0, tb)
                     .unsqueeze(0)
-                    .expand([m as i64, -1, -1, -1], false);
-            let pred = nets
-                .ens
-                .head
-                .forward_seq(&nets.ens.gru.seq(&x.contiguous()));
+                    .expand([m as i64, -1, -1, -1], false)
+                    .contiguous();
+            let pred = nets.ens.head.forward_seq(&nets.ens.gru.seq(&x));
             let mean = pred.mean_dim(0, false, Kind::Float);
             let var = pred.var_dim(0, false, false);
-            rs.push(ds.y.narrow(0, lo, hi - lo) - mean);
-            vs.push(var);
+            let r = ds.y.index_select(0, &idx).narrow(1, 0, tb) - mean;
+            let _ = resid.narrow(1, 0, tb).index_copy_(0, &idx, &r);
+            let _ = evar.narrow(1, 0, tb).index_copy_(0, &idx, &var);
         }
-        (Tensor::cat(&rs, 0), Tensor::cat(&vs, 0))
+        (resid, evar)
     });
+    let flat_r = flat_rows(&resid);
+    let flat_v = flat_rows(&evar);
 
     // Phase 3: recurrent conditional VAE on the residuals.
     let e = cfg.epochs;
@@ -375,20 +529,23 @@ pub fn train_with(
         for epoch in first..e {
             let warm = (cfg.warmup * e as f64).max(1.0);
             let beta = cfg.model.beta * ((epoch as f64 + 1.0) / warm).min(1.0);
-            let mut r = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xa11ce ^ (epoch as u64 + 1));
-            let mut p: Vec<i64> = (0..n as i64).collect();
-            p.shuffle(&mut r);
+            let mut shared = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xa11ce ^ (epoch as u64 + 1));
+            let mut own = vec![ChaCha8Rng::seed_from_u64(
+                cfg.seed ^ 0xa11cf ^ (epoch as u64 + 1),
+            )];
+            let batches = epoch_batches(&buckets, b, &mut shared, &mut own);
+            let nb = batches.len().max(1);
             let (mut tot, mut tot_kl) = (0.0, 0.0);
-            for bi in 0..nb {
+            for per_member in &batches {
                 if stop() {
                     return Err(PwmError::Cancelled);
                 }
-                let idx = &p[bi * b..((bi + 1) * b).min(n)];
-                let tb = batch_len(idx);
-                let x = Dataset::rows(&ds.x, idx).narrow(2, 0, tb);
-                let rr = Dataset::rows(&resid, idx).narrow(2, 0, tb);
-                let ev = Dataset::rows(&evar, idx).narrow(2, 0, tb);
-                let mk = Dataset::rows(&ds.mask, idx).narrow(2, 0, tb);
+                let ix = &per_member[0];
+                let tb = ix.iter().map(|&i| spans[i].len).max().unwrap_or(1);
+                let x = gather(&flat_x, &spans, ix, tb, tmax).unsqueeze(0);
+                let rr = gather(&flat_r, &spans, ix, tb, tmax).unsqueeze(0);
+                let ev = gather(&flat_v, &spans, ix, tb, tmax).unsqueeze(0);
+                let mk = loss_mask(&spans, ix, tb).unsqueeze(0);
                 let q = nets
                     .vae
                     .enc_head
@@ -445,32 +602,32 @@ pub fn train_with(
                 .collect()
         };
         let mut best: Option<(f64, Vec<Tensor>)> = None;
+        // The baseline is Markovian: mini-batches of single transitions.
+        let valid: Vec<i64> = spans_rows(&lengths, tmax);
+        let bb = cfg.baseline_batch.max(1);
+        let nbb = valid.len().div_ceil(bb).max(1);
         for epoch in first..e {
             let mut r = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xba5e ^ (epoch as u64 + 1));
-            let mut p: Vec<i64> = (0..n as i64).collect();
+            let mut p = valid.clone();
             p.shuffle(&mut r);
             let mut tot = 0.0;
-            for bi in 0..nb {
+            for chunk in p.chunks(bb) {
                 if stop() {
                     return Err(PwmError::Cancelled);
                 }
-                let idx = &p[bi * b..((bi + 1) * b).min(n)];
-                let tb = batch_len(idx);
-                let x = Dataset::rows(&ds.x, idx).narrow(2, 0, tb);
-                let y = Dataset::rows(&ds.y, idx).narrow(2, 0, tb);
-                let mk = Dataset::rows(&ds.mask, idx).narrow(2, 0, tb);
-                let sz = x.size();
-                let (mu, lv) = nets.baseline(&x.reshape([1, sz[1] * sz[2], sz[3]]));
-                let mu = mu.view([1, sz[1], sz[2], -1]);
-                let lv = lv.view([1, sz[1], sz[2], -1]);
+                let idx = Tensor::from_slice(chunk);
+                let x = flat_x.index_select(0, &idx).unsqueeze(0);
+                let y = flat_y.index_select(0, &idx).unsqueeze(0);
+                let (mu, lv) = nets.baseline(&x);
                 let nll =
                     (((y - mu).square() / lv.exp()) + &lv + (2.0 * std::f64::consts::PI).ln())
-                        .sum_dim_intlist(-1, true, Kind::Float)
+                        .sum_dim_intlist(-1, false, Kind::Float)
                         * 0.5;
-                let loss = masked_mean(&nll, &mk);
+                let loss = nll.mean(Kind::Float);
                 opt.backward_step_clip_norm(&loss, 1.0);
                 tot += loss.double_value(&[]);
             }
+            let nb = nbb;
             let loss = tot / nb as f64;
             summary.baseline_loss.push(loss);
             if loss.is_finite() && best.as_ref().is_none_or(|(l, _)| loss < *l) {
@@ -554,4 +711,166 @@ pub fn checkpoint_dir(data_dir: &Path, app: &str, stochastic: bool) -> PathBuf {
     } else {
         "deterministic"
     })
+}
+
+/// A training window: rows `start .. start + len` of trajectory `traj`; its first
+/// `skip` rows only warm up the recurrent state (no loss).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Span {
+    pub traj: i64,
+    pub start: i64,
+    pub len: i64,
+    pub skip: i64,
+}
+
+/// Cuts trajectories of `lengths` into windows of `window` steps whose losses
+/// tile each trajectory exactly once: the first window starts at step 0 (no
+/// burn-in, like a forecast from `s_0`); each later one starts `burn_in` steps
+/// before its first scored step; the last one is moved back so that it is a full
+/// window (its extra leading steps are burn-in). Trajectories no longer than a
+/// window, and `window == 0`, give one window each.
+pub(crate) fn make_spans(lengths: &[i64], window: usize, burn_in: usize) -> Vec<Span> {
+    let w = window as i64;
+    let bi = (burn_in as i64).min((w - 1).max(0));
+    let mut out = Vec::new();
+    for (j, &t) in lengths.iter().enumerate() {
+        let j = j as i64;
+        if t <= 0 {
+            continue;
+        }
+        if w == 0 || t <= w {
+            out.push(Span {
+                traj: j,
+                start: 0,
+                len: t,
+                skip: 0,
+            });
+            continue;
+        }
+        // First window: loss on [0, w).
+        out.push(Span {
+            traj: j,
+            start: 0,
+            len: w,
+            skip: 0,
+        });
+        let mut scored = w;
+        while scored < t {
+            let start = (scored - bi).min(t - w);
+            out.push(Span {
+                traj: j,
+                start,
+                len: w,
+                skip: scored - start,
+            });
+            scored = start + w;
+        }
+    }
+    out
+}
+
+/// Groups window indices by length (rounded up to a multiple of 8), so that a
+/// mini-batch pads little.
+pub(crate) fn bucket_spans(spans: &[Span]) -> Vec<Vec<usize>> {
+    let mut map: std::collections::BTreeMap<i64, Vec<usize>> = std::collections::BTreeMap::new();
+    for (i, s) in spans.iter().enumerate() {
+        map.entry((s.len + 7) / 8).or_default().push(i);
+    }
+    map.into_values().collect()
+}
+
+/// One epoch's mini-batches: `[batch][member] → window indices`. Every member
+/// shuffles each bucket with its own stream (its own batch order and batch
+/// composition); the sequence of buckets is shared, so that the members' batches
+/// at one step have the same size and similar lengths.
+fn epoch_batches(
+    buckets: &[Vec<usize>],
+    b: usize,
+    shared: &mut ChaCha8Rng,
+    own: &mut [ChaCha8Rng],
+) -> Vec<Vec<Vec<usize>>> {
+    let mut slots: Vec<(usize, usize)> = Vec::new();
+    for (k, bk) in buckets.iter().enumerate() {
+        for i in 0..bk.len().div_ceil(b) {
+            slots.push((k, i));
+        }
+    }
+    slots.shuffle(shared);
+    let shuffled: Vec<Vec<Vec<usize>>> = own
+        .iter_mut()
+        .map(|r| {
+            buckets
+                .iter()
+                .map(|bk| {
+                    let mut v = bk.clone();
+                    v.shuffle(r);
+                    v
+                })
+                .collect()
+        })
+        .collect();
+    slots
+        .iter()
+        .map(|&(k, i)| {
+            shuffled
+                .iter()
+                .map(|mb| {
+                    let v = &mb[k];
+                    v[i * b..((i + 1) * b).min(v.len())].to_vec()
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// `[N, T, F]` → `[N·T + 1, F]` with a zero last row (the padding row of [`gather`]).
+fn flat_rows(t: &Tensor) -> Tensor {
+    let s = t.size();
+    let f = s[2];
+    Tensor::cat(
+        &[
+            t.reshape([s[0] * s[1], f]),
+            Tensor::zeros([1, f], (Kind::Float, t.device())),
+        ],
+        0,
+    )
+}
+
+/// Windows `idx` of a flattened `[N·T + 1, F]` tensor as `[B, tb, F]`, padded with zeros.
+fn gather(flat: &Tensor, spans: &[Span], idx: &[usize], tb: i64, tmax: i64) -> Tensor {
+    let pad = flat.size()[0] - 1;
+    let mut rows = Vec::with_capacity(idx.len() * tb as usize);
+    for &i in idx {
+        let s = spans[i];
+        for p in 0..tb {
+            rows.push(if p < s.len {
+                s.traj * tmax + s.start + p
+            } else {
+                pad
+            });
+        }
+    }
+    flat.index_select(0, &Tensor::from_slice(&rows))
+        .view([idx.len() as i64, tb, -1])
+}
+
+/// Loss mask `[B, tb, 1]` of windows `idx`: 1 on scored steps, 0 on burn-in and padding.
+fn loss_mask(spans: &[Span], idx: &[usize], tb: i64) -> Tensor {
+    let mut m = Vec::with_capacity(idx.len() * tb as usize);
+    for &i in idx {
+        let s = spans[i];
+        for p in 0..tb {
+            m.push(if p >= s.skip && p < s.len { 1f32 } else { 0.0 });
+        }
+    }
+    Tensor::from_slice(&m).view([idx.len() as i64, tb, 1])
+}
+
+/// Flat row indices (into [`flat_rows`]) of every real transition.
+fn spans_rows(lengths: &[i64], tmax: i64) -> Vec<i64> {
+    lengths
+        .iter()
+        .enumerate()
+        .flat_map(|(j, &t)| (0..t).map(move |p| j as i64 * tmax + p))
+        .collect()
 }

@@ -335,6 +335,9 @@ impl Application for UavApp {
     }
 
     fn train_agent(&self, opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
+        if opts.batch_policy_only {
+            return train::distil_batch_policy(opts, &self.model_path);
+        }
         train::train(opts, &self.model_path)
     }
 

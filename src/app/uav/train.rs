@@ -696,3 +696,169 @@ pub fn train(opts: &TrainOptions, default_out: &Path) -> Result<serde_json::Valu
         "seconds": t0.elapsed().as_secs_f64(),
     }))
 }
+
+/// Flies the batch policy (`learner`) and records the planner's decision on every
+/// state it visits (DAgger: the expert labels the learner's own state
+/// distribution). The planner observes the same states (its recurrent world-model
+/// state advances on them with its own choice, as in [`EpsPlanner`]).
+struct LearnerRecorder<'a> {
+    planner: PlannerAgent,
+    learner: &'a DistilledPolicy,
+    out: Vec<Decision>,
+}
+
+impl Agent for LearnerRecorder<'_> {
+    fn reset(&mut self, s: &crate::traj::Scenario, o: &crate::app::Observation) {
+        self.planner.reset(s, o);
+    }
+    fn act(&mut self, o: &crate::app::Observation, e: &Expectations) -> Vec<f32> {
+        let expert = self.planner.act(o, e);
+        self.out
+            .push((o.state.clone(), o.task.clone(), expert.clone()));
+        let s = Tensor::from_slice(&o.state).view([1, -1]);
+        let k = Tensor::from_slice(&o.task).view([1, -1]);
+        let a = self.learner.act_batch(&s, &k);
+        let a = to_vec(&a.view([-1]));
+        if a.len() == ACTION_DIM { a } else { expert }
+    }
+}
+
+/// Re-derives only the batch policy (`models/uav/batch_policy.json`) from the
+/// current planner and world model, without retraining the agent
+/// (`alpaca train-agent --app uav --batch-policy-only`).
+///
+/// DAgger distillation: round 0 records the planner's decisions on its own
+/// flights; each of the `iterations` [3] further rounds flies the current batch
+/// policy and records the planner's decision on the states the batch policy
+/// visits; the MLP is refitted on all decisions so far. Scenarios are half
+/// stochastic (sensor noise, gusts), half deterministic, `episodes` [60] per
+/// round. The report gives, per round, the success rate of the batch policy
+/// flown in the simulator next to the planner's on the same scenarios.
+pub fn distil_batch_policy(
+    opts: &TrainOptions,
+    model_path: &Path,
+) -> Result<serde_json::Value, AppError> {
+    let t0 = Instant::now();
+    let threads = if opts.threads == 0 {
+        rayon::current_num_threads()
+    } else {
+        opts.threads
+    };
+    tch::set_num_threads(1);
+    tch::set_num_interop_threads(1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| AppError::Internal(e.to_string()))?;
+    let episodes = if opts.episodes == 0 {
+        60
+    } else {
+        opts.episodes
+    };
+    let rounds = if opts.iterations == 0 {
+        3
+    } else {
+        opts.iterations
+    };
+    let epochs = if opts.epochs == 0 { 40 } else { opts.epochs };
+    let model = std::sync::Arc::new(
+        WorldModel::load(model_path)
+            .map_err(|e| AppError::Model(format!("{}: {e}", model_path.display())))?,
+    );
+    let out: PathBuf = opts
+        .out
+        .clone()
+        .unwrap_or_else(|| model_path.with_file_name("batch_policy.json"));
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xd157_da66);
+    let mut samples: Vec<Decision> = Vec::new();
+    let mut policy: Option<DistilledPolicy> = None;
+    let mut report = Vec::new();
+    for round in 0..=rounds {
+        let scen: Vec<_> = (0..episodes)
+            .map(|i| scenario::sample(&mut rng, &ScenarioRange::default(), i % 2 == 0))
+            .collect::<Result<_, _>>()?;
+        let recs: Vec<(Vec<Decision>, bool)> = pool.install(|| {
+            scen.par_iter()
+                .map(|sc| match &policy {
+                    None => {
+                        let mut r = Recorder {
+                            inner: PlannerAgent::new(model.clone(), PlannerConfig::default()),
+                            out: Vec::new(),
+                        };
+                        let ep = fly(&mut r, sc)?;
+                        Ok((r.out, ep.success))
+                    }
+                    Some(p) => {
+                        let mut r = LearnerRecorder {
+                            planner: PlannerAgent::new(model.clone(), PlannerConfig::default()),
+                            learner: p,
+                            out: Vec::new(),
+                        };
+                        let ep = fly(&mut r, sc)?;
+                        Ok((r.out, ep.success))
+                    }
+                })
+                .collect::<Result<_, AppError>>()
+        })?;
+        let success = recs.iter().filter(|r| r.1).count() as f64 / recs.len().max(1) as f64;
+        let flown_by = if policy.is_none() {
+            "planner"
+        } else {
+            "batch_policy"
+        };
+        samples.extend(recs.into_iter().flat_map(|r| r.0));
+        // Shuffle so that the held-out tenth mixes all rounds.
+        let mut shuffled = samples.clone();
+        for i in (1..shuffled.len()).rev() {
+            let j = rng.random_range(0..=i);
+            shuffled.swap(i, j);
+        }
+        let p = distil(&shuffled, epochs, opts.seed + round as u64)?;
+        report.push(json!({
+            "round": round,
+            "flown_by": flown_by,
+            "success_of_the_flights": success,
+            "decisions": samples.len(),
+            "agreement_within_0.25": p.agreement,
+        }));
+        policy = Some(p);
+    }
+    let policy = policy.ok_or_else(|| AppError::Internal("no policy".into()))?;
+    // Final check: the distilled policy and the planner on the same fresh scenarios.
+    let scen: Vec<_> = (0..episodes)
+        .map(|i| scenario::sample(&mut rng, &ScenarioRange::default(), i % 2 == 0))
+        .collect::<Result<_, _>>()?;
+    let (bp_ok, pl_ok): (usize, usize) = pool.install(|| {
+        scen.par_iter()
+            .map(|sc| {
+                let mut r = LearnerRecorder {
+                    planner: PlannerAgent::new(model.clone(), PlannerConfig::default()),
+                    learner: &policy,
+                    out: Vec::new(),
+                };
+                let a = fly(&mut r, sc)?.success;
+                let mut pl = PlannerAgent::new(model.clone(), PlannerConfig::default());
+                let b = fly(&mut pl, sc)?.success;
+                Ok((usize::from(a), usize::from(b)))
+            })
+            .collect::<Result<Vec<_>, AppError>>()
+            .map(|v| v.iter().fold((0, 0), |s, x| (s.0 + x.0, s.1 + x.1)))
+    })?;
+    std::fs::write(
+        &out,
+        serde_json::to_string(&policy).map_err(|e| AppError::Internal(e.to_string()))?,
+    )
+    .map_err(|e| AppError::Internal(format!("cannot write {}: {e}", out.display())))?;
+    let n = scen.len().max(1) as f64;
+    Ok(json!({
+        "app": "uav",
+        "batch_policy": out.display().to_string(),
+        "world_model": model_path.display().to_string(),
+        "rounds": report,
+        "check_episodes": scen.len(),
+        "check_success_batch_policy": bp_ok as f64 / n,
+        "check_success_planner": pl_ok as f64 / n,
+        "threads": threads,
+        "seconds": t0.elapsed().as_secs_f64(),
+    }))
+}
