@@ -26,6 +26,15 @@ pub struct Dim {
 }
 
 impl Dim {
+    /// True for an angle whose nominal range is the whole circle, `[−π, π]` in
+    /// `rad` (Pusher `q1`, UAV `yaw`): such a dimension wraps around, so a change
+    /// across ±π is a small step, not a jump of 2π. World models learn wrapped
+    /// changes and the Surprise Index compares it circularly.
+    pub fn is_periodic(&self) -> bool {
+        let pi = std::f32::consts::PI;
+        self.unit == "rad" && (self.low + pi).abs() < 1e-3 && (self.high - pi).abs() < 1e-3
+    }
+
     /// Builds a dimension.
     pub fn new(name: &str, unit: &str, low: f32, high: f32, description: &str) -> Self {
         Self {

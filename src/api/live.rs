@@ -400,6 +400,7 @@ fn build_plan(app: Arc<dyn Application>, req: LiveRequest) -> Result<Plan, ApiEr
         ));
     }
     let spec = app.spec().clone();
+    cfg.surprise = cfg.surprise.with_spec(&spec);
     if cfg.surprise.sigma_floor.is_empty() {
         cfg.surprise.sigma_floor =
             crate::competency::cli::spec_floors(&spec, crate::competency::cli::DEFAULT_FLOOR_FRAC);

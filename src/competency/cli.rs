@@ -505,6 +505,7 @@ fn bench_app(
         ));
     }
     let mut cfg = base.clone();
+    cfg.surprise = cfg.surprise.with_spec(&spec);
     cfg.surprise.sigma_floor = spec_floors(&spec, args.floor_frac);
     let app_path = |p: &PathBuf| PathBuf::from(p.to_string_lossy().replace("{app}", id));
     if let Some(path) = &args.calibration {

@@ -24,6 +24,13 @@
 //!   (`correction: sidak`): SI = 1 − (1 − min_d SI_d)^k, the probability that the
 //!   smallest of k independent per-dimension tails is this small — a calibrated
 //!   joint tail probability, where the plain minimum fires k times too often.
+//!
+//! Periodic dimensions (angles over the whole circle, `SurpriseConfig::periodic`,
+//! filled from the spec with [`SurpriseConfig::with_spec`]) are compared
+//! circularly under every estimator: the samples are taken onto one branch and the
+//! observation onto the branch of their mean, so an observed heading of −3.1 rad is
+//! not "surprising" against forecasts of +3.2 rad (world-model forecasts are
+//! unwrapped, observations wrapped into [−π, π]).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -77,6 +84,13 @@ pub struct SurpriseConfig {
     /// units), added in quadrature to the sample spread; the last row serves longer
     /// leads. Empty: none.
     pub model_error: Vec<Vec<f64>>,
+    /// Periodic dimensions (angles over the whole circle, see
+    /// [`crate::traj::Dim::is_periodic`]): compared circularly. Filled from the
+    /// application's spec by the caller ([`SurpriseConfig::with_spec`]), not read
+    /// from requests.
+    #[serde(skip)]
+    #[schema(ignore)]
+    pub periodic: Vec<bool>,
 }
 
 impl Default for SurpriseConfig {
@@ -89,11 +103,18 @@ impl Default for SurpriseConfig {
             seed: 0,
             correction: DimCorrection::None,
             model_error: vec![],
+            periodic: vec![],
         }
     }
 }
 
 impl SurpriseConfig {
+    /// Marks the spec's periodic state dimensions (compared circularly).
+    pub fn with_spec(mut self, spec: &crate::traj::Spec) -> Self {
+        self.periodic = spec.state.iter().map(|d| d.is_periodic()).collect();
+        self
+    }
+
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), CompetencyError> {
         if !(self.default_floor.is_finite() && self.default_floor > 0.0) {
@@ -202,6 +223,36 @@ pub fn surprise_index_at<P: AsRef<[f32]>>(
                 points[i].as_ref().len()
             ),
         ));
+    }
+    // Periodic dimensions: every sample is taken onto the branch of the first
+    // sample (p₀ + wrap(p − p₀)) and the observation onto the branch of their mean,
+    // so that all three estimators see circular distances.
+    let circular: Vec<usize> = (0..k)
+        .filter(|&d| cfg.periodic.get(d).copied().unwrap_or(false))
+        .collect();
+    if !circular.is_empty() {
+        let wrap = |v: f64| {
+            let pi = std::f64::consts::PI;
+            (v + pi).rem_euclid(std::f64::consts::TAU) - pi
+        };
+        let mut pts: Vec<Vec<f32>> = points.iter().map(|p| p.as_ref().to_vec()).collect();
+        let mut xs = x.to_vec();
+        for &d in &circular {
+            let r = f64::from(pts[0][d]);
+            let mut sum = 0.0;
+            for p in &mut pts {
+                let v = r + wrap(f64::from(p[d]) - r);
+                p[d] = v as f32;
+                sum += v;
+            }
+            let m = sum / pts.len() as f64;
+            xs[d] = (m + wrap(f64::from(x[d]) - m)) as f32;
+        }
+        let cfg2 = SurpriseConfig {
+            periodic: Vec::new(),
+            ..cfg.clone()
+        };
+        return surprise_index_at(&pts, &xs, &cfg2, lead);
     }
     let n = points.len();
     let nf = n as f64;
@@ -455,6 +506,39 @@ mod tests {
         assert_eq!(far, 0.0);
         let centre = surprise_index(&pts, &[0.0], &c).unwrap().si;
         assert!(centre > 0.95, "{centre}");
+    }
+
+    #[test]
+    fn periodic_dimensions_are_compared_circularly() {
+        // Forecast samples of an angle just past +π (unwrapped, as a world model
+        // predicts them) and the observation wrapped to just above −π: the same
+        // heading, so not surprising; without the periodic flag it is.
+        let pts: Vec<Vec<f32>> = (0..20)
+            .map(|i| vec![3.25 + 0.01 * (i as f32 - 10.0)])
+            .collect();
+        let x = [3.25 - std::f32::consts::TAU];
+        let mut c = cfg(SurpriseMethod::Gaussian);
+        c.sigma_floor = vec![0.1];
+        let plain = surprise_index(&pts, &x, &c).unwrap().si;
+        assert!(plain < 1e-6, "{plain}");
+        c.periodic = vec![true];
+        let circ = surprise_index(&pts, &x, &c).unwrap().si;
+        assert!(circ > 0.9, "{circ}");
+        // Samples straddling ±π are not averaged to 0.
+        let pts: Vec<Vec<f32>> = (0..20)
+            .map(|i| vec![if i % 2 == 0 { 3.1 } else { -3.1 }])
+            .collect();
+        assert!(surprise_index(&pts, &[3.14], &c).unwrap().si > 0.5);
+        assert!(surprise_index(&pts, &[0.0], &c).unwrap().si < 1e-6);
+        for m in [SurpriseMethod::Mahalanobis, SurpriseMethod::Kde] {
+            let mut c = cfg(m);
+            c.sigma_floor = vec![0.1];
+            c.periodic = vec![true];
+            assert!(
+                surprise_index(&pts, &[-3.14], &c).unwrap().si > 0.3,
+                "{m:?}"
+            );
+        }
     }
 
     #[test]

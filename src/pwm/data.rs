@@ -12,6 +12,12 @@
 //! change for it (0 for a constant), with no noise, so a forecast cannot drift
 //! along a dimension the data never saw move. (Artefacts written before this
 //! rule carry 1 there and keep their behaviour.)
+//!
+//! The change of a periodic dimension ([`crate::traj::Dim::is_periodic`], an angle
+//! over the whole circle) is wrapped into `[−π, π)`: crossing ±π is a small step,
+//! not a jump of 2π that the models would have to learn. Forecast states of such a
+//! dimension are therefore continuous (unwrapped: they may leave `[−π, π]`);
+//! compare them with observations circularly (the Surprise Index does).
 
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
@@ -77,11 +83,21 @@ fn input_row(spec: &Spec, t: &Trajectory, step: usize) -> Vec<f64> {
         .collect()
 }
 
-fn delta_row(t: &Trajectory, step: usize) -> Vec<f64> {
+/// Wraps an angle difference into `[−π, π)`.
+pub(crate) fn wrap_pi(d: f64) -> f64 {
+    let tau = std::f64::consts::TAU;
+    (d + std::f64::consts::PI).rem_euclid(tau) - std::f64::consts::PI
+}
+
+fn delta_row(spec: &Spec, t: &Trajectory, step: usize) -> Vec<f64> {
     t.states[step + 1]
         .iter()
         .zip(&t.states[step])
-        .map(|(b, a)| (*b as f64) - (*a as f64))
+        .zip(&spec.state)
+        .map(|((b, a), dim)| {
+            let d = (*b as f64) - (*a as f64);
+            if dim.is_periodic() { wrap_pi(d) } else { d }
+        })
         .collect()
 }
 
@@ -115,7 +131,7 @@ impl Normalizer {
         let (d_mean, d_std) = mean_std(
             trajs
                 .iter()
-                .flat_map(|t| (0..t.actions.len()).map(move |k| delta_row(t, k))),
+                .flat_map(|t| (0..t.actions.len()).map(move |k| delta_row(spec, t, k))),
             spec.state.len(),
             0.0,
         );
@@ -172,7 +188,7 @@ impl Dataset {
                     x[base + d] = ((*v as f32) - norm.in_mean[d]) / norm.in_std[d];
                 }
                 let base = (j * tmax + k) * s;
-                for (d, v) in delta_row(t, k).iter().enumerate() {
+                for (d, v) in delta_row(spec, t, k).iter().enumerate() {
                     y[base + d] = if norm.d_std[d] > 0.0 {
                         ((*v as f32) - norm.d_mean[d]) / norm.d_std[d]
                     } else {

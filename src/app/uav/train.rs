@@ -472,6 +472,7 @@ impl BatchPolicy for DistilledPolicy {
 }
 
 fn distil(samples: &[Decision], epochs: usize, seed: u64) -> Result<DistilledPolicy, AppError> {
+    let width = 64;
     tch::manual_seed(seed as i64);
     let n = samples.len() as i64;
     if n < 10 {
@@ -490,9 +491,9 @@ fn distil(samples: &[Decision], epochs: usize, seed: u64) -> Result<DistilledPol
     let in_std = to_vec(&std);
     let vs = nn::VarStore::new(Device::Cpu);
     let p = vs.root();
-    let l1 = nn::linear(&p / "l1", POLICY_IN as i64, 64, Default::default());
-    let l2 = nn::linear(&p / "l2", 64, 64, Default::default());
-    let l3 = nn::linear(&p / "l3", 64, ACTION_DIM as i64, Default::default());
+    let l1 = nn::linear(&p / "l1", POLICY_IN as i64, width, Default::default());
+    let l2 = nn::linear(&p / "l2", width, width, Default::default());
+    let l3 = nn::linear(&p / "l3", width, ACTION_DIM as i64, Default::default());
     let mut opt = nn::Adam::default()
         .build(&vs, 2e-3)
         .map_err(|e| AppError::Internal(format!("optimizer: {e}")))?;
