@@ -528,14 +528,14 @@ mod tests {
         let pts: Vec<Vec<f32>> = (0..20)
             .map(|i| vec![if i % 2 == 0 { 3.1 } else { -3.1 }])
             .collect();
-        assert!(surprise_index(&pts, &[3.14], &c).unwrap().si > 0.5);
+        assert!(surprise_index(&pts, &[3.12], &c).unwrap().si > 0.5);
         assert!(surprise_index(&pts, &[0.0], &c).unwrap().si < 1e-6);
         for m in [SurpriseMethod::Mahalanobis, SurpriseMethod::Kde] {
             let mut c = cfg(m);
             c.sigma_floor = vec![0.1];
             c.periodic = vec![true];
             assert!(
-                surprise_index(&pts, &[-3.14], &c).unwrap().si > 0.3,
+                surprise_index(&pts, &[-3.12], &c).unwrap().si > 0.3,
                 "{m:?}"
             );
         }
