@@ -471,6 +471,10 @@ pub(crate) struct Rollouter {
     f: Folded,
     act_lo: Tensor,
     act_hi: Tensor,
+    /// State dims that are angles over the whole circle ([`crate::traj::Dim::is_periodic`]):
+    /// wrapped back into `[−π, π)` after every predicted step, as the simulator
+    /// reports them and as the models saw them in training.
+    periodic: Vec<i64>,
 }
 
 /// Starting point of a rollout.
@@ -497,6 +501,9 @@ impl Rollouter {
             f,
             act_lo: Tensor::from_slice(&lo).view([1, -1]),
             act_hi: Tensor::from_slice(&hi).view([1, -1]),
+            periodic: (0..spec.state.len() as i64)
+                .filter(|&d| spec.state[d as usize].is_periodic())
+                .collect(),
         }
     }
 
@@ -623,6 +630,13 @@ impl Rollouter {
                     }
                     next.copy_(&(s1 + d).view([m, g, s_dim]));
                 }
+            }
+            for &d in &self.periodic {
+                let pi = std::f64::consts::PI;
+                let mut col = next.narrow(2, d, 1);
+                let _ = col.g_add_scalar_(pi);
+                let _ = col.remainder_(2.0 * pi);
+                let _ = col.g_sub_scalar_(pi);
             }
         }
         Rollout {

@@ -524,3 +524,41 @@ fn a_state_dimension_that_never_changes_gets_a_zero_delta_scale() {
     assert_eq!(y.abs().max().double_value(&[]), 0.0);
     assert!(ds.y.isfinite().all().int64_value(&[]) == 1);
 }
+
+/// A periodic state dimension (an angle over the whole circle) stays in `[−π, π)`
+/// in forecasts however far it turns, as the simulator reports it.
+#[test]
+fn periodic_dimensions_are_wrapped_in_rollouts() {
+    use super::bench::{BENCH_A, BENCH_K, BENCH_S, MlpAgent, bench_model};
+    use super::forecast::{Rollouter, Start};
+    tch::set_num_threads(1);
+    let (mut model, mut spec) = bench_model();
+    let pi = std::f32::consts::PI;
+    spec.state[0] = crate::traj::Dim::new("angle", "rad", -pi, pi, "");
+    model.meta.norm.d_std[0] = 3.0; // large steps, so the angle crosses ±π
+    let agent = MlpAgent::new(BENCH_S, BENCH_K, BENCH_A, 5);
+    let mut s0 = vec![0.1f32; BENCH_S];
+    s0[0] = 3.0;
+    let states = vec![s0];
+    let task = vec![0.2f32; BENCH_K];
+    let start = Start {
+        states: &states,
+        actions: &[],
+        task: &task,
+    };
+    for kind in [ModelKind::Ensemble, ModelKind::Vae, ModelKind::Baseline] {
+        let out =
+            Rollouter::new(&model, &spec).run(&agent, kind, Precision::F32, &start, 20, 30, 1);
+        let a = out.states.narrow(2, 0, 1);
+        let (lo, hi) = (a.min().double_value(&[]), a.max().double_value(&[]));
+        assert!(
+            lo >= -std::f64::consts::PI - 1e-6 && hi < std::f64::consts::PI + 1e-6,
+            "{kind:?}: {lo}..{hi}"
+        );
+        // It did move: not all samples stay at the start value.
+        assert!(
+            (a - 3.0).abs().max().double_value(&[]) > 0.5,
+            "{kind:?}: the angle never moved"
+        );
+    }
+}
