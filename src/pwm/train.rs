@@ -56,7 +56,7 @@ use super::model::{
     LOGVAR_MAX, LOGVAR_MIN, ModelConfig, ModelMeta, Nets, TrainSummary, WorldModel,
 };
 use crate::app::{Application, EpisodeRequest, Expectations, run_episodes_parallel};
-use crate::traj::Trajectory;
+use crate::traj::{ScenarioRange, Trajectory};
 
 /// Training settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -132,6 +132,25 @@ pub struct TrainProgress {
     pub loss: f64,
 }
 
+/// One training episode's request: a scenario sampled from `range` (in the rng's
+/// order) driven by `policy` without expectations.
+fn episode_request(
+    app: &dyn Application,
+    rng: &mut ChaCha8Rng,
+    range: &ScenarioRange,
+    stochastic: bool,
+    policy: &str,
+) -> Result<EpisodeRequest, PwmError> {
+    let scenario = app
+        .sample_scenario(rng, range, stochastic)
+        .map_err(|e| PwmError::App(e.to_string()))?;
+    Ok(EpisodeRequest {
+        scenario,
+        policy: policy.into(),
+        expectations: Expectations::default(),
+    })
+}
+
 /// Generates training episodes: `episodes` scenarios from the default range, a
 /// fraction `agent_fraction` driven by the policy `agent_policy` (`agent` = the
 /// trained agent; skipped when the application cannot provide it), the rest random.
@@ -151,17 +170,12 @@ pub fn generate_data(
     } else {
         0
     };
-    let mut reqs = Vec::with_capacity(episodes);
-    for i in 0..episodes {
-        let scenario = app
-            .sample_scenario(&mut rng, &range, stochastic)
-            .map_err(|e| PwmError::App(e.to_string()))?;
-        reqs.push(EpisodeRequest {
-            scenario,
-            policy: if i < n_agent { agent_policy } else { "random" }.into(),
-            expectations: Expectations::default(),
-        });
-    }
+    let reqs = (0..episodes)
+        .map(|i| {
+            let policy = if i < n_agent { agent_policy } else { "random" };
+            episode_request(app, &mut rng, &range, stochastic, policy)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
     run_episodes_parallel(app, &reqs)
         .into_iter()
         .collect::<Result<Vec<_>, _>>()
@@ -214,18 +228,13 @@ pub fn generate_data_until(
     while total < min_transitions.max(1) && out.len() < max_episodes {
         let lo = out.len();
         let hi = (lo + 32).min(max_episodes);
-        let mut reqs = Vec::with_capacity(hi - lo);
-        for i in lo..hi {
-            let scenario = app
-                .sample_scenario(&mut rng, &range, stochastic)
-                .map_err(|e| PwmError::App(e.to_string()))?;
-            let agent = ((i + 1) as f64 * f).floor() > (i as f64 * f).floor();
-            reqs.push(EpisodeRequest {
-                scenario,
-                policy: if agent { agent_policy } else { "random" }.into(),
-                expectations: Expectations::default(),
-            });
-        }
+        let reqs = (lo..hi)
+            .map(|i| {
+                let agent = ((i + 1) as f64 * f).floor() > (i as f64 * f).floor();
+                let policy = if agent { agent_policy } else { "random" };
+                episode_request(app, &mut rng, &range, stochastic, policy)
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         for r in run_episodes_parallel(app, &reqs) {
             let t = r.map_err(|e| PwmError::App(e.to_string()))?;
             total += t.len();
