@@ -15,6 +15,16 @@
 //! feed-forward policy cannot commit to an elbow flip the way a replanning expert can) plan as well as hundreds of
 //! random sequences, which keeps DAgger relabelling affordable on two cores.
 //!
+//! **Horizon.** Each candidate is rolled out for 20 control steps (1 s). With 10
+//! steps (what this planner used first) it reached only 77.5% (200 episodes of
+//! seed 2026): half a second rarely shows whether a swing ends behind the ball or
+//! a strike ends in the target, so the plan was myopic. With 20 steps:
+//! 96% (seed 2026) and 95.5% (seed 7) on 200 episodes each (`alpaca simulate --app
+//! pusher --policy expert --episodes 200 --seed S --summary`). The longer horizon
+//! also makes the choice forgiving, which is what lets a network imitate it: an
+//! expert that picks at random among the candidates within 0.05 (0.15) of the best
+//! cost still succeeded in 100% (97.5%) of the same 200 episodes.
+//!
 //! A candidate controller computes a desired hand point (behind the ball on the
 //! line to the target, offset by the candidate's angle; around the ball when the
 //! hand is on the wrong side; through the ball when lined up; or a sweep of the
@@ -243,7 +253,7 @@ pub struct Planner {
 impl Default for Planner {
     fn default() -> Self {
         Planner {
-            horizon: 10,
+            horizon: 20,
             candidates: candidates(),
             scratch: PusherSim::new(),
             last: 0,
