@@ -26,16 +26,16 @@
 //!
 //! **Status (measured, release build, shared 2-core machine):** `alpaca simulate
 //! --app pusher --policy agent --episodes 1000 --seed 2026 --summary --no-output`
-//! gives **45.7%** success (timeout 44.5%, out of reach 9.8%; contact patterns push
-//! 59.3%, tap 21.3%, wall bounce 14.1%, no contact 5.3%) — better than the previous
-//! 12-primitive agent (34.5%) but still far below the expert (81% on 100 episodes
-//! of seed 2026, 85% of seed 7) and the 80–95% target: on states it has not trained on the network
-//! picks a near-optimal primitive (within 0.02 of the best rollout cost) only about
-//! 69% of the time, and its misses are the precise strikes the expert times with
-//! exact rollouts (see `train.rs`). `scripts/bench_pusher.sh 100`: 9.3 ms per
-//! 200-step agent episode on one core (random actions 4.1 ms, 5.3× the PyBullet
-//! baseline in the same run; a second run at lower load: 7.1 ms, 3.0 ms, 5.0×). Weights are JSON (`models/pusher/policy.json`),
-//! written by `alpaca train-agent --app pusher`.
+//! gives **67.2%** success (timeout 26.5%, out of reach 6.3%; contact patterns push
+//! 42.7%, tap 32.5%, wall bounce 21.4%, no contact 3.4%); seed 7: 66.3%. That is up
+//! from 45.7% with the 10-step expert, but still below the 20-step expert (96% on
+//! 200 episodes of seed 2026, 95.5% of seed 7) and the 80–95% target: on states it
+//! has not trained on, about one pick in six has a regret above 0.15 (see
+//! `train.rs`), mostly the timing of strikes the expert gets from exact rollouts.
+//! `scripts/bench_pusher.sh 100`: 7.25 ms per 200-step agent episode on one core
+//! (random actions 2.9 ms, 4.88× the PyBullet baseline in the same run). Weights are
+//! JSON (`models/pusher/policy.json`, 256 × 256 hidden units), written by
+//! `alpaca train-agent --app pusher`.
 //! [`expectation_bias`] is the hook for [`Expectations`] (`min_speed`).
 
 use std::path::{Path, PathBuf};

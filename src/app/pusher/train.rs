@@ -19,29 +19,34 @@
 //! ([`super::agent::Symmetry`]: each state's costs are permuted like its mirrored
 //! primitives). Rollouts and relabelling run on rayon (`--threads`) with the
 //! pure-Rust MLP; only the gradient steps use libtorch (one thread). Defaults
-//! (6 rounds × 200 episodes, 60 epochs, 128 hidden units) are what produced the
+//! (10 rounds × 300 episodes, 60 epochs, 256 hidden units) are what produced the
 //! shipped `models/pusher/policy.json`: `alpaca train-agent --app pusher --threads 2`
-//! (seed 0) took 557 s on the busy shared 2-core machine, 136 k labelled states;
-//! held-out success per round 30, 32, 37, 40, 42, 43% (the last is shipped).
+//! (seed 0) took 1083 s on the shared 2-core machine, 287 k labelled states;
+//! held-out success per round 45, 53, 59, 64, 65, 67, 64, 63, 69, 64% (round 8 is
+//! shipped). Each round's record also has the share of *acceptable* picks (regret
+//! ≤ 0.15: the expert picking at random among those still succeeds in 97.5%): about
+//! 96% on the training set but 80–84% on the states a round visits before it is
+//! fitted to them — that gap is what keeps the agent below the expert.
 //!
-//! Findings (recorded so they are not re-tried blindly): the expert is robust to
-//! picking *any* primitive within 0.1 of the best cost (≈80% success) but not to a
-//! 3-step horizon (≈34%), so the policy must predict 10-step (0.5 s) contact
-//! outcomes. What helped: fewer primitives (8 instead of 12; the expert keeps
-//! ≈85%), the symmetry canonicalisation, more DAgger data (held-out success grows
-//! slowly with the rounds: 30% → 43% over 6 rounds). What did not (held-out
-//! success on 300 scenarios within noise of, or below, the same run without it):
-//! earlier sessions' loss/width/epoch/feature variants; a hand-speed cap on pushes
-//! (speed ∝ distance to the target; expert 77%, agent ≈40%); a rigid-body preview
-//! of the arm with an impact model of the ball and the expert's end cost as a
-//! feature (greedy on that predicted cost: 28%); a fixed tie-break among
-//! near-optimal primitives as hard labels; a rollout cost without the step bonus
-//! for entering the target; a tighter lined-up window before driving through the
-//! ball (single primitives 41–47% instead of 27–39%, but the expert fell to 74% and
-//! the agent to ≈30%). Typical miss: the expert strikes the ball straight into the
-//! 5 cm target from 20 cm; the network picks nearly the same primitives but the
-//! ball passes the target by a centimetre — precision a stateless picker of
-//! open-loop strikes does not reach from the state alone.
+//! Findings (recorded so they are not re-tried blindly): the expert's horizon is
+//! what mattered most. With 10-step (0.5 s) rollouts the expert reached 77–85% and
+//! the distilled agent 45.7% at best; with 20 steps the expert reaches 96% and the
+//! same distillation 67.2% (1000 episodes of seed 2026; 66.3% of seed 7). Other
+//! helps: the symmetry canonicalisation, 256 hidden units and more rounds (best
+//! held-out 69% with 10 × 300 episodes; 128 units with 6 × 200: 61%, 58.5% on the
+//! 1000 episodes). What did not (held-out success on 300 scenarios within noise of,
+//! or below, the same run without it): with the 20-step expert — a 1 s preview with
+//! an impact estimate of where the ball comes to rest (64% after 5 rounds, stopped),
+//! with it labelling every fourth state of four times the episodes (best 68%, 63.3%
+//! on the 1000 episodes), only the three strike primitives and the sweeps (expert
+//! 95.5%, agent 56% after 4 rounds); with the 10-step expert — loss/width/epoch/feature
+//! variants; a hand-speed cap on pushes; a rigid-body preview with an impact model
+//! and the expert's end cost as a feature; hard tie-broken labels; no step bonus for
+//! entering the target; a tighter lined-up window before driving through the ball.
+//! Typical miss: the expert strikes the ball straight into the 5 cm target; the
+//! network picks nearly the same primitives a step early or late and the ball
+//! passes the target by a centimetre, so the agent times out more often (26.5% vs
+//! the expert's 4%).
 
 use std::path::PathBuf;
 use std::sync::Arc;
