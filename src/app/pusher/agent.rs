@@ -8,8 +8,8 @@
 //! the 2-D task ([`features`]: the state and task, and what each controller
 //! primitive would do now and over a 0.5 s kinematic [`preview`]) and has two ReLU
 //! hidden layers. Its output is one logit per controller primitive of the expert
-//! ([`super::expert::CANDIDATES`], 8: three push directions × push/strike depth,
-//! two sweeps), trained (see `train.rs`) on the MPC's rollout cost of every
+//! ([`super::expert::CANDIDATES`], 11: three push directions × push/strike depth
+//! and two sweeps in joint space, three Cartesian pushes), trained (see `train.rs`) on the MPC's rollout cost of every
 //! primitive: cost-sensitive (expected regret under the softmax) plus cross-entropy
 //! to soft targets `softmax(−(cost − min cost)/τ)`. The network works in a
 //! canonical frame: the pen, arm and controllers are symmetric under the square's
@@ -26,15 +26,16 @@
 //!
 //! **Status (measured, release build, shared 2-core machine):** `alpaca simulate
 //! --app pusher --policy agent --episodes 1000 --seed 2026 --summary --no-output`
-//! gives **67.2%** success (timeout 26.5%, out of reach 6.3%; contact patterns push
-//! 42.7%, tap 32.5%, wall bounce 21.4%, no contact 3.4%); seed 7: 66.3%. That is up
-//! from 45.7% with the 10-step expert, but still below the 20-step expert (96% on
-//! 200 episodes of seed 2026, 95.5% of seed 7) and the 80–95% target: on states it
-//! has not trained on, about one pick in six has a regret above 0.15 (see
-//! `train.rs`), mostly the timing of strikes the expert gets from exact rollouts.
-//! `scripts/bench_pusher.sh 100`: 7.25 ms per 200-step agent episode on one core
-//! (random actions 2.9 ms, 4.88× the PyBullet baseline in the same run). Weights are
-//! JSON (`models/pusher/policy.json`, 256 × 256 hidden units), written by
+//! gives **70.1%** success (timeout 25.6%, out of reach 4.3%; contact patterns push
+//! 56.7%, tap 27.3%, wall bounce 13.9%, no contact 2.1%); seed 7: 69.3%. That is up
+//! from 45.7% with the 10-step expert and 8 primitives (67.2% with the 20-step
+//! expert and 8), but still below the expert (98.5% on 200 episodes of seed 2026)
+//! and the 80–95% target: on states it has not trained on, about one pick in six
+//! has a regret above 0.15 (see `train.rs`), mostly the timing of strikes the
+//! expert gets from exact rollouts. `scripts/bench_pusher.sh 100`: 8.8 ms
+//! per 200-step agent episode on one core (random actions 3.5 ms,
+//! 4.35× the PyBullet baseline in the same run). Weights are JSON
+//! (`models/pusher/policy.json`, 256 × 256 hidden units), written by
 //! `alpaca train-agent --app pusher`.
 //! [`expectation_bias`] is the hook for [`Expectations`] (`min_speed`).
 
@@ -62,7 +63,7 @@ pub const PREVIEW_STEPS: usize = 5;
 /// Length of one [`preview`] step (s): two control steps.
 pub const PREVIEW_DT: f32 = 0.1;
 /// Number of controller primitives (network outputs).
-pub const N_PRIMITIVES: usize = 8;
+pub const N_PRIMITIVES: usize = 11;
 /// Number of MLP input features.
 pub const N_FEATURES: usize = N_BASE_FEATURES + PER_PRIMITIVE * N_PRIMITIVES;
 /// Widest layer the per-step forward supports (checked on load).
@@ -142,15 +143,27 @@ fn canonical_features(s: &[f32; STATE_DIM], task: [f32; 2]) -> [f32; N_FEATURES]
         .take(N_PRIMITIVES)
         .enumerate()
     {
-        let p = super::expert::desired_point(s, target, c);
-        let sp = super::expert::setpoint_towards(s, p, c);
-        let tau = super::expert::pd(s, sp);
+        let (p, tau, w0) = if c.speed > 0.0 {
+            // Cartesian push: where its commanded hand velocity leads in 0.1 s.
+            let v = super::expert::cartesian_velocity(s, target, c);
+            let w = super::expert::cartesian_joint_speeds(s, v);
+            let tau = super::expert::track_joint_speeds(s, w);
+            ([hx + 0.1 * v[0], hy + 0.1 * v[1]], tau, w)
+        } else {
+            let p = super::expert::desired_point(s, target, c);
+            let sp = super::expert::setpoint_towards(s, p, c);
+            (
+                p,
+                super::expert::pd(s, sp),
+                super::expert::target_speeds(s, sp),
+            )
+        };
         let o = N_BASE_FEATURES + PER_PRIMITIVE * k;
         f[o] = tau[0] / TORQUE_MAX[0];
         f[o + 1] = tau[1] / TORQUE_MAX[1];
         f[o + 2] = ((p[0] - hx) / 0.1).clamp(-6.0, 6.0);
         f[o + 3] = ((p[1] - hy) / 0.1).clamp(-6.0, 6.0);
-        f[o + 4..o + 4 + N_PREVIEW].copy_from_slice(&preview(s, target, c, sp));
+        f[o + 4..o + 4 + N_PREVIEW].copy_from_slice(&preview(s, target, c, w0));
     }
     f
 }
@@ -165,7 +178,8 @@ fn canonical_features(s: &[f32; STATE_DIM], task: [f32; 2]) -> [f32; N_FEATURES]
 /// direction points at the target (cosine), and when (fraction of the preview).
 /// It gives the network a notion of each primitive's near future that the present
 /// torques cannot; the simulator is not consulted. `first` is the candidate's
-/// set-point in `s0` ([`super::expert::setpoint`]), which the caller has computed.
+/// commanded joint speeds in `s0` ([`super::expert::commanded_joint_speeds`]),
+/// which the caller has computed.
 pub fn preview(
     s0: &[f32],
     target: [f32; 2],
@@ -184,12 +198,11 @@ pub fn preview(
     let mut min_gap = f32::INFINITY;
     let mut hit: Option<(f32, usize)> = None;
     for step in 0..PREVIEW_STEPS {
-        let sp = if step == 0 {
+        let w = if step == 0 {
             first
         } else {
-            super::expert::setpoint(&s, target, c)
+            super::expert::commanded_joint_speeds(&s, target, c)
         };
-        let w = super::expert::target_speeds(&s, sp);
         s[S_Q1] = wrap_angle(s[S_Q1] + w[0] * PREVIEW_DT);
         s[S_Q2] = (s[S_Q2] + w[1] * PREVIEW_DT).clamp(-ELBOW_LIMIT, ELBOW_LIMIT);
         s[S_DQ1] = w[0];
@@ -329,6 +342,7 @@ static MIRROR: std::sync::LazyLock<Vec<usize>> = std::sync::LazyLock::new(|| {
                         && d.angle == -c[i].angle
                         && d.reach_through == c[i].reach_through
                         && d.elbow == -c[i].elbow
+                        && d.speed == c[i].speed
                 })
                 .unwrap_or(i)
         })

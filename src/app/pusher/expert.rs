@@ -11,9 +11,11 @@
 //! We plan in the simulator itself because it is exact and cheap here (tens of µs
 //! per control step), and a learned model would need its own data and training
 //! loop before it could plan; with an exact model a handful of structured
-//! candidates (3 approach angles × 2 push depths, plus two sweeps: 8; the elbow keeps its side, since a
-//! feed-forward policy cannot commit to an elbow flip the way a replanning expert can) plan as well as hundreds of
-//! random sequences, which keeps DAgger relabelling affordable on two cores.
+//! candidates (11: 3 approach angles × 2 push depths and two sweeps in joint space,
+//! and three Cartesian pushes of different speed; the elbow keeps its side, since a
+//! feed-forward policy cannot commit to an elbow flip the way a replanning expert
+//! can) plan as well as hundreds of random sequences, which keeps DAgger
+//! relabelling affordable on two cores.
 //!
 //! **Horizon.** Each candidate is rolled out for 20 control steps (1 s). With 10
 //! steps (what this planner used first) it reached only 77.5% (200 episodes of
@@ -23,15 +25,25 @@
 //! pusher --policy expert --episodes 200 --seed S --summary`). The longer horizon
 //! also makes the choice forgiving, which is what lets a network imitate it: an
 //! expert that picks at random among the candidates within 0.05 (0.15) of the best
-//! cost still succeeded in 100% (97.5%) of the same 200 episodes.
+//! cost still succeeded in 100% (97.5%) of the same 200 episodes. Those figures are
+//! for the 8 joint-space candidates; with the three Cartesian pushes added the
+//! expert reached 98.5% on the same 200 episodes.
 //!
 //! A candidate controller computes a desired hand point (behind the ball on the
 //! line to the target, offset by the candidate's angle; around the ball when the
 //! hand is on the wrong side; through the ball when lined up; or a sweep of the
 //! stretched arm through a ball too close to the shoulder), converts it to joint
 //! angles by inverse kinematics (keeping the elbow side) and tracks them with a PD
-//! law clamped to the torque bounds ([`head`]). The distilled policy reuses these
-//! primitives: its network picks the candidate the planner would pick.
+//! law clamped to the torque bounds ([`head`]). The Cartesian pushes
+//! ([`cartesian`]) instead command the *hand's* velocity through the arm's
+//! Jacobian (damped least squares): straight to the point behind the ball, round it
+//! on a circle when on the wrong side, then a contact-keeping push whose speed is
+//! proportional to the remaining distance and whose sideways correction keeps the
+//! contact normal on the target line; they keep off a ball that is already rolling
+//! to rest nearer the target. Alone, one reaches 41–44% (joint-space primitives
+//! 24–34%, 300 episodes of seed 2026: `--policy primitive:<k>`), and they make the
+//! final pushes less dependent on the step a strike starts. The distilled policy
+//! reuses these primitives: its network picks the candidate the planner would pick.
 
 use super::geometry::*;
 use super::status::out_of_reach;
@@ -49,6 +61,9 @@ pub struct Candidate {
     pub reach_through: f32,
     /// Elbow side for inverse kinematics: +1 / −1, or 0 to keep the current side.
     pub elbow: f32,
+    /// Cartesian push controller ([`cartesian`]) when > 0: the push speed gain (1/s,
+    /// hand speed = gain × ball–target distance); 0 = the joint-space primitive.
+    pub speed: f32,
 }
 
 /// The candidate library, built once (its order indexes the policy's logits).
@@ -64,6 +79,7 @@ pub fn candidates() -> Vec<Candidate> {
                 angle,
                 reach_through,
                 elbow: 0.0,
+                speed: 0.0,
             });
         }
     }
@@ -73,13 +89,187 @@ pub fn candidates() -> Vec<Candidate> {
             angle: 0.0,
             reach_through: 0.0,
             elbow: 0.0,
+            speed: 0.0,
+        });
+    }
+    for &speed in &[1.5f32, 2.5, 4.0] {
+        v.push(Candidate {
+            sweep: 0.0,
+            angle: 0.0,
+            reach_through: 0.0,
+            elbow: 0.0,
+            speed,
         });
     }
     v
 }
 
+/// Hand velocity (m/s) of the arm in state `s` (`J(q) q̇`).
+pub fn hand_velocity(s: &[f32]) -> [f32; 2] {
+    let (q1, q12) = (s[S_Q1], s[S_Q1] + s[S_Q2]);
+    let (w1, w2) = (s[S_DQ1], s[S_DQ2]);
+    let j11 = -L1 * q1.sin() - L2 * q12.sin();
+    let j12 = -L2 * q12.sin();
+    let j21 = L1 * q1.cos() + L2 * q12.cos();
+    let j22 = L2 * q12.cos();
+    [j11 * w1 + j12 * w2, j21 * w1 + j22 * w2]
+}
+
+/// Joint speeds that move the hand at `v` (damped least squares through `J(q)`).
+pub fn joint_speeds_for(s: &[f32], v: [f32; 2]) -> [f32; 2] {
+    let (q1, q12) = (s[S_Q1], s[S_Q1] + s[S_Q2]);
+    let a = -L1 * q1.sin() - L2 * q12.sin();
+    let b = -L2 * q12.sin();
+    let c = L1 * q1.cos() + L2 * q12.cos();
+    let d = L2 * q12.cos();
+    // J^T (J J^T + λ² I)^-1 v
+    let l2 = 0.08f32 * 0.08;
+    let (m11, m12, m22) = (a * a + b * b + l2, a * c + b * d, c * c + d * d + l2);
+    let det = (m11 * m22 - m12 * m12).max(1e-9);
+    let y = [
+        (m22 * v[0] - m12 * v[1]) / det,
+        (m11 * v[1] - m12 * v[0]) / det,
+    ];
+    [a * y[0] + c * y[1], b * y[0] + d * y[1]]
+}
+
+/// Cartesian push controller (candidates with `speed > 0`): drives the *hand*
+/// along straight lines (through the arm's Jacobian), to the point behind the ball
+/// (around it when on the wrong side), then pushes it towards the target keeping
+/// contact, at `speed` × the remaining distance (0.1–0.8 m/s), steering the contact
+/// normal onto the target line. Torques: [`track_hand_velocity`].
+pub fn cartesian(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
+    let v = cartesian_velocity(s, target, c);
+    track_hand_velocity(s, v)
+}
+
+/// The hand velocity (m/s) [`cartesian`] commands.
+pub fn cartesian_velocity(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
+    let bv = [s[S_BALL_VX], s[S_BALL_VY]];
+    // Aim at where the ball will be shortly.
+    let ball = [s[S_BALL_X] + 0.1 * bv[0], s[S_BALL_Y] + 0.1 * bv[1]];
+    let hand = [s[S_HAND_X], s[S_HAND_Y]];
+    let r = s[S_BALL_R];
+    let contact = r + HAND_RADIUS;
+    let to_t = [target[0] - ball[0], target[1] - ball[1]];
+    let dist = to_t[0].hypot(to_t[1]).max(1e-6);
+    let (ca, sa) = (c.angle.cos(), c.angle.sin());
+    let u = [
+        (to_t[0] * ca - to_t[1] * sa) / dist,
+        (to_t[0] * sa + to_t[1] * ca) / dist,
+    ];
+    let perp = [-u[1], u[0]];
+    let rel = [hand[0] - ball[0], hand[1] - ball[1]];
+    let rd = rel[0].hypot(rel[1]).max(1e-6);
+    let along = rel[0] * u[0] + rel[1] * u[1];
+    let side = rel[0] * perp[0] + rel[1] * perp[1];
+    // Bearing of the hand seen from the ball, and how far it is from "behind".
+    let th_h = rel[1].atan2(rel[0]);
+    let th_b = (-u[1]).atan2(-u[0]);
+    let delta = wrap_angle(th_b - th_h);
+    let orbit = contact + 0.03;
+    let speed_b = bv[0].hypot(bv[1]);
+    // Where the ball would roll to on its own (nominal rolling damping).
+    let stop = [
+        s[S_BALL_X] + bv[0] / NOMINAL_BALL_DAMPING,
+        s[S_BALL_Y] + bv[1] / NOMINAL_BALL_DAMPING,
+    ];
+    let d_stop = (stop[0] - target[0]).hypot(stop[1] - target[1]);
+    // The ball is already on its way (it will stop clearly nearer the target): keep off it.
+    let coasting = speed_b > 0.05 && d_stop < dist - 0.02;
+    let mut v = if !coasting && delta.abs() < 0.3 && rd < contact + 0.025 {
+        // Pushing: forward at the commanded speed, steering sideways so the hand
+        // sits right behind the ball on the target line.
+        let speed = (c.speed * dist).clamp(0.1, 0.8);
+        let close = (-along - contact).max(-0.02) * 4.0;
+        let lat = -side * 6.0;
+        [
+            u[0] * (speed + close) + perp[0] * lat,
+            u[1] * (speed + close) + perp[1] * lat,
+        ]
+    } else {
+        let behind = contact + if coasting { 0.05 } else { 0.015 };
+        let pb = [ball[0] - u[0] * behind, ball[1] - u[1] * behind];
+        let seg = point_segment_distance(ball, hand, pb);
+        let wp = if delta.abs() < 0.3 || (rd > orbit + 0.02 && seg > orbit) {
+            pb
+        } else if rd > orbit + 0.05 {
+            // Far and the straight way is blocked: head for the tangent point on
+            // the side of the ball the hand is on.
+            let sgn = if delta >= 0.0 { 1.0 } else { -1.0 };
+            let th = th_h + sgn * 0.9;
+            [ball[0] + orbit * th.cos(), ball[1] + orbit * th.sin()]
+        } else {
+            // Orbit the ball towards the point behind it.
+            let th = th_h + delta.clamp(-0.9, 0.9);
+            [ball[0] + orbit * th.cos(), ball[1] + orbit * th.sin()]
+        };
+        let e = [wp[0] - hand[0], wp[1] - hand[1]];
+        let mut w = [e[0] * 5.0, e[1] * 5.0];
+        // Slow down near the ball so the hand arrives gently.
+        let cap = (0.15 + 4.0 * (rd - contact)).clamp(0.15, 1.0);
+        let n = w[0].hypot(w[1]);
+        if n > cap {
+            w = [w[0] * cap / n, w[1] * cap / n];
+        }
+        [w[0] + bv[0], w[1] + bv[1]]
+    };
+    let n = v[0].hypot(v[1]);
+    if n > 1.2 {
+        v = [v[0] * 1.2 / n, v[1] * 1.2 / n];
+    }
+    if !v[0].is_finite() || !v[1].is_finite() {
+        v = [0.0, 0.0];
+    }
+    v
+}
+
+/// The joint speeds candidate `c` steers towards in state `s` (what its torques
+/// track): the PD law's capped speeds for the joint-space primitives, the scaled
+/// Jacobian speeds for [`cartesian`].
+pub fn commanded_joint_speeds(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
+    if c.speed > 0.0 {
+        cartesian_joint_speeds(s, cartesian_velocity(s, target, c))
+    } else {
+        target_speeds(s, setpoint(s, target, c))
+    }
+}
+
+/// Joint speeds for hand velocity `v`: damped least squares through the Jacobian,
+/// scaled (direction kept) into the speed caps, elbow held off its limit.
+pub fn cartesian_joint_speeds(s: &[f32], v: [f32; 2]) -> [f32; 2] {
+    let mut w = joint_speeds_for(s, v);
+    let scale = (w[0].abs() / W_MAX[0]).max(w[1].abs() / W_MAX[1]).max(1.0);
+    w = [w[0] / scale, w[1] / scale];
+    let lim = ELBOW_LIMIT - 0.1;
+    if (s[S_Q2] > lim && w[1] > 0.0) || (s[S_Q2] < -lim && w[1] < 0.0) {
+        w[1] = 0.0;
+    }
+    w
+}
+
+/// Torques that make the hand move at `v` (m/s): joint speeds by damped least
+/// squares through the Jacobian, scaled into the speed caps, tracked with gain.
+pub fn track_hand_velocity(s: &[f32], v: [f32; 2]) -> [f32; 2] {
+    track_joint_speeds(s, cartesian_joint_speeds(s, v))
+}
+
+/// Torques that steer the joints towards speeds `w`: gain [`KD`], clamped to the
+/// torque bounds (the inner loop of every controller).
+pub fn track_joint_speeds(s: &[f32], w: [f32; 2]) -> [f32; 2] {
+    let dq = [s[S_DQ1], s[S_DQ2]];
+    let mut tau = [0.0; 2];
+    for i in 0..2 {
+        tau[i] = (KD[i] * (w[i] - dq[i])).clamp(-TORQUE_MAX[i], TORQUE_MAX[i]);
+    }
+    tau
+}
+
 /// The controller's torques for a state, task and candidate.
 pub fn control(s: &[f32], target: [f32; 2], c: &Candidate) -> [f32; 2] {
+    if c.speed > 0.0 {
+        return cartesian(s, target, c);
+    }
     pd(s, setpoint(s, target, c))
 }
 
@@ -201,13 +391,7 @@ pub const KD: [f32; 2] = [0.9, 0.35];
 pub fn pd(s: &[f32], sp: [f32; 2]) -> [f32; 2] {
     // PD with a velocity cap: track ω* = clamp(KP/KD · e, ±W_MAX) with gain KD, so
     // large errors give a controlled swing rather than a 10 rad/s whip.
-    let w_star = target_speeds(s, sp);
-    let w = [s[S_DQ1], s[S_DQ2]];
-    let mut tau = [0.0; 2];
-    for i in 0..2 {
-        tau[i] = (KD[i] * (w_star[i] - w[i])).clamp(-TORQUE_MAX[i], TORQUE_MAX[i]);
-    }
-    tau
+    track_joint_speeds(s, target_speeds(s, sp))
 }
 
 /// Cost improvement needed to switch candidates.

@@ -492,3 +492,49 @@ fn contact_pattern_reads_the_last_touch() {
         .extend([ev(40, "hand", Phase::Start), ev(45, "hand", Phase::End)]);
     assert_eq!(contact_pattern(&t), "push");
 }
+
+#[test]
+fn cartesian_pushes_move_the_hand_as_commanded_and_stay_in_bounds() {
+    use super::expert::{cartesian_velocity, control, hand_velocity, joint_speeds_for};
+    // Away from the stretched-arm singularity the damped inverse reproduces the
+    // commanded hand velocity closely.
+    let mut s = [0.0f32; STATE_DIM];
+    s[S_Q1] = 0.4;
+    s[S_Q2] = 1.3;
+    let v = [0.2f32, -0.1];
+    let w = joint_speeds_for(&s, v);
+    s[S_DQ1] = w[0];
+    s[S_DQ2] = w[1];
+    let back = hand_velocity(&s);
+    assert!(
+        (back[0] - v[0]).abs() < 0.03 && (back[1] - v[1]).abs() < 0.03,
+        "{back:?} vs {v:?}"
+    );
+    // Lined up behind a resting ball: the commanded hand velocity points at the target.
+    let cart: Vec<_> = expert::CANDIDATES
+        .iter()
+        .filter(|c| c.speed > 0.0)
+        .collect();
+    assert_eq!(cart.len(), 3);
+    let mut s = [0.0f32; STATE_DIM];
+    s[S_BALL_X] = 0.3;
+    s[S_BALL_Y] = 0.0;
+    s[S_BALL_R] = 0.02;
+    s[S_HAND_X] = 0.3 - 0.046;
+    s[S_HAND_Y] = 0.0;
+    let target = [0.45f32, 0.0];
+    for c in &cart {
+        let v = cartesian_velocity(&s, target, c);
+        assert!(v[0] > 0.09 && v[1].abs() < 1e-3, "{v:?}");
+    }
+    // Torques are finite and inside the bounds on sampled states.
+    for sc in sample(20, 5, false) {
+        let mut sim = PusherSim::new();
+        let obs = sim.reset(&sc).expect("valid scenario");
+        for c in &cart {
+            let tau = control(&obs.state, [obs.task[0], obs.task[1]], c);
+            assert!(tau.iter().all(|t| t.is_finite()));
+            assert!(tau[0].abs() <= TORQUE_MAX[0] && tau[1].abs() <= TORQUE_MAX[1]);
+        }
+    }
+}

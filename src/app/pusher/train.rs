@@ -21,17 +21,19 @@
 //! pure-Rust MLP; only the gradient steps use libtorch (one thread). Defaults
 //! (10 rounds × 300 episodes, 60 epochs, 256 hidden units) are what produced the
 //! shipped `models/pusher/policy.json`: `alpaca train-agent --app pusher --threads 2`
-//! (seed 0) took 1083 s on the shared 2-core machine, 287 k labelled states;
-//! held-out success per round 45, 53, 59, 64, 65, 67, 64, 63, 69, 64% (round 8 is
+//! (seed 0) took 1556 s on the shared 2-core machine, 270 k labelled states;
+//! held-out success per round 49, 47, 58, 64, 64, 66, 68, 70, 72, 70% (round 8 is
 //! shipped). Each round's record also has the share of *acceptable* picks (regret
 //! ≤ 0.15: the expert picking at random among those still succeeds in 97.5%): about
-//! 96% on the training set but 80–84% on the states a round visits before it is
+//! 97% on the training set but 77–84% on the states a round visits before it is
 //! fitted to them — that gap is what keeps the agent below the expert.
 //!
 //! Findings (recorded so they are not re-tried blindly): the expert's horizon is
 //! what mattered most. With 10-step (0.5 s) rollouts the expert reached 77–85% and
 //! the distilled agent 45.7% at best; with 20 steps the expert reaches 96% and the
-//! same distillation 67.2% (1000 episodes of seed 2026; 66.3% of seed 7). Other
+//! same distillation 67.2% (1000 episodes of seed 2026; 66.3% of seed 7); adding the
+//! three Cartesian pushes: expert 98.5%, agent 70.1% (69.3%; the same run stopped
+//! after 7 rounds: 71.6% / 68.1%). Other
 //! helps: the symmetry canonicalisation, 256 hidden units and more rounds (best
 //! held-out 69% with 10 × 300 episodes; 128 units with 6 × 200: 61%, 58.5% on the
 //! 1000 episodes). What did not (held-out success on 300 scenarios within noise of,
