@@ -40,9 +40,10 @@
 //! on a circle when on the wrong side, then a contact-keeping push whose speed is
 //! proportional to the remaining distance and whose sideways correction keeps the
 //! contact normal on the target line; they keep off a ball that is already rolling
-//! to rest nearer the target. Alone, one reaches 41–44% (joint-space primitives
-//! 24–34%, 300 episodes of seed 2026: `--policy primitive:<k>`), and they make the
-//! final pushes less dependent on the step a strike starts. The distilled policy
+//! to rest nearer the target. Alone, one reaches 41–44% (joint-space pushes and
+//! strikes 24–35%, sweeps 3%; 300 episodes of seed 2026: `--policy primitive:<k>`);
+//! they were added so that a final push depends less on the exact step a strike
+//! starts (the distilled agent went from 67.2% to 70.1%). The distilled policy
 //! reuses these primitives: its network picks the candidate the planner would pick.
 
 use super::geometry::*;
