@@ -49,6 +49,41 @@
 //! network picks nearly the same primitives a step early or late and the ball
 //! passes the target by a centimetre, so the agent times out more often (26.5% vs
 //! the expert's 4%).
+//!
+//! Where the gap is (fifth stop; `examples/pusher_diag.rs`, and
+//! `scripts/pusher_offline_fit.py` on the states `$ALPACA_PUSHER_DUMP_DIR` makes
+//! `alpaca train-agent --app pusher --iterations 7` write — its rounds 0–5 are
+//! the shipped run's, bit for bit). (1) The agent's failures are mostly
+//! recoverable states it mishandles, not traps: `pusher_diag rescue 300 4242` —
+//! the agent alone succeeds in 203/300 episodes; the expert taking over at step 40,
+//! 80 or 120 succeeds in 271, 247, 243 (75, 48, 41 of the agent's 97 failures
+//! turned round). Traced failures show dithering: a Cartesian push and a sweep
+//! picked on alternate steps, each within 0.1 of the best rollout cost, so the hand
+//! circles without reaching the ball. (2) The labels are smooth at small scale:
+//! `pusher_diag stability 100 4242 0.005` — after a 0.5 % torque change on one step,
+//! the expert's pick is still acceptable in 98.8% of 10,771 states (near-optimal
+//! 95.1%). (3) What the network picks on the next round's states hardly depends on
+//! how it is built: fitting rounds 0–4 and scoring round 5 (`--eval 5`, 40 epochs)
+//! gives 84.0% acceptable with standardised inputs (83.7% raw); 512 wide 84.0%,
+//! three layers 84.4%, weight decay 0.01 84.0%, dropout 0.2 83.8%, an ensemble of
+//! three 84.5%; a split within the rounds (same distribution) 83.0%; only data
+//! helps, slowly: 10 k / 30 k / 117 k training states give 79.8 / 82.0 / 84.0%.
+//! Richer previews recomputed on the same states (an impact model with the roll's
+//! miss distance and overshoot, 10 × 0.05 s, 10 × 0.1 s, a first-order joint lag)
+//! stayed within 0.5 points. The costly errors (regret > 0.5: 7.6% of the states,
+//! 65% of the total regret) sit where some primitive scores within the horizon
+//! (17% of states, 68% acceptable there): which angle and depth of push sends the
+//! ball in. Tried in training and dropped (held-out success in rounds 0–4 against
+//! the shipped run's 49/47/58/64/64%): the previous pick as an input with a 0.05
+//! switching cost in the labels (29/38/44/45/53%: the network copies its last
+//! pick), no sweeps (51/51/54/60/54%; expert without them 95.7%), the end cost on
+//! where the ball would roll to rest (48/57/58/63/63%). A pick with hysteresis (keep
+//! the last primitive unless another beats it by 1–3 logits) on the shipped
+//! weights: 71.0/69.7/68.3% (seed 2026) and 68.4/69.7/71.6% (seed 7) on 1000
+//! episodes against 70.1/69.3% — no gain, not kept.
+//!
+//! Setting `$ALPACA_PUSHER_DUMP_DIR` writes each round's labelled states to
+//! `DIR/round{k}.bin` (see `dump_round`) for such offline studies.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -258,6 +293,32 @@ fn sample_n(n: usize, seed: u64) -> Result<Vec<Scenario>, AppError> {
         .collect()
 }
 
+/// Where each round's newly labelled states are written, if anywhere
+/// (`$ALPACA_PUSHER_DUMP_DIR`, created if missing): for offline studies of the
+/// distillation, e.g. `scripts/pusher_offline_fit.py`.
+fn dump_dir() -> Result<Option<PathBuf>, AppError> {
+    let Some(dir) = std::env::var_os("ALPACA_PUSHER_DUMP_DIR").map(PathBuf::from) else {
+        return Ok(None);
+    };
+    std::fs::create_dir_all(&dir)
+        .map_err(|e| AppError::Internal(format!("{}: {e}", dir.display())))?;
+    Ok(Some(dir))
+}
+
+/// Writes `round{it}.bin`: one row per labelled state, little-endian float32:
+/// the [`N_FEATURES`] features, the [`N_PRIMITIVES`] clipped rollout costs and the
+/// expert's pick (all in the canonical frame of [`Symmetry`]).
+fn dump_round(dir: &std::path::Path, it: usize, samples: &[Sample]) -> Result<(), AppError> {
+    let mut buf = Vec::with_capacity(samples.len() * (N_FEATURES + N_PRIMITIVES + 1) * 4);
+    for (f, c, k) in samples {
+        for x in f.iter().chain(c).copied().chain([*k as f32]) {
+            buf.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+    let path = dir.join(format!("round{it}.bin"));
+    std::fs::write(&path, buf).map_err(|e| AppError::Internal(format!("{}: {e}", path.display())))
+}
+
 /// Runs the training; see the module docs. Returns the training record.
 pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
     let iterations = if opts.iterations == 0 {
@@ -288,6 +349,7 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
     tch::set_num_threads(1);
     tch::manual_seed(opts.seed as i64);
     let t0 = Instant::now();
+    let dump = dump_dir()?;
     let held_out = sample_n(300, opts.seed ^ 0xdead_beef)?;
     let vs = nn::VarStore::new(tch::Device::Cpu);
     let model = net(&vs.root());
@@ -333,6 +395,9 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
         // Imitation quality of the current network on the states it (with the
         // expert) just visited, before it trains on them: an honest held-out figure.
         let before = current.as_deref().map(|w| imitation(w, &fresh));
+        if let Some(dir) = &dump {
+            dump_round(dir, it, &fresh)?;
+        }
         data.extend(fresh);
         let roll_s = t_roll.elapsed().as_secs_f64();
 
@@ -421,4 +486,34 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
     std::fs::write(&out, text)
         .map_err(|e| AppError::Internal(format!("{}: {e}", out.display())))?;
     Ok(json!({ "written": out.display().to_string(), "record": record }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dumped_rounds_are_rows_of_features_costs_and_pick() {
+        let dir = std::env::temp_dir().join(format!("alpaca-dump-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut f = [0.0f32; N_FEATURES];
+        f[0] = 1.5;
+        f[N_FEATURES - 1] = -2.0;
+        let mut c = [0.25f32; N_PRIMITIVES];
+        c[3] = -0.75;
+        dump_round(&dir, 4, &[(f, c, 3), (f, c, 7)]).unwrap();
+        let bytes = std::fs::read(dir.join("round4.bin")).unwrap();
+        let v: Vec<f32> = bytes
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        let row = N_FEATURES + N_PRIMITIVES + 1;
+        assert_eq!(v.len(), 2 * row);
+        assert_eq!(v[0], 1.5);
+        assert_eq!(v[N_FEATURES - 1], -2.0);
+        assert_eq!(v[N_FEATURES + 3], -0.75);
+        assert_eq!(v[row - 1], 3.0);
+        assert_eq!(v[2 * row - 1], 7.0);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
