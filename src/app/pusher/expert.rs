@@ -402,7 +402,7 @@ const SWITCH_MARGIN: f32 = 0.01;
 const DEAD_ZONE: f32 = 0.17;
 
 /// Cost of a rollout's end (lower is better).
-fn cost(s: &[f32], target: [f32; 2], reached_at: Option<usize>, horizon: usize) -> f32 {
+pub(crate) fn cost(s: &[f32], target: [f32; 2], reached_at: Option<usize>, horizon: usize) -> f32 {
     if let Some(t) = reached_at {
         // Below every non-reaching cost (those are ≥ 0); sooner is better.
         return -1.0 + 0.5 * t as f32 / horizon as f32;

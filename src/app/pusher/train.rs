@@ -12,8 +12,9 @@
 //! τ = 0.03) plus 0.2 × the cross-entropy to the soft targets
 //! `softmax(−(cost − min cost)/τ)`: near-equal primitives share the probability,
 //! states where a wrong pick is costly weigh most. After each round the MLP is
-//! scored on 300 held-out scenarios; the best round's weights are written (JSON)
-//! with the training record in `meta` (per round: imitation regret / near-optimal
+//! scored on 300 held-out scenarios; the best round's weights are written (JSON,
+//! after every round that improves on the best, so an interrupted run leaves its
+//! best policy so far) with the training record in `meta` (per round: imitation regret / near-optimal
 //! share / agreement on the *new* states before fitting them, and on the training
 //! set). Labels and features are in the policy's canonical frame
 //! ([`super::agent::Symmetry`]: each state's costs are permuted like its mirrored
@@ -82,6 +83,15 @@
 //! weights: 71.0/69.7/68.3% (seed 2026) and 68.4/69.7/71.6% (seed 7) on 1000
 //! episodes against 70.1/69.3% — no gain, not kept.
 //!
+//! Labels under the policy's own continuation (AggreVaTe-style; the rescue figures
+//! above say the agent's trouble is how it goes on, so score each primitive by a
+//! rollout that holds it for 5 steps and then follows the previous round's MLP for
+//! the other 15): `ALPACA_PUSHER_LEAD_STEPS=5 alpaca train-agent --app pusher
+//! --threads 2` gave held-out success 49, 64, 64, 61, 62, 64, 62, 63% in rounds 0–7
+//! (stopped; ≈ 170 s of labelling per round against ≈ 60 s) against the shipped
+//! run's 49, 47, 58, 64, 64, 66, 68, 70%: much faster at first, a lower plateau.
+//! So the default stays 0 (hold each primitive for the whole horizon).
+//!
 //! Setting `$ALPACA_PUSHER_DUMP_DIR` writes each round's labelled states to
 //! `DIR/round{k}.bin` (see `dump_round`) for such offline studies.
 
@@ -142,6 +152,21 @@ fn regrets(costs: &[f32; N_PRIMITIVES]) -> [f32; N_PRIMITIVES] {
     costs.map(|c| c - m)
 }
 
+/// Default of [`lead_steps`] (0: the labels hold each primitive for the whole
+/// horizon, as the expert plans).
+const DEFAULT_LEAD_STEPS: usize = 0;
+
+/// Steps each primitive is held in a label's rollout before the current MLP takes
+/// over, from round 1 on (experiment knob: `$ALPACA_PUSHER_LEAD_STEPS`, default
+/// [`DEFAULT_LEAD_STEPS`]; `None` = hold the primitive for the whole horizon).
+fn lead_steps() -> Option<usize> {
+    let m = std::env::var("ALPACA_PUSHER_LEAD_STEPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(DEFAULT_LEAD_STEPS);
+    (m > 0).then_some(m)
+}
+
 /// Weight of the cross-entropy term next to the expected regret (experiment knob:
 /// `$ALPACA_PUSHER_CE_WEIGHT`, default 0.2).
 fn ce_weight() -> f64 {
@@ -175,11 +200,14 @@ fn imitation(w: &MlpWeights, data: &[Sample]) -> (f64, f64, f64, f64) {
 
 /// Rolls one episode out, labelling every visited state with the expert's action.
 /// `policy`: `None` = expert only; `Some((w, beta))` = take the expert's action with
-/// probability β, else the MLP's.
+/// probability β, else the MLP's. With `lead = Some(m)` and a policy, each
+/// primitive's label cost is that of a rollout holding it for `m` steps and then
+/// following the MLP (the policy's own continuation) for the rest of the horizon.
 fn rollout(
     scenario: &Scenario,
     policy: Option<(&MlpWeights, f32)>,
     seed: u64,
+    lead: Option<usize>,
 ) -> (Vec<Sample>, bool) {
     let mut sim = PusherSim::new();
     let mut planner = Planner::default();
@@ -191,10 +219,39 @@ fn rollout(
     let task = obs.task;
     let mut ev = Vec::new();
     let mut costs = Vec::new();
+    let mut scratch = PusherSim::new();
     loop {
         let s = *sim.state();
         let k = planner.plan_costs(&sim, &mut costs);
         let expert = control(&s, [task[0], task[1]], &CANDIDATES[k]);
+        if let (Some(m), Some((w, _))) = (lead, policy) {
+            // Costs under the agent's own continuation: primitive j for the first
+            // m steps, then the current MLP for the rest of the horizon.
+            let target = [task[0], task[1]];
+            for (j, cj) in costs.iter_mut().enumerate() {
+                scratch.copy_from(&sim);
+                let mut reached = None;
+                for h in 0..planner.horizon {
+                    if scratch.is_done() {
+                        break;
+                    }
+                    let st = *scratch.state();
+                    let a = if h < m {
+                        control(&st, target, &CANDIDATES[j])
+                    } else {
+                        w.act(&st, &task)
+                    };
+                    ev.clear();
+                    if let (_, Some(o)) = scratch.step_into(&a, &mut ev) {
+                        if o.success {
+                            reached = Some(h);
+                        }
+                        break;
+                    }
+                }
+                *cj = super::expert::cost(scratch.state(), target, reached, planner.horizon);
+            }
+        }
         // Labels in the network's canonical frame (see `Symmetry`).
         let sym = Symmetry::canonical_for(&s);
         let mut label = [0.0f32; N_PRIMITIVES];
@@ -321,6 +378,11 @@ fn dump_round(dir: &std::path::Path, it: usize, samples: &[Sample]) -> Result<()
 
 /// Runs the training; see the module docs. Returns the training record.
 pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
+    train_with(opts, lead_steps())
+}
+
+/// [`train`] with the labels' lead steps given (see [`rollout`]).
+fn train_with(opts: &TrainOptions, lead: Option<usize>) -> Result<serde_json::Value, AppError> {
     let iterations = if opts.iterations == 0 {
         10
     } else {
@@ -350,7 +412,8 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
     tch::manual_seed(opts.seed as i64);
     let t0 = Instant::now();
     let dump = dump_dir()?;
-    let held_out = sample_n(300, opts.seed ^ 0xdead_beef)?;
+    // 300 held-out scenarios (fewer for tiny runs: ten per training episode).
+    let held_out = sample_n(300.min(10 * episodes), opts.seed ^ 0xdead_beef)?;
     let vs = nn::VarStore::new(tch::Device::Cpu);
     let model = net(&vs.root());
     let mut opt = nn::Adam::default()
@@ -361,6 +424,20 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
     let mut best: Option<(f64, MlpWeights)> = None;
     let mut current: Option<Arc<MlpWeights>> = None;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let n_held = held_out.len();
+    let record = |held: f64, rounds: &[serde_json::Value]| {
+        training_record(
+            opts,
+            iterations,
+            episodes,
+            epochs,
+            held,
+            n_held,
+            rounds,
+            t0.elapsed().as_secs_f64(),
+            lead,
+        )
+    };
     for it in 0..iterations {
         let scenarios = sample_n(episodes, opts.seed.wrapping_add(1000 * (it as u64 + 1)))?;
         let beta = if it + 1 == iterations {
@@ -384,6 +461,7 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
                             w.as_deref().map(|w| (w, beta))
                         },
                         seed,
+                        lead,
                     )
                 })
                 .collect()
@@ -459,38 +537,92 @@ pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
         rounds.push(round);
         if best.as_ref().is_none_or(|b| held > b.0) {
             best = Some((held, weights.clone()));
+            // Checkpoint: an interrupted run still leaves its best policy so far.
+            let mut w = weights.clone();
+            w.meta = record(held, &rounds);
+            write_policy(&out, &w)?;
         }
         current = Some(Arc::new(weights));
     }
     let Some((held, mut weights)) = best else {
         return Err(AppError::Internal("no training round ran".into()));
     };
-    let record = json!({
+    let record = record(held, &rounds);
+    weights.meta = record.clone();
+    write_policy(&out, &weights)?;
+    Ok(json!({ "written": out.display().to_string(), "record": record }))
+}
+
+/// Writes the weights as JSON to `out` (creating its directory).
+fn write_policy(out: &std::path::Path, weights: &MlpWeights) -> Result<(), AppError> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| AppError::Internal(format!("{}: {e}", dir.display())))?;
+    }
+    let text = serde_json::to_string(weights).map_err(|e| AppError::Internal(e.to_string()))?;
+    std::fs::write(out, text).map_err(|e| AppError::Internal(format!("{}: {e}", out.display())))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn training_record(
+    opts: &TrainOptions,
+    iterations: usize,
+    episodes: usize,
+    epochs: usize,
+    held: f64,
+    held_out: usize,
+    rounds: &[serde_json::Value],
+    seconds: f64,
+    lead: Option<usize>,
+) -> serde_json::Value {
+    json!({
         "command": format!("alpaca train-agent --app pusher --seed {} --iterations {iterations} --episodes {episodes} --epochs {epochs}", opts.seed),
+        "lead_steps": lead,
         "method": "distillation of a cloned-simulator MPC expert: cross-entropy against soft targets softmax(-(cost - min cost)/tau) over the primitives' rollout costs, DAgger relabelling, arg-max at run time",
         "tau": TAU,
         "hidden": [hidden(), hidden()],
         "ce_weight": ce_weight(),
         "features": N_FEATURES,
         "best_held_out_success": held,
-        "held_out_scenarios": held_out.len(),
+        "held_out_scenarios": held_out,
         "rounds": rounds,
-        "seconds": t0.elapsed().as_secs_f64().round(),
-    });
-    weights.meta = record.clone();
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .map_err(|e| AppError::Internal(format!("{}: {e}", dir.display())))?;
-    }
-    let text = serde_json::to_string(&weights).map_err(|e| AppError::Internal(e.to_string()))?;
-    std::fs::write(&out, text)
-        .map_err(|e| AppError::Internal(format!("{}: {e}", out.display())))?;
-    Ok(json!({ "written": out.display().to_string(), "record": record }))
+        "seconds": seconds.round(),
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_tiny_training_run_writes_a_loadable_policy_with_its_record() {
+        let dir = std::env::temp_dir().join(format!("alpaca-train-{}", std::process::id()));
+        let out = dir.join("policy.json");
+        let opts = TrainOptions {
+            out: Some(out.clone()),
+            seed: 3,
+            iterations: 2,
+            episodes: 2,
+            epochs: 1,
+            threads: 2,
+            batch_policy_only: false,
+        };
+        let r = train_with(&opts, Some(5)).unwrap();
+        let w = MlpWeights::load(&out).unwrap();
+        let rounds = w.meta["rounds"].as_array().unwrap();
+        assert_eq!(rounds.len(), 2);
+        // Round 1 relabels the states its β-mixture visits (expert and MLP).
+        assert!(rounds[1]["new_samples"].as_u64().unwrap() > 0);
+        assert!(rounds[1]["new_states_before_fit"]["acceptable"].is_number());
+        assert_eq!(w.meta["held_out_scenarios"], 20);
+        assert_eq!(r["record"]["lead_steps"], 5);
+        let s = sample_n(1, 9).unwrap();
+        let mut sim = PusherSim::new();
+        let obs = sim.reset(&s[0]).unwrap();
+        let a = w.act(&obs.state, &obs.task);
+        assert!(a.iter().all(|x| x.is_finite()));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn dumped_rounds_are_rows_of_features_costs_and_pick() {
