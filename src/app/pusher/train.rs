@@ -2,32 +2,31 @@
 //! into the MLP policy ([`super::agent::MlpWeights`]) by DAgger with cost-sensitive
 //! labels.
 //!
-//! Round 0 rolls the expert out on fresh scenarios and records, at every visited
-//! state, the policy features and the MPC rollout cost of *every* controller
-//! primitive (not only the expert's pick). Each later round rolls out a β-mixture
-//! of the expert and the current MLP (β halves every round, 0 in the last),
-//! relabels every visited state with the costs planned from that exact simulator
-//! state, aggregates the data and continues training. The loss is the expected
-//! regret under the network's softmax (cost of a primitive minus the best, over
-//! τ = 0.03) plus 0.2 × the cross-entropy to the soft targets
-//! `softmax(−(cost − min cost)/τ)`: near-equal primitives share the probability,
-//! states where a wrong pick is costly weigh most. After each round the MLP is
-//! scored on 300 held-out scenarios; the best round's weights are written (JSON,
-//! after every round that improves on the best, so an interrupted run leaves its
-//! best policy so far) with the training record in `meta` (per round: imitation regret / near-optimal
-//! share / agreement on the *new* states before fitting them, and on the training
-//! set). Labels and features are in the policy's canonical frame
+//! Round 0 rolls the expert out on fresh scenarios and records, at every visited state,
+//! the policy features and the MPC rollout cost of *every* controller primitive (not
+//! only the expert's pick). Each later round rolls out a β-mixture of the expert and
+//! the current MLP (β halves every round, 0 in the last), relabels every visited state
+//! with the costs planned from that exact simulator state, aggregates the data and
+//! continues training. The loss is the expected regret under the network's softmax
+//! (cost of a primitive minus the best, over τ = 0.03) plus 0.2 × the cross-entropy to
+//! the soft targets `softmax(−(cost − min cost)/τ)`: near-equal primitives share the
+//! probability, states where a wrong pick is costly weigh most. After each round the
+//! MLP is scored on 300 held-out scenarios; the best round's weights are written (JSON,
+//! after every round that improves on the best, so an interrupted run leaves its best
+//! policy so far) with the training record in `meta` (per round: imitation regret /
+//! near-optimal share / agreement on the *new* states before fitting them, and on the
+//! training set). Labels and features are in the policy's canonical frame
 //! ([`super::agent::Symmetry`]: each state's costs are permuted like its mirrored
-//! primitives). Rollouts and relabelling run on rayon (`--threads`) with the
-//! pure-Rust MLP; only the gradient steps use libtorch (one thread). Defaults
-//! (10 rounds × 300 episodes, 60 epochs, 256 hidden units) are what produced the
-//! shipped `models/pusher/policy.json`: `alpaca train-agent --app pusher --threads 2`
-//! (seed 0) took 1556 s on the shared 2-core machine, 270 k labelled states;
-//! held-out success per round 49, 47, 58, 64, 64, 66, 68, 70, 72, 70% (round 8 is
-//! shipped). Each round's record also has the share of *acceptable* picks (regret
-//! ≤ 0.15: the expert picking at random among those still succeeds in 97.5%): about
-//! 97% on the training set but 77–84% on the states a round visits before it is
-//! fitted to them — that gap is what keeps the agent below the expert.
+//! primitives). Rollouts and relabelling run on rayon (`--threads`) with the pure-Rust
+//! MLP; only the gradient steps use libtorch (one thread). Defaults (10 rounds × 300
+//! episodes, 60 epochs, 256 hidden units) are what produced the shipped
+//! `models/pusher/policy.json`: `alpaca train-agent --app pusher --threads 2` (seed 0)
+//! took 1556 s on the shared 2-core machine, 270 k labelled states; held-out success
+//! per round 49, 47, 58, 64, 64, 66, 68, 70, 72, 70% (round 8 is shipped). Each round's
+//! record also has the share of *acceptable* picks (regret ≤ 0.15: the expert picking
+//! at random among those still succeeds in 97.5%): about 97% on the training set but
+//! 77–84% on the states a round visits before it is fitted to them — that gap is what
+//! keeps the agent below the expert.
 //!
 //! Findings (recorded so they are not re-tried blindly): the expert's horizon is
 //! what mattered most. With 10-step (0.5 s) rollouts the expert reached 77–85% and
@@ -53,35 +52,35 @@
 //!
 //! Where the gap is (fifth stop; `examples/pusher_diag.rs`, and
 //! `scripts/pusher_offline_fit.py` on the states `$ALPACA_PUSHER_DUMP_DIR` makes
-//! `alpaca train-agent --app pusher --iterations 7` write — its rounds 0–5 are
-//! the shipped run's, bit for bit). (1) The agent's failures are mostly
-//! recoverable states it mishandles, not traps: `pusher_diag rescue 300 4242` —
-//! the agent alone succeeds in 203/300 episodes; the expert taking over at step 40,
-//! 80 or 120 succeeds in 271, 247, 243 (75, 48, 41 of the agent's 97 failures
-//! turned round). Traced failures show dithering: a Cartesian push and a sweep
-//! picked on alternate steps, each within 0.1 of the best rollout cost, so the hand
-//! circles without reaching the ball. (2) The labels are smooth at small scale:
-//! `pusher_diag stability 100 4242 0.005` — after a 0.5 % torque change on one step,
-//! the expert's pick is still acceptable in 98.8% of 10,771 states (near-optimal
-//! 95.1%). (3) What the network picks on the next round's states hardly depends on
-//! how it is built: fitting rounds 0–4 and scoring round 5 (`--eval 5`, 40 epochs)
-//! gives 84.0% acceptable with standardised inputs (83.7% raw); 512 wide 84.0%,
-//! three layers 84.4%, weight decay 0.01 84.0%, dropout 0.2 83.8%, an ensemble of
-//! three 84.5%; a split within the rounds (same distribution) 83.0%; only data
-//! helps, slowly: 10 k / 30 k / 117 k training states give 79.8 / 82.0 / 84.0%.
-//! Richer previews recomputed on the same states (an impact model with the roll's
-//! miss distance and overshoot, 10 × 0.05 s, 10 × 0.1 s, a first-order joint lag)
-//! stayed within 0.5 points. The costly errors (regret > 0.5: 7.6% of the states,
-//! 65% of the total regret) sit where some primitive scores within the horizon
-//! (17% of states, 68% acceptable there): which angle and depth of push sends the
-//! ball in. Tried in training and dropped (held-out success in rounds 0–4 against
-//! the shipped run's 49/47/58/64/64%): the previous pick as an input with a 0.05
-//! switching cost in the labels (29/38/44/45/53%: the network copies its last
-//! pick), no sweeps (51/51/54/60/54%; expert without them 95.7%), the end cost on
-//! where the ball would roll to rest (48/57/58/63/63%). A pick with hysteresis (keep
-//! the last primitive unless another beats it by 1–3 logits) on the shipped
-//! weights: 71.0/69.7/68.3% (seed 2026) and 68.4/69.7/71.6% (seed 7) on 1000
-//! episodes against 70.1/69.3% — no gain, not kept.
+//! `alpaca train-agent --app pusher --iterations 7` write — its rounds 0–5 reproduce
+//! the shipped run's record exactly). (1) The agent's failures are mostly recoverable
+//! states it mishandles, not traps: `pusher_diag rescue 300 4242` — the agent alone
+//! succeeds in 203/300 episodes; the expert taking over at step 40, 80 or 120 succeeds
+//! in 271, 247, 243 (75, 48, 41 of the agent's 97 failures turned round). Traced
+//! failures show dithering: a Cartesian push and a sweep picked on alternate steps,
+//! each within 0.1 of the best rollout cost, so the hand circles without reaching the
+//! ball. (2) The labels are smooth at small scale: `pusher_diag stability 100 4242
+//! 0.005` — after a 0.5 % torque change on one step, the expert's pick is still
+//! acceptable in 98.8% of 10,771 states (near-optimal 95.1%). (3) What the network
+//! picks on the next round's states hardly depends on how it is built: fitting rounds
+//! 0–4 and scoring round 5 (`--eval 5`, 40 epochs) gives 84.0% acceptable with
+//! standardised inputs (83.7% raw); 512 wide 84.0%, three layers 84.4%, weight decay
+//! 0.01 84.0%, dropout 0.2 83.8%, an ensemble of three 84.5%; a split within the rounds
+//! (same distribution) 83.0%; only data helps, slowly: 10 k / 30 k / 117 k training
+//! states give 79.8 / 82.0 / 84.0%. Richer previews recomputed on the same states
+//! (experiment code, not kept: an impact model with the roll's miss distance and
+//! overshoot, 10 × 0.05 s, 10 × 0.1 s, a first-order joint lag) stayed within 0.5
+//! points. The costly errors (regret > 0.5: 7.6% of the states, 65% of the total
+//! regret) sit where some primitive scores within the horizon (17% of states, 68%
+//! acceptable there): which angle and depth of push sends the ball in. Tried in
+//! training and dropped (experiment code, not kept; held-out success in rounds 0–4
+//! against the shipped run's 49/47/58/64/64%): the previous pick as an input with a
+//! 0.05 switching cost in the labels (29/38/44/45/53%: the network copies its last
+//! pick), no sweeps (51/51/54/60/54%; expert without them 95.7%), the end cost on where
+//! the ball would roll to rest (48/57/58/63/63%). A pick with hysteresis (keep the last
+//! primitive unless another beats it by 1–3 logits) on the shipped weights:
+//! 71.0/69.7/68.3% (seed 2026) and 68.4/69.7/71.6% (seed 7) on 1000 episodes against
+//! 70.1/69.3% — no gain, not kept.
 //!
 //! Labels under the policy's own continuation (AggreVaTe-style; the rescue figures
 //! above say the agent's trouble is how it goes on, so score each primitive by a
