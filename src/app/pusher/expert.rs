@@ -49,6 +49,7 @@
 use super::geometry::*;
 use super::status::out_of_reach;
 use super::*;
+use crate::traj::Event;
 
 /// Parameters of one candidate controller.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -402,7 +403,7 @@ const SWITCH_MARGIN: f32 = 0.01;
 const DEAD_ZONE: f32 = 0.17;
 
 /// Cost of a rollout's end (lower is better).
-pub(crate) fn cost(s: &[f32], target: [f32; 2], reached_at: Option<usize>, horizon: usize) -> f32 {
+fn cost(s: &[f32], target: [f32; 2], reached_at: Option<usize>, horizon: usize) -> f32 {
     if let Some(t) = reached_at {
         // Below every non-reaching cost (those are ≥ 0); sooner is better.
         return -1.0 + 0.5 * t as f32 / horizon as f32;
@@ -422,6 +423,34 @@ pub(crate) fn cost(s: &[f32], target: [f32; 2], reached_at: Option<usize>, horiz
     let r0 = ball[0].hypot(ball[1]);
     let dead = 3.0 * (DEAD_ZONE - r0).max(0.0);
     d + 0.3 * dh + lost + dead
+}
+
+/// The planner's cost of a rollout from `sim`'s state, in `scratch` (overwritten),
+/// for up to `horizon` steps with the actions `act(step, state)`: reaching the
+/// target (and how soon) or where the ball and hand end up (see `cost`).
+pub fn rollout_cost(
+    scratch: &mut PusherSim,
+    sim: &PusherSim,
+    horizon: usize,
+    ev: &mut Vec<Event>,
+    mut act: impl FnMut(usize, &[f32; STATE_DIM]) -> [f32; 2],
+) -> f32 {
+    scratch.copy_from(sim);
+    let mut reached = None;
+    for h in 0..horizon {
+        if scratch.is_done() {
+            break;
+        }
+        let a = act(h, scratch.state());
+        ev.clear();
+        if let (_, Some(o)) = scratch.step_into(&a, ev) {
+            if o.success {
+                reached = Some(h);
+            }
+            break;
+        }
+    }
+    cost(scratch.state(), sim.target(), reached, horizon)
 }
 
 /// The planner: a candidate library, a horizon and scratch simulators.
@@ -476,23 +505,9 @@ impl Planner {
             .collect();
         for &k in &order {
             let c = self.candidates[k];
-            self.scratch.copy_from(sim);
-            let mut reached = None;
-            for h in 0..self.horizon {
-                if self.scratch.is_done() {
-                    break;
-                }
-                let a = control(self.scratch.state(), target, &c);
-                ev.clear();
-                let (_, out) = self.scratch.step_into(&a, &mut ev);
-                if let Some(o) = out {
-                    if o.success {
-                        reached = Some(h);
-                    }
-                    break;
-                }
-            }
-            let j = cost(self.scratch.state(), target, reached, self.horizon);
+            let j = rollout_cost(&mut self.scratch, sim, self.horizon, &mut ev, |_, s| {
+                control(s, target, &c)
+            });
             costs[k] = j;
             // Switching away from the previous choice needs a clear gain (hysteresis
             // keeps the expert's action a smoother function of the state).

@@ -105,7 +105,7 @@ use serde_json::json;
 use tch::nn::{self, Module, OptimizerConfig};
 
 use super::agent::{Layer, MlpWeights, N_FEATURES, N_PRIMITIVES, Symmetry, features};
-use super::expert::{CANDIDATES, Planner, control};
+use super::expert::{CANDIDATES, Planner, control, rollout_cost};
 use super::*;
 use crate::app::{Simulator, TrainOptions};
 
@@ -228,27 +228,13 @@ fn rollout(
             // m steps, then the current MLP for the rest of the horizon.
             let target = [task[0], task[1]];
             for (j, cj) in costs.iter_mut().enumerate() {
-                scratch.copy_from(&sim);
-                let mut reached = None;
-                for h in 0..planner.horizon {
-                    if scratch.is_done() {
-                        break;
-                    }
-                    let st = *scratch.state();
-                    let a = if h < m {
-                        control(&st, target, &CANDIDATES[j])
+                *cj = rollout_cost(&mut scratch, &sim, planner.horizon, &mut ev, |h, st| {
+                    if h < m {
+                        control(st, target, &CANDIDATES[j])
                     } else {
-                        w.act(&st, &task)
-                    };
-                    ev.clear();
-                    if let (_, Some(o)) = scratch.step_into(&a, &mut ev) {
-                        if o.success {
-                            reached = Some(h);
-                        }
-                        break;
+                        w.act(st, &task)
                     }
-                }
-                *cj = super::expert::cost(scratch.state(), target, reached, planner.horizon);
+                });
             }
         }
         // Labels in the network's canonical frame (see `Symmetry`).
