@@ -1,21 +1,29 @@
 # alpaca — the two set-up commands are `make run` and `make test` (see README.md).
 # Both install what is missing (libtorch into .venv) and are fast the second time.
+#
+# One profile for everything: `make run` and `make test` both build with the release
+# profile, so the dependencies are compiled once (a fresh `make test` after `make run`
+# only compiles the crate's own test targets). CI (`.ci/run` → `make ci`) adds the
+# format and lint checks in front of the tests.
 
 CARGO ?= cargo
 export CARGO_TERM_COLOR ?= never
 # Where cargo puts binaries (honours CARGO_TARGET_DIR, e.g. a shared build cache).
 TARGET_DIR := $(or $(CARGO_TARGET_DIR),target)
 
-.PHONY: run test setup build check fmt clippy
+.PHONY: run test ci setup build check fmt clippy
 
 ## run: set up, build in release, migrate the embedded SQLite DB and serve HTTPS on 127.0.0.1:8443
 run: setup
 	$(CARGO) build --release --locked --bin alpaca
 	$(TARGET_DIR)/release/alpaca serve
 
-## test: set up and run the whole test suite (what CI runs)
+## test: set up and run the whole test suite (release profile, shared with `make run`)
 test: setup
-	$(CARGO) test --locked --all-targets
+	$(CARGO) test --release --locked --all-targets
+
+## ci: what .ci/run runs — formatting, clippy with warnings as errors, then the tests
+ci: check test
 
 setup:
 	@scripts/setup-libtorch.sh
@@ -25,4 +33,4 @@ build: setup
 
 check: setup
 	$(CARGO) fmt --check
-	$(CARGO) clippy --locked --all-targets -- -D warnings
+	$(CARGO) clippy --release --locked --all-targets -- -D warnings
