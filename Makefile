@@ -22,7 +22,7 @@ run: setup
 test: setup
 	$(CARGO) test --release --locked --all-targets
 
-## ci: what .ci/run runs — formatting, clippy with warnings as errors, then the tests
+## ci: what .ci/run runs — the layering check, formatting, clippy with warnings as errors, then the tests
 ci: check test
 
 setup:
@@ -32,5 +32,6 @@ build: setup
 	$(CARGO) build --release --locked
 
 check: setup
+	python3 scripts/import-graph.py
 	$(CARGO) fmt --check
 	$(CARGO) clippy --release --locked --all-targets -- -D warnings

@@ -77,6 +77,17 @@ pub struct Settings {
     pub log: LogSettings,
     /// libtorch threads.
     pub compute: ComputeSettings,
+    /// Trained artefacts.
+    pub models: ModelsSettings,
+}
+
+/// `[models]`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelsSettings {
+    /// Directory of trained artefacts the server loads and installs (world models,
+    /// ET-GOA calibration): `<dir>/<app>/pwm[-stochastic].*`.
+    pub dir: PathBuf,
 }
 
 /// `[server]`.
@@ -222,11 +233,29 @@ impl ConfigSources {
             config_dir: None,
             env_name: std::env::var("ALPACA_ENV").ok().filter(|s| !s.is_empty()),
             file: file.map(Path::to_path_buf),
-            env_vars: std::env::vars()
-                .filter(|(k, _)| k.starts_with(ENV_PREFIX))
-                .collect(),
+            env_vars: with_legacy_models_dir(
+                std::env::vars()
+                    .filter(|(k, _)| k.starts_with(ENV_PREFIX))
+                    .collect(),
+                std::env::var("ALPACA_MODELS_DIR").ok(),
+            ),
         }
     }
+}
+
+/// The older `ALPACA_MODELS_DIR` variable, still honoured as `ALPACA__MODELS__DIR`
+/// (which wins when both are set). The one place the process reads it.
+fn with_legacy_models_dir(
+    mut vars: Vec<(String, String)>,
+    legacy: Option<String>,
+) -> Vec<(String, String)> {
+    let key = format!("{ENV_PREFIX}MODELS__DIR");
+    if let Some(v) = legacy.filter(|v| !v.is_empty())
+        && !vars.iter().any(|(k, _)| *k == key)
+    {
+        vars.push((key, v));
+    }
+    vars
 }
 
 impl Settings {

@@ -38,7 +38,7 @@ use serde_json::{Value, json};
 use tokio::sync::{Notify, Semaphore, watch};
 use tracing::Instrument;
 
-use crate::api::stream::StreamHub;
+use crate::hub::StreamHub;
 use crate::store::{JobRecord, JobStatus, Store, StoreError};
 
 /// Errors of the job API.

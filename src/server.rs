@@ -8,7 +8,9 @@
 //! none) and binds the listener (port 0 = any free port). [`Server::run_until`]
 //! serves until the given future resolves, then shuts down gracefully: `/readyz`
 //! turns 503, new connections stop, in-flight requests get
-//! `server.shutdown_grace_secs` to finish, websocket clients are closed with 1001,
+//! `server.shutdown_grace_secs` to finish, running live sessions are stopped (their
+//! `end` event, reason `shutdown`, is published and their summary stored, within the
+//! same grace), websocket clients are closed with 1001,
 //! running jobs are asked to cancel and, if still running after the grace period,
 //! marked `interrupted`; finally the database pool is closed (WAL checkpointed).
 
@@ -136,6 +138,9 @@ impl Server {
         );
         state.ready.store(false, Ordering::SeqCst);
         handle.graceful_shutdown(Some(grace));
+        // Live sessions first: their `end` events still reach the websocket clients,
+        // and their summaries are stored before the store closes.
+        state.live.shutdown(grace).await;
         state.hub.close_all();
         state.jobs.shutdown(grace).await;
         // Wait for connections to drain (bounded by the grace period + a margin).

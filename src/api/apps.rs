@@ -62,7 +62,7 @@ async fn list_apps(State(_state): State<AppState>) -> Json<Vec<AppInfo>> {
     path = "/apps/{app}",
     tag = "apps",
     params(("app" = String, Path, description = "Application id, e.g. `pusher`")),
-    responses((status = 200, body = AppInfo), (status = 404, description = "Unknown application", body = crate::error::ErrorBody))
+    responses((status = 200, body = AppInfo), (status = 404, description = "Unknown application", body = crate::api::error::ErrorBody))
 )]
 async fn get_app(Path(app): Path<String>) -> Result<Json<AppInfo>, ApiError> {
     let app = crate::app::get(&app)?;

@@ -2,15 +2,15 @@
 //! scenario, optionally from an observed history) and
 //! `GET /api/v1/apps/{app}/forecasts/{id}/image.svg` (fan chart).
 //!
-//! The world models are loaded once per (application, variant) from
-//! `$ALPACA_MODELS_DIR` (default `models/`; see [`super::world_models::ModelsDir`]) and kept in a [`ForecastService`] in
-//! the state's extensions; forecasting runs on the blocking pool (libtorch never
-//! runs on the async executor; a `Forecaster` is `!Sync`, so each sits behind a
-//! mutex). The last [`KEEP`] forecasts' summaries are kept in memory for the
-//! fan-chart endpoint.
+//! The world models come from the server's [`crate::service::ModelRegistry`]
+//! (`models.dir` in the settings; loaded once per application and variant, shared
+//! with assessments and live sessions); forecasting runs on the blocking pool
+//! (libtorch never runs on the async executor). The last [`KEEP`] forecasts'
+//! summaries are kept in memory ([`RecentForecasts`]) for the fan-chart endpoint.
 
-use std::collections::{HashMap, VecDeque};
-use std::sync::Mutex;
+use std::collections::VecDeque;
+
+use parking_lot::Mutex;
 
 use axum::extract::{Path, Query, State};
 use axum::http::{StatusCode, header};
@@ -21,9 +21,7 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use super::{ApiError, AppState, Json};
-use crate::pwm::{
-    ForecastLimits, ForecastOptions, Forecaster, ModelKind, PwmError, StepSummary, Threshold,
-};
+use crate::pwm::{ForecastLimits, ForecastOptions, ModelKind, StepSummary, Threshold};
 use crate::traj::Scenario;
 
 /// Forecast summaries kept for the image endpoint.
@@ -104,73 +102,13 @@ impl Stored {
     }
 }
 
-/// A loaded forecaster, shared between requests (one forecast at a time).
-type SharedForecaster = std::sync::Arc<Mutex<Forecaster>>;
-
-/// Loaded forecasters and recent forecast summaries.
+/// Summaries of the last [`KEEP`] forecasts (and assessments), for the fan chart.
 #[derive(Default)]
-pub struct ForecastService {
-    forecasters: Mutex<HashMap<(String, bool), SharedForecaster>>,
+pub struct RecentForecasts {
     recent: Mutex<VecDeque<(String, Stored)>>,
 }
 
-fn pwm_error(e: PwmError) -> ApiError {
-    match e {
-        PwmError::Invalid(field, msg) => ApiError::invalid_field(field, msg),
-        PwmError::Model(m) => ApiError::unavailable(format!("world model unavailable: {m}")),
-        other => ApiError::internal(other),
-    }
-}
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    match m.lock() {
-        Ok(g) => g,
-        Err(p) => p.into_inner(),
-    }
-}
-
-impl ForecastService {
-    fn forecaster(
-        &self,
-        app: std::sync::Arc<dyn crate::app::Application>,
-        stochastic: bool,
-        models_dir: &std::path::Path,
-    ) -> Result<SharedForecaster, ApiError> {
-        let key = (app.spec().app.clone(), stochastic);
-        let mut map = lock(&self.forecasters);
-        if let Some(f) = map.get(&key) {
-            return Ok(f.clone());
-        }
-        let f = Forecaster::load_default(app, models_dir, stochastic).map_err(pwm_error)?;
-        let f = std::sync::Arc::new(Mutex::new(f));
-        map.insert(key, f.clone());
-        Ok(f)
-    }
-
-    /// Drops the loaded model of `(app, stochastic)` (a new version was installed):
-    /// the next forecast loads the artefact again. Forecasts in flight finish with
-    /// the old model.
-    pub fn invalidate(&self, app: &str, stochastic: bool) {
-        lock(&self.forecasters).remove(&(app.to_string(), stochastic));
-    }
-}
-
-impl ForecastService {
-    /// The loaded world model of an application (loaded on first use, then shared):
-    /// for other resources that forecast (assessments). Blocking: call it from the
-    /// blocking pool.
-    pub fn shared_forecaster(
-        &self,
-        app: std::sync::Arc<dyn crate::app::Application>,
-        stochastic: bool,
-    ) -> Result<std::sync::Arc<Mutex<Forecaster>>, ApiError> {
-        self.forecaster(
-            app,
-            stochastic,
-            &super::world_models::ModelsDir::from_env().0,
-        )
-    }
-
+impl RecentForecasts {
     /// Keeps a forecast's per-step summary for the fan-chart endpoint (the last
     /// [`KEEP`]) and returns its id: `GET /apps/{app}/forecasts/{id}/image.svg`.
     pub fn remember(&self, spec: &crate::traj::Spec, f: &crate::pwm::Forecast) -> String {
@@ -180,7 +118,7 @@ impl ForecastService {
     /// Appends `stored` under a new id, dropping the oldest beyond [`KEEP`].
     fn keep(&self, stored: Stored) -> String {
         let id = uuid::Uuid::new_v4().to_string();
-        let mut recent = lock(&self.recent);
+        let mut recent = self.recent.lock();
         recent.push_back((id.clone(), stored));
         while recent.len() > KEEP {
             recent.pop_front();
@@ -200,9 +138,9 @@ impl ForecastService {
     request_body = ForecastRequest,
     responses(
         (status = 201, description = "The forecast (same JSON as `alpaca forecast`) with its `id`", body = Object),
-        (status = 404, description = "Unknown application", body = crate::error::ErrorBody),
-        (status = 422, description = "Invalid field (named in `details.field`)", body = crate::error::ErrorBody),
-        (status = 503, description = "No trained world model", body = crate::error::ErrorBody)
+        (status = 404, description = "Unknown application", body = crate::api::error::ErrorBody),
+        (status = 422, description = "Invalid field (named in `details.field`)", body = crate::api::error::ErrorBody),
+        (status = 503, description = "No trained world model", body = crate::api::error::ErrorBody)
     ),
     security(("bearer" = []))
 )]
@@ -211,8 +149,7 @@ async fn create_forecast(
     Path(app): Path<String>,
     Json(req): Json<ForecastRequest>,
 ) -> Result<(StatusCode, Json<Value>), ApiError> {
-    let app =
-        crate::pwm::resolve_app(&app).map_err(|_| ApiError::not_found("application", &app))?;
+    let app = crate::service::resolve_app(&app)?;
     let limits = ForecastLimits::default();
     let samples = req.samples.unwrap_or(100);
     if samples == 0 || samples > limits.max_samples {
@@ -230,17 +167,13 @@ async fn create_forecast(
                 .map_err(|e| ApiError::invalid_field(format!("thresholds[{i}]"), e))
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let service = st.ext.get_or_init(ForecastService::default);
     let fc = {
-        let service = service.clone();
+        let models = st.models.clone();
         let app = app.clone();
         let stochastic = req.scenario.stochastic;
-        let dir = super::world_models::models_dir(&st);
-        crate::telemetry::spawn_blocking_with_span(move || {
-            service.forecaster(app, stochastic, &dir)
-        })
-        .await
-        .map_err(ApiError::internal)??
+        crate::telemetry::spawn_blocking_with_span(move || models.forecaster(app, stochastic))
+            .await
+            .map_err(ApiError::internal)??
     };
     let opts = ForecastOptions {
         samples,
@@ -254,7 +187,7 @@ async fn create_forecast(
     let trajectories = req.trajectories;
     let spec = app.spec().clone();
     let (report, stored) = crate::telemetry::spawn_blocking_with_span(move || {
-        let fc = lock(&fc);
+        let fc = fc.lock();
         let history = req
             .history
             .as_ref()
@@ -264,8 +197,8 @@ async fn create_forecast(
     })
     .await
     .map_err(ApiError::internal)?
-    .map_err(pwm_error)?;
-    let id = service.keep(stored);
+    .map_err(crate::service::ServiceError::from)?;
+    let id = st.recent_forecasts.keep(stored);
     let mut report = report;
     if let Some(o) = report.as_object_mut() {
         o.insert("id".into(), Value::String(id));
@@ -294,8 +227,8 @@ pub struct ImageQuery {
     ),
     responses(
         (status = 200, description = "SVG image", content_type = "image/svg+xml", body = String),
-        (status = 404, description = "Unknown forecast", body = crate::error::ErrorBody),
-        (status = 422, description = "Invalid dims", body = crate::error::ErrorBody)
+        (status = 404, description = "Unknown forecast", body = crate::api::error::ErrorBody),
+        (status = 422, description = "Invalid dims", body = crate::api::error::ErrorBody)
     )
 )]
 async fn forecast_image(
@@ -303,8 +236,7 @@ async fn forecast_image(
     Path((app, id)): Path<(String, String)>,
     Query(q): Query<ImageQuery>,
 ) -> Result<Response, ApiError> {
-    let service = st.ext.get_or_init(ForecastService::default);
-    let recent = lock(&service.recent);
+    let recent = st.recent_forecasts.recent.lock();
     let Some((_, f)) = recent.iter().find(|(i, s)| *i == id && s.app == app) else {
         return Err(ApiError::not_found("forecast", &id));
     };

@@ -41,7 +41,7 @@ async fn healthz() -> Json<Health> {
     get,
     path = "/readyz",
     tag = "ops",
-    responses((status = 200, body = Health), (status = 503, body = crate::error::ErrorBody))
+    responses((status = 200, body = Health), (status = 503, body = crate::api::error::ErrorBody))
 )]
 async fn readyz(State(state): State<AppState>) -> Result<Json<Health>, ApiError> {
     if !state.is_ready() {

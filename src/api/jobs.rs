@@ -67,7 +67,7 @@ impl JobStarted {
     request_body = SelfTestRequest,
     responses(
         (status = 202, description = "Job started", body = JobStarted),
-        (status = 422, description = "Invalid field", body = crate::error::ErrorBody),
+        (status = 422, description = "Invalid field", body = crate::api::error::ErrorBody),
     ),
     security(("bearer" = []))
 )]
@@ -125,7 +125,7 @@ pub struct JobQuery {
     path = "/jobs",
     tag = "jobs",
     params(JobQuery),
-    responses((status = 200, body = Vec<JobRecord>), (status = 400, body = crate::error::ErrorBody))
+    responses((status = 200, body = Vec<JobRecord>), (status = 400, body = crate::api::error::ErrorBody))
 )]
 async fn list_jobs(
     State(state): State<AppState>,
@@ -152,7 +152,7 @@ async fn list_jobs(
     path = "/jobs/{id}",
     tag = "jobs",
     params(("id" = String, Path, description = "Job id")),
-    responses((status = 200, body = JobRecord), (status = 404, body = crate::error::ErrorBody))
+    responses((status = 200, body = JobRecord), (status = 404, body = crate::api::error::ErrorBody))
 )]
 async fn get_job(
     State(state): State<AppState>,
@@ -170,8 +170,8 @@ async fn get_job(
     params(("id" = String, Path, description = "Job id")),
     responses(
         (status = 202, description = "Cancellation requested", body = JobRecord),
-        (status = 404, body = crate::error::ErrorBody),
-        (status = 409, description = "The job already finished", body = crate::error::ErrorBody),
+        (status = 404, body = crate::api::error::ErrorBody),
+        (status = 409, description = "The job already finished", body = crate::api::error::ErrorBody),
     ),
     security(("bearer" = []))
 )]

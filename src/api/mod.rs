@@ -24,7 +24,7 @@
 //!     security(("bearer" = [])))]
 //! async fn create_thing(State(st): State<AppState>, Path(app): Path<String>,
 //!                       Json(req): Json<NewThing>) -> Result<(StatusCode, Json<Thing>), ApiError> {
-//!     let app = crate::app::get(&app)?;              // unknown app → 404 JSON
+//!     let app = crate::service::resolve_app(&app)?;  // unknown app → 404 JSON
 //!     let thing = Thing::try_from(req)?;            // AppError::InvalidField → 422 naming the field
 //!     let id = st.store.insert_record(...).await?;  // StoreError → 404/500
 //!     Ok((StatusCode::CREATED, Json(thing)))
@@ -38,15 +38,19 @@
 //! type, 400 malformed JSON, 422 wrong type/unknown/missing field with
 //! `details.field`, 413 too large); [`ApiError`] for every failure; request ids
 //! (`x-request-id`), a tracing span per request, per-route metrics, a timeout.
-//! Heavy work goes to [`AppState::jobs`] (`jobs.spawn`, returns at once) or
+//! Handlers parse, call a use case of [`crate::service`] and render; orchestration a
+//! CLI command or the V&V harness also needs belongs there, not here. Domain errors
+//! convert into [`ApiError`] in one place ([`error`]). Heavy work goes to
+//! `state.jobs` (`jobs.spawn`, returns at once) or
 //! [`crate::telemetry::spawn_blocking_with_span`] — never the async executor.
-//! Events go to [`AppState::hub`] (`hub.publish(topic, kind, json)`).
+//! Events go to `state.hub` (`hub.publish(topic, kind, json)`).
 
 pub mod apps;
 pub mod assessments;
 pub mod auth;
 pub mod conditions;
 pub mod episodes;
+pub mod error;
 pub mod forecasts;
 pub mod health;
 pub mod jobs;
@@ -59,8 +63,6 @@ pub mod tls;
 pub mod trajectories;
 pub mod world_models;
 
-use std::any::{Any, TypeId};
-use std::collections::HashMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -80,100 +82,54 @@ use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 use utoipa_axum::router::OpenApiRouter;
 
-pub use crate::error::{self as error, ApiError, ErrorBody};
+pub use error::{ApiError, ErrorBody};
 pub use json::Json;
 
 use crate::config::Settings;
-use crate::jobs::JobRunner;
-use crate::store::Store;
-use stream::StreamHub;
+use crate::service::Services;
 
-/// Everything a handler needs. Cheap to clone (all `Arc`s / pools).
+/// Everything a handler needs: the [`Services`] (store, jobs, hub, model registry,
+/// live sessions — reachable directly, `state.store`, through `Deref`) plus what
+/// only the HTTP front end has. Cheap to clone (all `Arc`s / pools).
 #[derive(Clone)]
 pub struct AppState {
-    /// The effective configuration.
-    pub settings: Arc<Settings>,
-    /// The SQLite repository.
-    pub store: Store,
-    /// The background job runner.
-    pub jobs: JobRunner,
-    /// The websocket topic hub.
-    pub hub: StreamHub,
+    /// The transport-neutral services the handlers call.
+    pub services: Services,
     /// Request/job metrics.
     pub metrics: Arc<metrics::Metrics>,
     /// Accepted bearer tokens.
     pub auth: Arc<auth::Tokens>,
     /// False while starting and once shutdown began (`/readyz` answers 503).
     pub ready: Arc<AtomicBool>,
-    /// Typed slots for state owned by other modules (loaded models, caches).
-    pub ext: Extensions,
+    /// Recent forecasts kept for their fan charts.
+    pub recent_forecasts: Arc<forecasts::RecentForecasts>,
+}
+
+impl std::ops::Deref for AppState {
+    type Target = Services;
+
+    fn deref(&self) -> &Services {
+        &self.services
+    }
 }
 
 impl AppState {
-    /// Builds the state: connects and migrates the store, starts the job runner
-    /// (marking leftover `running` jobs `interrupted`).
+    /// Builds the state: starts the services (connects and migrates the store, starts
+    /// the job runner, marking leftover `running` jobs `interrupted`).
     pub async fn new(settings: Settings, tokens: auth::Tokens) -> anyhow::Result<AppState> {
-        use anyhow::Context;
-        let store = Store::connect(&settings)
-            .await
-            .with_context(|| format!("opening the database {}", settings.database_url()))?;
-        store
-            .migrate()
-            .await
-            .context("applying database migrations")?;
-        let hub = StreamHub::new(settings.stream.topic_buffer);
-        let jobs = JobRunner::new(store.clone(), hub.clone(), settings.jobs.max_concurrent)
-            .await
-            .context("starting the job runner")?;
+        let services = Services::start(settings).await?;
         Ok(AppState {
-            settings: Arc::new(settings),
-            store,
-            jobs,
-            hub,
+            services,
             metrics: Arc::new(metrics::Metrics::default()),
             auth: Arc::new(tokens),
             ready: Arc::new(AtomicBool::new(false)),
-            ext: Extensions::default(),
+            recent_forecasts: Arc::default(),
         })
     }
 
     /// True when `/readyz` should answer 200.
     pub fn is_ready(&self) -> bool {
         self.ready.load(Ordering::SeqCst)
-    }
-}
-
-/// A type map for state other modules attach to [`AppState`] without changing it:
-/// `state.ext.get_or_init(|| ModelCache::default())` returns the one `Arc<ModelCache>`.
-#[derive(Clone, Default)]
-pub struct Extensions {
-    map: Arc<parking_lot::Mutex<HashMap<TypeId, Arc<dyn Any + Send + Sync>>>>,
-}
-
-impl Extensions {
-    /// The value of type `T`, created with `init` on first use.
-    pub fn get_or_init<T: Any + Send + Sync>(&self, init: impl FnOnce() -> T) -> Arc<T> {
-        let mut map = self.map.lock();
-        let entry = map
-            .entry(TypeId::of::<T>())
-            .or_insert_with(|| Arc::new(init()));
-        match entry.clone().downcast::<T>() {
-            Ok(v) => v,
-            Err(_) => unreachable!("the map is keyed by TypeId"),
-        }
-    }
-
-    /// The value of type `T`, if set.
-    pub fn get<T: Any + Send + Sync>(&self) -> Option<Arc<T>> {
-        self.map
-            .lock()
-            .get(&TypeId::of::<T>())
-            .and_then(|v| v.clone().downcast::<T>().ok())
-    }
-
-    /// Sets (replaces) the value of type `T`.
-    pub fn insert<T: Any + Send + Sync>(&self, value: T) {
-        self.map.lock().insert(TypeId::of::<T>(), Arc::new(value));
     }
 }
 

@@ -32,7 +32,7 @@ Mutating endpoints need `Authorization: Bearer <token>` (tokens from config; `ma
 Every failure answers `{\"error\":{\"code\",\"message\",\"details\"}}`. \
 Live events: websocket `/api/v1/stream`."
     ),
-    components(schemas(crate::error::ErrorBody, crate::error::ErrorObject)),
+    components(schemas(crate::api::error::ErrorBody, crate::api::error::ErrorObject)),
     modifiers(&BearerScheme),
     tags(
         (name = "ops", description = "Health, readiness, metrics"),

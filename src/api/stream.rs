@@ -1,5 +1,5 @@
-//! The stream: a topic hub ([`StreamHub`]) and the websocket endpoint
-//! `WS /api/v1/stream` that lets clients subscribe to its topics.
+//! The websocket endpoint `WS /api/v1/stream` that lets clients subscribe to the
+//! topics of the stream hub ([`crate::hub::StreamHub`], re-exported here).
 //!
 //! **Publishing** (from anywhere, sync, never blocks): `state.hub.publish("runs/42",
 //! "trajectory", json!({...}))`, or `ctx.publish(...)` inside a job. Topics in use:
@@ -32,198 +32,22 @@
 
 use std::collections::HashMap;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use axum::extract::State;
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::response::Response;
 use futures::{SinkExt, StreamExt};
-use parking_lot::Mutex;
 use serde_json::{Value, json};
 use tokio::sync::{broadcast, mpsc};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use super::AppState;
-use crate::store::{now_micros, rfc3339};
+pub use crate::hub::{HubStats, PublishHandler, StreamEvent, StreamHub, validate_topic};
 
 /// The name clients can check in the `connected` status.
 pub const PROTOCOL: &str = "alpaca.stream.v1";
-
-/// One published event, serialised once and shared by every subscriber.
-#[derive(Clone, Debug)]
-pub struct StreamEvent {
-    /// Topic it was published on.
-    pub topic: String,
-    /// Event kind (`progress`, `status`, `trajectory` …).
-    pub kind: String,
-    /// Hub-wide sequence number.
-    pub seq: u64,
-    /// The complete `{"op":"event",…}` message.
-    pub text: Utf8Bytes,
-}
-
-/// Topic → bounded broadcast ring. Cheap to clone.
-#[derive(Clone)]
-pub struct StreamHub {
-    inner: Arc<HubInner>,
-}
-
-struct HubInner {
-    topics: Mutex<HashMap<String, broadcast::Sender<Arc<StreamEvent>>>>,
-    topic_buffer: usize,
-    seq: AtomicU64,
-    published: AtomicU64,
-    delivered: AtomicU64,
-    lagged: AtomicU64,
-    clients: AtomicU64,
-    closing: tokio::sync::watch::Sender<bool>,
-    handlers: Mutex<Vec<(String, PublishHandler)>>,
-}
-
-/// Handles a client's `publish` message on a topic (called on the async executor:
-/// it must be quick and must not block — validate and hand the work on). `Ok(ack)`
-/// fields are merged into the `accepted` status reply; `Err((code, message))`
-/// becomes an `error` reply. The socket stays open either way.
-pub type PublishHandler = Arc<dyn Fn(&str, Value) -> Result<Value, (String, String)> + Send + Sync>;
-
-/// Counters for `/metrics`.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct HubStats {
-    /// Events published (on any topic).
-    pub published: u64,
-    /// Events handed to a client's queue.
-    pub delivered: u64,
-    /// Events skipped by slow clients (sum of `lagged` counts).
-    pub lagged: u64,
-    /// Connected websocket clients.
-    pub clients: u64,
-    /// Topics with at least one subscriber.
-    pub topics: u64,
-}
-
-impl StreamHub {
-    /// A hub whose topics buffer `topic_buffer` events each.
-    pub fn new(topic_buffer: usize) -> Self {
-        StreamHub {
-            inner: Arc::new(HubInner {
-                topics: Mutex::new(HashMap::new()),
-                topic_buffer: topic_buffer.max(1),
-                seq: AtomicU64::new(0),
-                published: AtomicU64::new(0),
-                delivered: AtomicU64::new(0),
-                lagged: AtomicU64::new(0),
-                clients: AtomicU64::new(0),
-                closing: tokio::sync::watch::Sender::new(false),
-                handlers: Mutex::new(Vec::new()),
-            }),
-        }
-    }
-
-    /// Publishes an event; returns how many subscribers it reached (0 when nobody
-    /// listens: the event is dropped). Never blocks; callable from any thread.
-    pub fn publish(&self, topic: &str, kind: &str, data: Value) -> usize {
-        let seq = self.inner.seq.fetch_add(1, Ordering::Relaxed) + 1;
-        self.inner.published.fetch_add(1, Ordering::Relaxed);
-        let mut topics = self.inner.topics.lock();
-        let Some(tx) = topics.get(topic) else {
-            return 0;
-        };
-        let msg = json!({
-            "op": "event", "topic": topic, "kind": kind, "seq": seq,
-            "ts": rfc3339(now_micros()), "data": data,
-        });
-        let ev = Arc::new(StreamEvent {
-            topic: topic.into(),
-            kind: kind.into(),
-            seq,
-            text: Utf8Bytes::from(msg.to_string()),
-        });
-        match tx.send(ev) {
-            Ok(n) => n,
-            Err(_) => {
-                topics.remove(topic);
-                0
-            }
-        }
-    }
-
-    /// A receiver of a topic's future events (for in-process consumers and tests).
-    pub fn subscribe(&self, topic: &str) -> broadcast::Receiver<Arc<StreamEvent>> {
-        let mut topics = self.inner.topics.lock();
-        if let Some(tx) = topics.get(topic) {
-            return tx.subscribe();
-        }
-        let (tx, rx) = broadcast::channel(self.inner.topic_buffer);
-        topics.insert(topic.to_string(), tx);
-        rx
-    }
-
-    /// Topics with subscribers, sorted, with their subscriber counts.
-    pub fn topics(&self) -> Vec<(String, usize)> {
-        let mut v: Vec<(String, usize)> = self
-            .inner
-            .topics
-            .lock()
-            .iter()
-            .map(|(k, tx)| (k.clone(), tx.receiver_count()))
-            .filter(|(_, n)| *n > 0)
-            .collect();
-        v.sort();
-        v
-    }
-
-    /// Lets clients `publish` on topics starting with `prefix` (e.g. `live/`): their
-    /// messages go to `handler`. Registering the same prefix again replaces it.
-    pub fn on_publish(&self, prefix: &str, handler: PublishHandler) {
-        let mut hs = self.inner.handlers.lock();
-        hs.retain(|(p, _)| p != prefix);
-        hs.push((prefix.to_string(), handler));
-    }
-
-    fn publish_handler(&self, topic: &str) -> Option<PublishHandler> {
-        self.inner
-            .handlers
-            .lock()
-            .iter()
-            .filter(|(p, _)| topic.starts_with(p.as_str()))
-            .max_by_key(|(p, _)| p.len())
-            .map(|(_, h)| h.clone())
-    }
-
-    /// Closes every websocket client (code 1001, "server shutting down"); used at shutdown.
-    pub fn close_all(&self) {
-        self.inner.closing.send_replace(true);
-    }
-
-    /// Counters for `/metrics`.
-    pub fn stats(&self) -> HubStats {
-        HubStats {
-            published: self.inner.published.load(Ordering::Relaxed),
-            delivered: self.inner.delivered.load(Ordering::Relaxed),
-            lagged: self.inner.lagged.load(Ordering::Relaxed),
-            clients: self.inner.clients.load(Ordering::Relaxed),
-            topics: self.topics().len() as u64,
-        }
-    }
-}
-
-/// Checks a topic name: 1–200 characters of `A-Z a-z 0-9 _ - . / :`.
-pub fn validate_topic(topic: &str) -> Result<(), String> {
-    if topic.is_empty() || topic.len() > 200 {
-        return Err("topic must be 1 to 200 characters".into());
-    }
-    if let Some(c) = topic
-        .chars()
-        .find(|c| !(c.is_ascii_alphanumeric() || "_-./:".contains(*c)))
-    {
-        return Err(format!(
-            "topic contains `{c}`; allowed: letters, digits and _ - . / :"
-        ));
-    }
-    Ok(())
-}
 
 /// Routes of this resource (`/stream`, nested under `/api/v1`).
 pub fn router() -> OpenApiRouter<AppState> {
@@ -237,7 +61,7 @@ pub fn router() -> OpenApiRouter<AppState> {
     tag = "stream",
     responses(
         (status = 101, description = "Switching to the websocket protocol `alpaca.stream.v1`: JSON messages tagged with `op` (subscribe, unsubscribe, ping → status, event, lagged, pong, error)"),
-        (status = 400, description = "Not a websocket upgrade request", body = crate::error::ErrorBody),
+        (status = 400, description = "Not a websocket upgrade request", body = crate::api::error::ErrorBody),
     )
 )]
 async fn stream(State(state): State<AppState>, ws: WebSocketUpgrade) -> Response {
@@ -248,7 +72,7 @@ async fn stream(State(state): State<AppState>, ws: WebSocketUpgrade) -> Response
 }
 
 async fn client_session(socket: WebSocket, hub: StreamHub, cfg: crate::config::StreamSettings) {
-    hub.inner.clients.fetch_add(1, Ordering::Relaxed);
+    hub.client_connected(true);
     let (mut sink, mut source) = socket.split();
     let (out_tx, mut out_rx) = mpsc::channel::<Message>(cfg.client_buffer.max(1));
     let writer = tokio::spawn(async move {
@@ -275,7 +99,7 @@ async fn client_session(socket: WebSocket, hub: StreamHub, cfg: crate::config::S
     let interval = Duration::from_secs(cfg.ping_interval_secs.max(1));
     let mut ticker = tokio::time::interval_at(tokio::time::Instant::now() + interval, interval);
     let mut last_seen = Instant::now();
-    let mut closing = hub.inner.closing.subscribe();
+    let mut closing = hub.closing();
     loop {
         if *closing.borrow_and_update() {
             let _ = out_tx
@@ -321,7 +145,7 @@ async fn client_session(socket: WebSocket, hub: StreamHub, cfg: crate::config::S
     }
     drop(out_tx);
     let _ = tokio::time::timeout(Duration::from_secs(2), writer).await;
-    hub.inner.clients.fetch_sub(1, Ordering::Relaxed);
+    hub.client_connected(false);
 }
 
 fn error_msg(code: &str, message: &str, id: Option<&Value>) -> Value {
@@ -477,11 +301,14 @@ async fn forward(
     loop {
         let msg = match rx.recv().await {
             Ok(ev) => {
-                hub.inner.delivered.fetch_add(1, Ordering::Relaxed);
-                Message::Text(ev.text.clone())
+                hub.count_delivered();
+                Message::Text(
+                    Utf8Bytes::try_from(ev.text.clone())
+                        .unwrap_or_else(|_| Utf8Bytes::from_static("{}")),
+                )
             }
             Err(broadcast::error::RecvError::Lagged(n)) => {
-                hub.inner.lagged.fetch_add(n, Ordering::Relaxed);
+                hub.count_lagged(n);
                 Message::Text(Utf8Bytes::from(
                     json!({"op": "lagged", "topic": topic, "missed": n}).to_string(),
                 ))
@@ -513,7 +340,7 @@ mod tests {
             other => panic!("expected lag, got {other:?}"),
         }
         let ev = rx.recv().await.unwrap();
-        let v: Value = serde_json::from_str(ev.text.as_str()).unwrap();
+        let v: Value = serde_json::from_slice(&ev.text).unwrap();
         assert_eq!(
             (v["op"].as_str(), v["data"].as_i64(), v["topic"].as_str()),
             (Some("event"), Some(6), Some("t"))

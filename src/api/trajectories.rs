@@ -26,7 +26,7 @@ pub fn router() -> OpenApiRouter<AppState> {
     params(("id" = String, Path, description = "Trajectory id")),
     responses(
         (status = 200, body = Trajectory),
-        (status = 404, description = "No such trajectory", body = crate::error::ErrorBody),
+        (status = 404, description = "No such trajectory", body = crate::api::error::ErrorBody),
     )
 )]
 async fn get_trajectory(
@@ -44,7 +44,7 @@ async fn get_trajectory(
     params(("id" = String, Path, description = "Trajectory id")),
     responses(
         (status = 200, description = "SVG image", content_type = "image/svg+xml", body = String),
-        (status = 404, description = "No such trajectory", body = crate::error::ErrorBody),
+        (status = 404, description = "No such trajectory", body = crate::api::error::ErrorBody),
     )
 )]
 async fn get_trajectory_svg(

@@ -5,21 +5,19 @@
 //! [`crate::app::get`] and talks to the [`Application`] trait only, so every
 //! registered application gets these commands unchanged.
 
-use std::collections::BTreeMap;
 use std::io::{BufRead, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
 
 use super::{
     Application, EpisodeRequest, Expectations, Scenario, ScenarioRange, TrainOptions, Trajectory,
     get, run_episode, run_episodes_parallel,
 };
+use crate::service::episodes::{EpisodesRequest, sample_scenarios};
 
 /// Arguments of `simulate`.
 #[derive(Debug, clap::Args)]
@@ -95,16 +93,7 @@ pub fn parse_expectations(
     if let Some(v) = min_speed {
         e.min_speed = Some(v);
     }
-    if let Some(v) = e.min_speed
-        && (!v.is_finite() || v < 0.0)
-    {
-        bail!("invalid expectations.min_speed: must be a finite number ≥ 0");
-    }
-    if let Some(w) = e.weight
-        && !w.is_finite()
-    {
-        bail!("invalid expectations.weight: must be finite");
-    }
+    e.validate()?;
     Ok(e)
 }
 
@@ -144,46 +133,14 @@ pub fn read_trajectories(path: &Path) -> anyhow::Result<Vec<Trajectory>> {
     Ok(out)
 }
 
-/// Samples `n` scenarios with a seeded stream inside `range`.
-pub fn sample_scenarios(
-    app: &dyn Application,
-    n: usize,
-    seed: u64,
-    range: &ScenarioRange,
-    stochastic: bool,
-) -> anyhow::Result<Vec<Scenario>> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..n)
-        .map(|_| {
-            app.sample_scenario(&mut rng, range, stochastic)
-                .map_err(anyhow::Error::from)
-        })
-        .collect()
-}
-
 /// The range of `--range` overlaid with the named condition's range.
 pub fn resolve_range(
     app: &dyn Application,
     range: Option<&str>,
     condition: Option<&str>,
 ) -> anyhow::Result<ScenarioRange> {
-    let mut r = match range {
-        Some(t) => parse_range(t)?,
-        None => ScenarioRange::default(),
-    };
-    if let Some(name) = condition {
-        let conds = app.conditions();
-        let Some(c) = conds.iter().find(|c| c.name == name) else {
-            let names: Vec<&str> = conds.iter().map(|c| c.name.as_str()).collect();
-            bail!(
-                "invalid condition: unknown `{name}` for `{}` (known: {})",
-                app.spec().app,
-                names.join(", ")
-            );
-        };
-        r = r.overlay(&c.range);
-    }
-    Ok(r)
+    let r = range.map(parse_range).transpose()?;
+    Ok(crate::service::episodes::resolve_range(app, r, condition)?)
 }
 
 fn with_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> anyhow::Result<T> {
@@ -196,60 +153,32 @@ fn with_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> anyhow
     Ok(pool.install(f))
 }
 
-/// Counts, success rate, end reasons, behaviour patterns and mean metrics.
-pub fn summarize(app: &dyn Application, trajs: &[Trajectory]) -> Value {
-    let n = trajs.len().max(1) as f64;
-    let mut reasons: BTreeMap<String, usize> = BTreeMap::new();
-    let mut behaviours: BTreeMap<String, usize> = BTreeMap::new();
-    let mut sums: BTreeMap<String, f64> = BTreeMap::new();
-    let mut successes = 0;
-    let mut steps = 0usize;
-    for t in trajs {
-        *reasons.entry(t.outcome.reason.clone()).or_default() += 1;
-        if let Some(b) = app.behaviour(t) {
-            *behaviours.entry(b).or_default() += 1;
-        }
-        successes += t.outcome.success as usize;
-        steps += t.outcome.steps;
-        for (k, v) in &t.outcome.metrics {
-            *sums.entry(k.clone()).or_default() += v;
-        }
-    }
-    let frac = |m: &BTreeMap<String, usize>| -> Value {
-        m.iter()
-            .map(|(k, c)| {
-                (
-                    k.clone(),
-                    json!({"count": c, "fraction": (*c as f64 / n * 1e4).round() / 1e4}),
-                )
-            })
-            .collect()
-    };
-    json!({
-        "app": app.spec().app,
-        "episodes": trajs.len(),
-        "successes": successes,
-        "success_rate": (successes as f64 / n * 1e4).round() / 1e4,
-        "mean_steps": (steps as f64 / n * 100.0).round() / 100.0,
-        "reasons": frac(&reasons),
-        "behaviours": frac(&behaviours),
-        "mean_metrics": sums.iter().map(|(k, v)| (k.clone(), json!((v / n * 1e4).round() / 1e4))).collect::<serde_json::Map<_, _>>(),
-    })
-}
-
 /// Runs `simulate`.
 pub fn run_simulate(args: SimulateArgs) -> anyhow::Result<()> {
     let app = get(&args.app)
         .map_err(|e| anyhow::anyhow!("invalid app: {e} (known: {})", known_apps()))?;
     let expectations = parse_expectations(args.expectations.as_deref(), args.expect_min_speed)?;
-    let scenarios = match &args.scenarios {
+    // The same request `POST …/episodes` takes, validated by the same code.
+    let mut req = EpisodesRequest {
+        policy: args.policy.clone(),
+        episodes: Some(args.episodes),
+        seed: args.seed,
+        stochastic: args.stochastic,
+        expectations: Some(expectations),
+        store: false,
+        ..EpisodesRequest::default()
+    };
+    match &args.scenarios {
         Some(path) => {
             let s = read_scenarios(path)?;
             for (i, sc) in s.iter().enumerate() {
                 app.validate_scenario(sc)
                     .with_context(|| format!("{} line {}", path.display(), i + 1))?;
             }
-            s
+            if s.is_empty() {
+                bail!("{}: no scenarios", path.display());
+            }
+            req.scenarios = Some(s);
         }
         None => {
             if args.episodes < 1 {
@@ -258,35 +187,12 @@ pub fn run_simulate(args: SimulateArgs) -> anyhow::Result<()> {
                     args.episodes
                 );
             }
-            let range = resolve_range(
-                app.as_ref(),
-                args.range.as_deref(),
-                args.condition.as_deref(),
-            )?;
-            sample_scenarios(
-                app.as_ref(),
-                args.episodes as usize,
-                args.seed,
-                &range,
-                args.stochastic,
-            )?
+            req.range = args.range.as_deref().map(parse_range).transpose()?;
+            req.condition = args.condition.clone();
         }
-    };
-    // Check the policy once before fanning out.
-    app.agent(&args.policy)?;
-    let reqs: Vec<EpisodeRequest> = scenarios
-        .into_iter()
-        .map(|scenario| EpisodeRequest {
-            scenario,
-            policy: args.policy.clone(),
-            expectations: expectations.clone(),
-        })
-        .collect();
-    let results = with_threads(args.threads, || run_episodes_parallel(app.as_ref(), &reqs))?;
-    let mut trajs = Vec::with_capacity(results.len());
-    for (i, r) in results.into_iter().enumerate() {
-        trajs.push(r.with_context(|| format!("episode {i}"))?);
     }
+    let plan = req.plan(app.clone())?;
+    let trajs = with_threads(args.threads, || plan.run())??;
     if !args.no_output {
         let sink: Box<dyn Write> = match &args.out {
             Some(p) => Box::new(
@@ -305,7 +211,10 @@ pub fn run_simulate(args: SimulateArgs) -> anyhow::Result<()> {
     if args.summary {
         eprintln!(
             "{}",
-            serde_json::to_string_pretty(&summarize(app.as_ref(), &trajs))?
+            serde_json::to_string_pretty(&crate::service::episodes::summarize(
+                app.as_ref(),
+                &trajs
+            ))?
         );
     }
     Ok(())

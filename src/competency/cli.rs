@@ -8,13 +8,13 @@ use std::sync::Arc;
 use anyhow::{Context, bail};
 
 use super::bench::{RecordedEpisode, SweepRow, SweepSetup, calibrate_model_error, sweep};
-use super::forecasters::{PwmForecaster, SimulatorForecaster};
+use super::forecasters::PwmForecaster;
 use super::synthetic::{Drift, DriftForecaster};
 use super::{
-    AssessConfig, Forecaster, GoaForm, History, MonitorConfig, OutcomeRequest, ProportionInterval,
-    SurpriseConfig, SurpriseMethod, assess, fmt_num, resolve_requests,
+    Calibration, GoaForm, MonitorConfig, OutcomeRequest, ProportionInterval, SurpriseConfig,
+    SurpriseMethod, fmt_num, resolve_requests, spec_floors,
 };
-use crate::app::{Application, EpisodeRequest, Expectations, Scenario, ScenarioRange, Spec};
+use crate::app::{Application, EpisodeRequest, Expectations, Scenario, ScenarioRange};
 use crate::pwm::ModelKind;
 
 /// Where Monte-Carlo samples come from.
@@ -80,40 +80,6 @@ impl From<CorrectionKind> for super::DimCorrection {
             CorrectionKind::None => super::DimCorrection::None,
             CorrectionKind::Sidak => super::DimCorrection::Sidak,
         }
-    }
-}
-
-/// A stored spread–skill calibration of an application's world model for ET-GOA
-/// (`alpaca bench etgoa --calibration-out`); the live sessions load
-/// `models/<app>/etgoa-calibration.json` when it exists.
-#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
-pub struct Calibration {
-    /// Application id.
-    pub app: String,
-    /// Version of the world model it was measured on.
-    pub model_version: String,
-    /// Held-out episodes used.
-    pub episodes: usize,
-    /// Forecast samples per calibration forecast.
-    pub samples: usize,
-    /// Forecasts from every `stride`-th step.
-    pub stride: usize,
-    /// Extra forecast error `[lead − 1][state dim]` (state units).
-    pub model_error: Vec<Vec<f64>>,
-}
-
-impl Calibration {
-    /// Reads a calibration file.
-    pub fn read(path: &std::path::Path) -> anyhow::Result<Calibration> {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        serde_json::from_str(&text)
-            .with_context(|| format!("{}: not an ET-GOA calibration", path.display()))
-    }
-
-    /// The default calibration file of an application.
-    pub fn default_path(models_dir: &std::path::Path, app: &str) -> PathBuf {
-        models_dir.join(app).join("etgoa-calibration.json")
     }
 }
 
@@ -235,70 +201,50 @@ fn read_scenarios(path: &PathBuf) -> anyhow::Result<Vec<Scenario>> {
     Ok(out)
 }
 
-/// Runs `alpaca assess`.
+/// Runs `alpaca assess`: each scenario goes through the same request, validation
+/// and assessment as `POST /apps/{app}/assessments` ([`crate::service::assess`]),
+/// with the world models of `--models`; scenario `i` (0-based) uses seed `--seed + i`.
 pub fn run_assess(args: AssessArgs) -> anyhow::Result<()> {
+    use crate::service::assess::{AssessmentRequest, SampleSource, assess as run};
     let app: Arc<dyn Application> = crate::app::get(&args.app)?;
     let requests: Vec<OutcomeRequest> = args
         .outcomes
         .iter()
         .map(|s| parse_outcome(s))
         .collect::<anyhow::Result<_>>()?;
-    let resolved = resolve_requests(&requests, &app.outcome_metrics())?;
-    if !(2..=100_000).contains(&args.samples) {
-        bail!("--samples must be between 2 and 100000");
-    }
-    let cfg = AssessConfig {
-        confidence: args.confidence,
-        interval: args.interval.into(),
-        ..AssessConfig::default()
-    };
-    cfg.validate()?;
+    resolve_requests(&requests, &app.outcome_metrics())?;
     let kind: ModelKind = args
         .kind
         .parse()
         .map_err(|e: String| anyhow::anyhow!("--kind: {e}"))?;
     tch::set_num_threads(1);
-    let mut pwm_cache: Option<(bool, Arc<parking_lot::Mutex<crate::pwm::Forecaster>>)> = None;
+    let models = crate::service::ModelRegistry::new(args.models.clone());
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     for (i, scenario) in read_scenarios(&args.scenario)?.into_iter().enumerate() {
-        app.validate_scenario(&scenario)
-            .with_context(|| format!("scenario {}", i + 1))?;
-        let obs = app.initial_observation(&scenario)?;
-        let t0 = std::time::Instant::now();
-        let samples = match args.forecaster {
-            ForecasterKind::Pwm => {
-                let model = match &pwm_cache {
-                    Some((st, m)) if *st == scenario.stochastic => m.clone(),
-                    _ => {
-                        let m = PwmForecaster::load_default(
-                            app.clone(),
-                            &args.models,
-                            scenario.stochastic,
-                        )?;
-                        pwm_cache = Some((scenario.stochastic, m.clone()));
-                        m
-                    }
-                };
-                let mut f = PwmForecaster::new(
-                    model,
-                    scenario.clone(),
-                    kind,
-                    args.seed.wrapping_add(i as u64),
-                );
-                f.forecast(&History::new(obs.state, obs.task), args.samples)?
-            }
-            ForecasterKind::Simulator => {
-                let mut f = SimulatorForecaster::new(app.clone(), scenario.clone(), &args.policy);
-                f.forecast(&History::new(obs.state, obs.task), args.samples)?
-            }
+        let req = AssessmentRequest {
+            scenario,
+            outcomes: requests.clone(),
+            samples: Some(args.samples),
+            confidence: Some(args.confidence),
+            interval: Some(args.interval.into()),
+            forecaster: match args.forecaster {
+                ForecasterKind::Pwm => SampleSource::Pwm,
+                ForecasterKind::Simulator => SampleSource::Simulator,
+            },
+            kind: Some(kind),
+            seed: Some(args.seed.wrapping_add(i as u64)),
+            policy: Some(args.policy.clone()),
         };
-        let a = assess(&samples.outcomes, &resolved, &cfg)?;
-        let secs = t0.elapsed().as_secs_f64();
+        let plan = req
+            .plan(app.clone())
+            .with_context(|| format!("scenario {}", i + 1))?;
+        let result = run(&models, &plan).with_context(|| format!("scenario {}", i + 1))?;
+        let (a, secs) = (&result.assessment, result.seconds);
         if args.json {
             let line = serde_json::json!({
-                "app": args.app, "scenario": scenario, "forecaster": format!("{:?}", args.forecaster).to_lowercase(),
-                "seconds": secs, "assessment": a,
+                "app": args.app, "scenario": plan.scenario, "forecaster": format!("{:?}", args.forecaster).to_lowercase(),
+                "seconds": secs, "assessment": a, "model_version": result.model_version,
             });
             writeln!(out, "{line}")?;
         } else {
@@ -306,7 +252,7 @@ pub fn run_assess(args: AssessArgs) -> anyhow::Result<()> {
                 out,
                 "# scenario {} (seed {}), {} samples from the {:?} forecaster, {:.2} s",
                 i + 1,
-                scenario.seed,
+                plan.scenario.seed,
                 a.n_samples,
                 args.forecaster,
                 secs
@@ -451,17 +397,6 @@ pub fn run_bench_etgoa(args: BenchEtgoaArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Default σ floor of each state dimension, as a fraction of its nominal range.
-pub const DEFAULT_FLOOR_FRAC: f64 = 0.01;
-
-/// σ floors from a spec: `frac` × (high − low) per state dimension (at least 1e-6).
-pub fn spec_floors(spec: &Spec, frac: f64) -> Vec<f64> {
-    spec.state
-        .iter()
-        .map(|d| (frac * f64::from(d.high - d.low).abs()).max(1e-6))
-        .collect()
-}
-
 /// Plays `--episodes` episodes of a real application on its simulator, then sweeps δ
 /// with world-model forecasts.
 fn bench_app(
@@ -471,7 +406,7 @@ fn bench_app(
     base: &MonitorConfig,
 ) -> anyhow::Result<Vec<SweepRow>> {
     tch::set_num_threads(1);
-    let app = crate::pwm::resolve_app(id)?;
+    let app = crate::app::get(id)?;
     let spec = app.spec().clone();
     let resolved = resolve_requests(requests, &app.outcome_metrics())?;
     let kind: ModelKind = args
@@ -479,7 +414,7 @@ fn bench_app(
         .parse()
         .map_err(|e: String| anyhow::anyhow!("--kind: {e}"))?;
     let model = PwmForecaster::load_default(app.clone(), &args.models, args.stochastic)?;
-    let scenarios = crate::app::cli::sample_scenarios(
+    let scenarios = crate::service::episodes::sample_scenarios(
         app.as_ref(),
         args.episodes,
         args.seed,
@@ -516,7 +451,7 @@ fn bench_app(
         cfg.surprise.model_error = cal.model_error;
     } else if args.calibration_episodes > 0 {
         let t0 = std::time::Instant::now();
-        let cal_scenarios = crate::app::cli::sample_scenarios(
+        let cal_scenarios = crate::service::episodes::sample_scenarios(
             app.as_ref(),
             args.calibration_episodes,
             args.seed.wrapping_add(1_000_003),

@@ -55,7 +55,7 @@ impl PwmForecaster {
     ) -> Result<Arc<Mutex<crate::pwm::Forecaster>>, CompetencyError> {
         crate::pwm::Forecaster::load_default(app, models_dir, stochastic)
             .map(|f| Arc::new(Mutex::new(f)))
-            .map_err(|e| CompetencyError::Forecast(format!("world model unavailable: {e}")))
+            .map_err(|e| CompetencyError::ModelUnavailable(e.to_string()))
     }
 }
 

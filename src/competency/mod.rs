@@ -18,6 +18,7 @@
 //! [`crate::app::Application::outcome_metrics`], forecasts from any [`Forecaster`].
 
 pub mod bench;
+mod calibration;
 pub mod cli;
 mod etgoa;
 pub mod forecasters;
@@ -27,6 +28,7 @@ pub mod stats;
 mod surprise;
 pub mod synthetic;
 
+pub use calibration::{Calibration, DEFAULT_FLOOR_FRAC, spec_floors};
 pub use etgoa::{
     ActualOutcome, EtGoa, Forecaster, History, MonitorConfig, ObservedStep, Samples, StepReport,
     Trigger, check_observation, check_vec,
@@ -55,6 +57,9 @@ pub enum CompetencyError {
     /// The forecaster failed.
     #[error("forecast failed: {0}")]
     Forecast(String),
+    /// The forecaster's trained model is missing or unreadable.
+    #[error("world model unavailable: {0}")]
+    ModelUnavailable(String),
 }
 
 impl CompetencyError {
@@ -73,6 +78,7 @@ impl From<crate::app::AppError> for CompetencyError {
             crate::app::AppError::InvalidField { field, message } => {
                 CompetencyError::InvalidField { field, message }
             }
+            crate::app::AppError::Model(m) => CompetencyError::ModelUnavailable(m),
             other => CompetencyError::Forecast(other.to_string()),
         }
     }

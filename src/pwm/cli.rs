@@ -10,7 +10,7 @@ use serde::Deserialize;
 use super::{
     EvalConfig, ForecastLimits, ForecastOptions, Forecaster, ModelConfig, ModelKind, Precision,
     Threshold, TrainConfig, artefact_name, checkpoint_dir, evaluate_calibration,
-    load_or_generate_data, resolve_app, train,
+    load_or_generate_data, train,
 };
 use crate::traj::Scenario;
 
@@ -102,7 +102,7 @@ pub struct PwmTrainArgs {
 pub fn run_pwm_train(a: PwmTrainArgs) -> anyhow::Result<()> {
     tch::set_num_threads(a.threads.max(1));
     tch::set_num_interop_threads(1);
-    let app = resolve_app(&a.app)?;
+    let app = crate::app::get(&a.app)?;
     let ckpt = checkpoint_dir(&a.data_dir, &a.app, a.stochastic);
     if a.fresh {
         let _ = std::fs::remove_dir_all(&ckpt);
@@ -169,16 +169,22 @@ pub fn run_pwm_train(a: PwmTrainArgs) -> anyhow::Result<()> {
         },
     )?;
     pb.finish_and_clear();
-    let dir = a.models.join(&a.app);
+    // The same versioned install as the server's training job: a version
+    // directory, then the served files replaced by rename.
+    let vdir = crate::service::ModelRegistry::new(a.models.clone()).install(
+        &a.app,
+        a.stochastic,
+        &model,
+    )?;
     let name = artefact_name(a.stochastic);
-    model.save(&dir, name)?;
     let t = &model.meta.training;
     println!(
         "{}",
         serde_json::json!({
             "app": a.app,
             "version": model.meta.version,
-            "artefact": dir.join(name).display().to_string(),
+            "artefact": a.models.join(&a.app).join(name).display().to_string(),
+            "version_dir": vdir.display().to_string(),
             "trajectories": t.trajectories,
             "transitions": t.transitions,
             "wall_s": t.wall_s,
@@ -234,7 +240,7 @@ pub struct PwmEvalArgs {
 pub fn run_pwm_eval(a: PwmEvalArgs) -> anyhow::Result<()> {
     tch::set_num_threads(a.threads.max(1));
     tch::set_num_interop_threads(1);
-    let app = resolve_app(&a.app)?;
+    let app = crate::app::get(&a.app)?;
     let fc = Forecaster::load_default(app, &a.models, a.stochastic)?;
     let cfg = EvalConfig {
         scenarios: a.scenarios,
@@ -388,7 +394,7 @@ pub fn run_forecast(a: ForecastArgs) -> anyhow::Result<()> {
                 .map_err(|e: String| anyhow::anyhow!("invalid threshold: {e}"))
         })
         .collect::<anyhow::Result<_>>()?;
-    let app = resolve_app(&a.app)?;
+    let app = crate::app::get(&a.app)?;
     let limits = ForecastLimits {
         max_samples: a.max_samples,
         ..ForecastLimits::default()
@@ -619,7 +625,7 @@ pub struct PwmDiagnoseArgs {
 pub fn run_pwm_diagnose(a: PwmDiagnoseArgs) -> anyhow::Result<()> {
     tch::set_num_threads(a.threads.max(1));
     tch::set_num_interop_threads(1);
-    let app = resolve_app(&a.app)?;
+    let app = crate::app::get(&a.app)?;
     let dir = a.models.join(&a.app);
     let model = super::WorldModel::load(&dir, artefact_name(a.stochastic), app.spec())?;
     let cfg = super::DiagConfig {

@@ -48,10 +48,7 @@ mod forecast;
 mod fused;
 mod model;
 mod nn;
-pub mod toy;
 mod train;
-
-use std::sync::Arc;
 
 pub use data::Normalizer;
 pub use diag::{DiagConfig, DiagReport, LeadError, diagnose};
@@ -69,7 +66,7 @@ pub use train::{
     load_or_generate_data, train, train_with,
 };
 
-use crate::app::{AppError, Application};
+use crate::app::AppError;
 
 /// Errors of the world-model layer.
 #[derive(Debug, thiserror::Error)]
@@ -109,15 +106,6 @@ impl From<AppError> for PwmError {
             other => PwmError::App(other.to_string()),
         }
     }
-}
-
-/// Resolves an application id: the registry's applications, plus the built-in
-/// linear-Gaussian toy ([`toy::TOY_APP`]).
-pub fn resolve_app(id: &str) -> Result<Arc<dyn Application>, PwmError> {
-    if id == toy::TOY_APP {
-        return Ok(Arc::new(toy::LinearGaussian::new()));
-    }
-    crate::app::get(id).map_err(|e| PwmError::App(e.to_string()))
 }
 
 #[cfg(test)]

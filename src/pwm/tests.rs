@@ -3,8 +3,9 @@
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 
-use super::toy::{LinearGaussian, TOY_APP};
 use super::*;
+use crate::app::Application;
+use crate::app::toy::{LinearGaussian, TOY_APP};
 use crate::traj::Scenario;
 
 const NOISE: f64 = 0.05;

@@ -13,6 +13,7 @@ mod health;
 mod jobs;
 mod live;
 mod openapi;
+mod services;
 mod stream;
 mod torch;
 mod uav;

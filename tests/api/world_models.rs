@@ -40,10 +40,12 @@ async fn training_validation_names_the_field() {
 async fn training_job_streams_progress_and_installs_a_version_the_server_serves() {
     let models = tempfile::tempdir().expect("tempdir");
     // One job slot, held by a blocker, so we subscribe before training starts.
-    let app = spawn_app_with(|s| s.jobs.max_concurrent = 1).await;
-    app.state.ext.insert(alpaca::api::world_models::ModelsDir(
-        models.path().to_path_buf(),
-    ));
+    let models_dir = models.path().to_path_buf();
+    let app = spawn_app_with(|s| {
+        s.jobs.max_concurrent = 1;
+        s.models.dir = models_dir;
+    })
+    .await;
     let blocker = app
         .client
         .post(

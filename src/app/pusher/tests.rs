@@ -81,7 +81,8 @@ fn stochastic_noise_changes_the_path_for_the_same_actions() {
 #[test]
 fn sampled_scenarios_are_valid_and_inside_the_range() {
     let app = Pusher::new();
-    let range = crate::app::cli::parse_range(r#"{"ball_radius":{"min":0.01,"max":0.02}}"#).unwrap();
+    let range: crate::traj::ScenarioRange =
+        serde_json::from_str(r#"{"params":{"ball_radius":{"min":0.01,"max":0.02}}}"#).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     for _ in 0..200 {
         let s = app.sample_scenario(&mut rng, &range, false).unwrap();

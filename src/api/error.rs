@@ -1,11 +1,14 @@
 //! The API error type, [`ApiError`]: every failure the HTTP API reports has one JSON
 //! shape, `{"error": {"code": "...", "message": "...", "details": {...}}}`, with the
-//! matching 4xx/5xx status. (Also reachable as `crate::api::error`.)
+//! matching 4xx/5xx status.
 //!
-//! Handlers return `Result<_, ApiError>` and use `?`: [`crate::app::AppError`]
-//! converts (`InvalidField` → 422 with `details.field`, `UnknownApp` → 404,
-//! `Model` → 503, `Internal` → 500), and so do `anyhow::Error`, `sqlx::Error` and
-//! [`crate::store::StoreError`] (500, cause logged, not shown). Build others with the
+//! Handlers return `Result<_, ApiError>` and use `?`. This file is the one place
+//! where domain errors become HTTP: [`ServiceError`] (`InvalidField` → 422 with
+//! `details.field`, `UnknownApp`/`NotFound` → 404, `Conflict` → 409, `Busy` → 429,
+//! `ModelUnavailable`/`Unavailable` → 503, `Internal` → 500), and every error that
+//! converts into it (`AppError`, `CompetencyError`, `PwmError`, `ConditionsError`),
+//! plus `anyhow::Error`, `sqlx::Error`, [`crate::store::StoreError`] and
+//! [`crate::jobs::JobError`] (500 unless typed otherwise; the cause is logged, not shown). Build others with the
 //! constructors: [`ApiError::invalid_field`], [`ApiError::not_found`],
 //! [`ApiError::conflict`], [`ApiError::bad_request`] …
 //!
@@ -18,6 +21,8 @@ use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use serde_json::{Value, json};
+
+use crate::service::ServiceError;
 
 /// One API failure: status, machine code, human message, structured details.
 #[derive(Debug, Clone)]
@@ -185,20 +190,55 @@ impl IntoResponse for ApiError {
     }
 }
 
-impl From<crate::app::AppError> for ApiError {
-    fn from(e: crate::app::AppError) -> Self {
-        use crate::app::AppError;
+impl From<ServiceError> for ApiError {
+    fn from(e: ServiceError) -> Self {
         match e {
-            AppError::InvalidField { field, message } => ApiError::invalid_field(field, message),
-            AppError::UnknownApp(app) => ApiError::new(
+            ServiceError::InvalidField { path, reason } => ApiError::invalid_field(path, reason),
+            ServiceError::UnknownApp(app) => ApiError::new(
                 StatusCode::NOT_FOUND,
                 "not_found",
                 format!("unknown application `{app}`"),
             )
             .with_details(json!({ "resource": "app", "id": app })),
-            AppError::Model(m) => ApiError::unavailable(format!("model unavailable: {m}")),
-            AppError::Internal(m) => ApiError::internal(m),
+            ServiceError::ModelUnavailable(m) => {
+                ApiError::unavailable(if m.starts_with("world model unavailable") {
+                    m
+                } else {
+                    format!("model unavailable: {m}")
+                })
+            }
+            ServiceError::NotFound { what, id } => ApiError::not_found(what, id),
+            ServiceError::Conflict(m) => ApiError::conflict(m),
+            ServiceError::Busy(m) => ApiError::new(StatusCode::TOO_MANY_REQUESTS, "busy", m),
+            ServiceError::Unavailable(m) => ApiError::unavailable(m),
+            ServiceError::Store(s) => s.into(),
+            ServiceError::Job(j) => j.into(),
+            ServiceError::Internal(m) => ApiError::internal(m),
         }
+    }
+}
+
+impl From<crate::app::AppError> for ApiError {
+    fn from(e: crate::app::AppError) -> Self {
+        ServiceError::from(e).into()
+    }
+}
+
+impl From<crate::competency::CompetencyError> for ApiError {
+    fn from(e: crate::competency::CompetencyError) -> Self {
+        ServiceError::from(e).into()
+    }
+}
+
+impl From<crate::pwm::PwmError> for ApiError {
+    fn from(e: crate::pwm::PwmError) -> Self {
+        ServiceError::from(e).into()
+    }
+}
+
+impl From<crate::conditions::ConditionsError> for ApiError {
+    fn from(e: crate::conditions::ConditionsError) -> Self {
+        ServiceError::from(e).into()
     }
 }
 

@@ -6,7 +6,8 @@
 //! scenario is stochastic (0 otherwise). Success: `|p − goal| < 0.1` at some step
 //! (metric `time_to_goal`, seconds). `noise_std` is a hidden parameter. The agent
 //! is a proportional-derivative controller (also available as a [`BatchPolicy`]).
-//! Not registered in `app::registry()`; the `pwm` commands accept `--app lingauss`.
+//! Unlisted: `app::registry()` (and `GET /apps`) leave it out, `app::get("lingauss")`
+//! resolves it for every command and route.
 
 use std::collections::BTreeMap;
 

@@ -127,11 +127,11 @@ pub struct Scenario {
 
 impl Scenario {
     /// A parameter's value, or an error naming it.
-    pub fn param(&self, name: &str) -> Result<f64, crate::app::AppError> {
+    pub fn param(&self, name: &str) -> Result<f64, super::AppError> {
         self.params
             .get(name)
             .copied()
-            .ok_or_else(|| crate::app::AppError::field(format!("params.{name}"), "missing"))
+            .ok_or_else(|| super::AppError::field(format!("params.{name}"), "missing"))
     }
 
     /// The parameters observable at mission start (hidden ones removed).

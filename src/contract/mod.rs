@@ -1,0 +1,258 @@
+//! The application contract: what every application system provides and what the
+//! ALPACA core may ask of it — the [`Application`], [`Simulator`], [`Agent`] and
+//! [`BatchPolicy`] traits, the operator's [`Expectations`], the episode data of
+//! [`traj`] and the geometric [`Scene`] — plus the one error type of that layer,
+//! [`AppError`].
+//!
+//! This is the bottom layer: it imports nothing else of the crate. Above it sit the
+//! applications (`app`: the registry of built-ins, Pusher, UAV, the toy), then the
+//! core (`pwm`, `logic`, `strategy`, `conditions`, `competency`, `vv`), then the
+//! services (`service`), then the front ends (`api`, the CLI). See
+//! `docs/ARCHITECTURE.md` for the import rule.
+
+mod scene;
+pub mod traj;
+
+use std::fmt;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+pub use scene::{Element, Geom, Observable, Scene};
+pub use traj::{
+    Dim, Event, Interval, NamedCondition, Outcome, Phase, Scenario, ScenarioRange, Spec, Trajectory,
+};
+
+/// Errors of the application layer; `field` names the offending input.
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    /// A request or scenario field is invalid.
+    #[error("invalid {field}: {message}")]
+    InvalidField {
+        /// Dotted path of the field, e.g. `params.ball_radius`.
+        field: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// No application with this id.
+    #[error("unknown application `{0}`")]
+    UnknownApp(String),
+    /// A trained artefact is missing or unreadable.
+    #[error("model unavailable: {0}")]
+    Model(String),
+    /// Anything else (a bug or an I/O problem).
+    #[error("{0}")]
+    Internal(String),
+}
+
+impl AppError {
+    /// Shorthand for [`AppError::InvalidField`].
+    pub fn field(field: impl Into<String>, message: impl Into<String>) -> Self {
+        AppError::InvalidField {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// What the agent observes at one control step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Observation {
+    /// Control step index (0 at reset).
+    pub t: usize,
+    /// State vector (see `Spec::state`).
+    pub state: Vec<f32>,
+    /// Task vector (see `Spec::task`).
+    pub task: Vec<f32>,
+}
+
+/// Result of one control step.
+#[derive(Clone, Debug)]
+pub struct StepResult {
+    /// Observation after the step.
+    pub obs: Observation,
+    /// Reward of the step.
+    pub reward: f32,
+    /// Events that happened during the step.
+    pub events: Vec<Event>,
+    /// `Some(outcome)` when the episode ended with this step.
+    pub done: Option<Outcome>,
+}
+
+/// A scoring callback over a predicted state: higher is better. Used for the
+/// operator's "follow this strategy" expectation (the reliability mechanism).
+pub type StrategyScore = Arc<dyn Fn(&[f32]) -> f32 + Send + Sync>;
+
+/// Operator expectations passed to the agent (the report's reliability mechanism).
+#[derive(Clone, Default, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Expectations {
+    /// Minimum speed the agent should keep (m/s), when the application has a speed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_speed: Option<f32>,
+    /// Name of a strategy the agent should follow (resolved by the server).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub strategy: Option<String>,
+    /// Weight of the expectation terms in the planner's reward (default 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weight: Option<f32>,
+    /// Scoring callback for `strategy` (not serialised).
+    #[serde(skip)]
+    #[schema(ignore)]
+    pub strategy_score: Option<StrategyScore>,
+}
+
+impl fmt::Debug for Expectations {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Expectations")
+            .field("min_speed", &self.min_speed)
+            .field("strategy", &self.strategy)
+            .field("weight", &self.weight)
+            .field(
+                "strategy_score",
+                &self.strategy_score.as_ref().map(|_| "<fn>"),
+            )
+            .finish()
+    }
+}
+
+impl Expectations {
+    /// True when nothing is expected.
+    pub fn is_empty(&self) -> bool {
+        self.min_speed.is_none() && self.strategy.is_none() && self.strategy_score.is_none()
+    }
+
+    /// Checks the values (the one check the CLI and every route share): `min_speed`
+    /// finite and ≥ 0, `weight` finite and ≥ 0. Errors name `expectations.<field>`.
+    pub fn validate(&self) -> Result<(), AppError> {
+        if let Some(v) = self.min_speed
+            && (!v.is_finite() || v < 0.0)
+        {
+            return Err(AppError::field(
+                "expectations.min_speed",
+                "must be a finite number ≥ 0",
+            ));
+        }
+        if let Some(w) = self.weight
+            && (!w.is_finite() || w < 0.0)
+        {
+            return Err(AppError::field(
+                "expectations.weight",
+                "must be a finite number ≥ 0",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A named outcome the application can be assessed on (GOA, V&V metrics).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct OutcomeMetric {
+    /// Key in `Outcome::metrics` (and `success`).
+    pub name: String,
+    /// Unit (`s`, `m`, `%`, empty).
+    pub unit: String,
+    /// English description, e.g. "time to reach the goal".
+    pub description: String,
+    /// Larger values are better (distance travelled: false; battery left: true).
+    pub higher_is_better: bool,
+    /// A 0/1 outcome (success) rather than a continuous one.
+    pub binary: bool,
+}
+
+/// A simulator of one application: reset from a scenario, then step with actions.
+pub trait Simulator: Send {
+    /// Resets to the scenario's initial state (its `stochastic` flag and seed included).
+    fn reset(&mut self, scenario: &Scenario) -> Result<Observation, AppError>;
+    /// Applies one action (clamped to the action bounds) for one control period.
+    fn step(&mut self, action: &[f32]) -> StepResult;
+}
+
+/// A policy acting on observations.
+pub trait Agent: Send {
+    /// Called once per episode before the first `act`.
+    fn reset(&mut self, _scenario: &Scenario, _obs: &Observation) {}
+    /// The action for this observation, honouring the operator's expectations where it can.
+    fn act(&mut self, obs: &Observation, expect: &Expectations) -> Vec<f32>;
+}
+
+/// A policy evaluated on a batch of (predicted) observations at once, for closed-loop
+/// world-model forecasting: `states` is `[N, |state|]`, `tasks` is `[N, |task|]`, the
+/// result `[N, |action|]` (all float32, on the tensors' device).
+pub trait BatchPolicy: Send {
+    /// Actions for the whole batch.
+    fn act_batch(&self, states: &tch::Tensor, tasks: &tch::Tensor) -> tch::Tensor;
+}
+
+/// One application system, as the ALPACA core sees it: a black box with a spec,
+/// scenarios, a simulator, an agent, a scene and outcome metrics.
+pub trait Application: Send + Sync {
+    /// Its spec (id, named dimensions, dt, horizon).
+    fn spec(&self) -> &Spec;
+    /// The default scenario range (every parameter with its min/max).
+    fn default_range(&self) -> ScenarioRange;
+    /// Named conditions (sub-ranges) for the V&V condition mode.
+    fn conditions(&self) -> Vec<NamedCondition>;
+    /// Draws a valid scenario inside `range` (overlaid on the default range).
+    fn sample_scenario(
+        &self,
+        rng: &mut dyn rand::RngCore,
+        range: &ScenarioRange,
+        stochastic: bool,
+    ) -> Result<Scenario, AppError>;
+    /// Checks a user-supplied scenario (finite values, inside bounds, no overlap …).
+    fn validate_scenario(&self, scenario: &Scenario) -> Result<(), AppError>;
+    /// The observation at mission start, computed without running the simulator.
+    fn initial_observation(&self, scenario: &Scenario) -> Result<Observation, AppError>;
+    /// A fresh simulator.
+    fn simulator(&self) -> Box<dyn Simulator>;
+    /// A fresh agent: `agent` (the trained default) or `random`.
+    fn agent(&self, policy: &str) -> Result<Box<dyn Agent>, AppError>;
+    /// The agent as a batched policy for world-model forecasting, when it has one.
+    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
+        None
+    }
+    /// Geometric elements and observables at mission start (experience features).
+    fn scene(&self, scenario: &Scenario) -> Scene;
+    /// The outcomes an assessment can be asked about.
+    fn outcome_metrics(&self) -> Vec<OutcomeMetric>;
+    /// Outcome of a (possibly predicted) state sequence, from states and tasks alone.
+    fn evaluate(&self, scenario: &Scenario, states: &[Vec<f32>], tasks: &[Vec<f32>]) -> Outcome;
+    /// An SVG picture of a trajectory.
+    fn render_svg(&self, trajectory: &Trajectory) -> String;
+    /// A coarse behaviour label of a trajectory (e.g. the Pusher's contact pattern:
+    /// `push`, `tap`, `wall bounce`), used by `simulate --summary`. Default: none.
+    fn behaviour(&self, _trajectory: &Trajectory) -> Option<String> {
+        None
+    }
+    /// Retrains the application's default agent (`alpaca train-agent --app …`) and
+    /// returns a short report. Default: the application has no trainable agent.
+    fn train_agent(&self, _opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
+        Err(AppError::field(
+            "app",
+            format!("`{}` has no trainable agent", self.spec().app),
+        ))
+    }
+}
+
+/// Options of `alpaca train-agent`, passed to [`Application::train_agent`].
+/// Applications interpret the numbers as budgets and document their defaults.
+#[derive(Clone, Debug, Default)]
+pub struct TrainOptions {
+    /// Where to write the weights (default: the application's `models/<app>/…` file).
+    pub out: Option<std::path::PathBuf>,
+    /// Seed of all random streams.
+    pub seed: u64,
+    /// Outer iterations (DAgger rounds, …); 0 = the application's default.
+    pub iterations: usize,
+    /// Episodes per iteration; 0 = the application's default.
+    pub episodes: usize,
+    /// Gradient epochs per iteration; 0 = the application's default.
+    pub epochs: usize,
+    /// Worker threads (rayon and libtorch); 0 = all cores.
+    pub threads: usize,
+    /// Only re-derive the agent's batch policy (the forecasting copy of the agent)
+    /// from the current agent, leaving the agent itself unchanged; applications
+    /// whose batch policy is the agent's own network ignore it.
+    pub batch_policy_only: bool,
+}

@@ -1,0 +1,188 @@
+//! The one model registry of a process ([`ModelRegistry`]): where trained artefacts
+//! live (`models.dir` in the settings, default `models/`), the world models loaded
+//! from there (one cache, one mutex type), the ET-GOA calibration file, and the
+//! versioned install that the HTTP training job and `alpaca pwm train` share.
+//!
+//! Layout under the models directory:
+//! `<app>/pwm[-stochastic].{safetensors,json}` (the served world model),
+//! `<app>/versions/<version>/pwm[-stochastic].*` (every installed version),
+//! `<app>/etgoa-calibration.json` (the ET-GOA spread–skill calibration).
+
+use std::collections::{HashMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use parking_lot::Mutex;
+
+use super::ServiceError;
+use crate::app::Application;
+use crate::competency::Calibration;
+use crate::config::Settings;
+use crate::pwm::{Forecaster, PwmError, WorldModel, artefact_paths};
+use crate::traj::Spec;
+
+/// A loaded world-model forecaster shared by every user (assessments, forecasts,
+/// live sessions): `tch` tensors are `!Sync`, so one forecast runs at a time.
+pub type SharedForecaster = Arc<Mutex<Forecaster>>;
+
+/// Trained artefacts: directory, loaded world models, calibration, installs.
+pub struct ModelRegistry {
+    dir: PathBuf,
+    forecasters: Mutex<HashMap<(String, bool), SharedForecaster>>,
+    /// The trainings in progress (one per application and variant).
+    pub training: Arc<TrainingSlots>,
+}
+
+impl ModelRegistry {
+    /// A registry over `dir`.
+    pub fn new(dir: impl Into<PathBuf>) -> Self {
+        Self {
+            dir: dir.into(),
+            forecasters: Mutex::new(HashMap::new()),
+            training: Arc::default(),
+        }
+    }
+
+    /// The registry of a server: `settings.models.dir`.
+    pub fn from_settings(settings: &Settings) -> Self {
+        Self::new(settings.models.dir.clone())
+    }
+
+    /// The models directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The directory of one application's artefacts.
+    pub fn app_dir(&self, app: &str) -> PathBuf {
+        self.dir.join(app)
+    }
+
+    /// The served world model of `(app, stochastic)`, loaded on first use and then
+    /// shared. Blocking (reads and parses the artefact): call it off the executor.
+    #[tracing::instrument(skip(self, app), fields(app = %app.spec().app))]
+    pub fn forecaster(
+        &self,
+        app: Arc<dyn Application>,
+        stochastic: bool,
+    ) -> Result<SharedForecaster, ServiceError> {
+        let key = (app.spec().app.clone(), stochastic);
+        let mut map = self.forecasters.lock();
+        if let Some(f) = map.get(&key) {
+            return Ok(f.clone());
+        }
+        let f = Forecaster::load_default(app, &self.dir, stochastic).map_err(|e| match e {
+            PwmError::Invalid(..) | PwmError::Model(_) => {
+                ServiceError::ModelUnavailable(format!("world model unavailable: {e}"))
+            }
+            other => other.into(),
+        })?;
+        let f = Arc::new(Mutex::new(f));
+        map.insert(key, f.clone());
+        Ok(f)
+    }
+
+    /// Drops the loaded model of `(app, stochastic)` (a new version was installed):
+    /// the next user loads the artefact again; forecasts in flight finish with the
+    /// old model.
+    pub fn invalidate(&self, app: &str, stochastic: bool) {
+        self.forecasters
+            .lock()
+            .remove(&(app.to_string(), stochastic));
+    }
+
+    /// The stored ET-GOA calibration of `spec`'s application when it exists, parses
+    /// and fits the spec (an unreadable one is logged and ignored).
+    pub fn calibration(&self, spec: &Spec) -> Option<Calibration> {
+        let path = Calibration::default_path(&self.dir, &spec.app);
+        if !path.exists() {
+            return None;
+        }
+        Calibration::read(&path)
+            .map_err(
+                |e| tracing::warn!(error = %format!("{e:#}"), "ignoring the ET-GOA calibration"),
+            )
+            .ok()
+            .filter(|c| {
+                c.app == spec.app && c.model_error.iter().all(|r| r.len() == spec.state.len())
+            })
+    }
+
+    /// The metadata JSON of the served world model of `(app, stochastic)`, if any.
+    pub fn served_meta(&self, app: &str, stochastic: bool) -> Option<serde_json::Value> {
+        let (_, json) = artefact_paths(&self.app_dir(app), crate::pwm::artefact_name(stochastic));
+        std::fs::read_to_string(json)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+    }
+
+    /// Writes `model` as version `<app>/versions/<version>/<name>.*`, installs it as
+    /// the served `<app>/<name>.*` (each file copied to a temporary name, then
+    /// renamed over the old one, so a reader never sees half a file) and drops the
+    /// cached copy. Returns the version directory.
+    #[tracing::instrument(skip(self, model), fields(version = %model.meta.version))]
+    pub fn install(
+        &self,
+        app: &str,
+        stochastic: bool,
+        model: &WorldModel,
+    ) -> Result<PathBuf, ServiceError> {
+        let name = crate::pwm::artefact_name(stochastic);
+        let app_dir = self.app_dir(app);
+        let vdir = app_dir.join("versions").join(&model.meta.version);
+        model.save(&vdir, name)?;
+        let (vw, vj) = artefact_paths(&vdir, name);
+        let (dw, dj) = artefact_paths(&app_dir, name);
+        let io =
+            |p: &Path, e: std::io::Error| ServiceError::Internal(format!("{}: {e}", p.display()));
+        for (from, to) in [(&vw, &dw), (&vj, &dj)] {
+            let tmp = to.with_extension("installing");
+            std::fs::copy(from, &tmp).map_err(|e| io(&tmp, e))?;
+            std::fs::rename(&tmp, to).map_err(|e| io(to, e))?;
+        }
+        self.invalidate(app, stochastic);
+        Ok(vdir)
+    }
+}
+
+/// The (application, stochastic) pairs with a training in progress.
+#[derive(Default)]
+pub struct TrainingSlots(Mutex<HashSet<(String, bool)>>);
+
+/// The right to train `(app, stochastic)`; released when dropped, however the
+/// training ends.
+pub struct TrainingClaim {
+    slots: Arc<TrainingSlots>,
+    key: (String, bool),
+}
+
+impl Drop for TrainingClaim {
+    fn drop(&mut self) {
+        self.slots.0.lock().remove(&self.key);
+    }
+}
+
+impl TrainingSlots {
+    /// Claims `(app, stochastic)`, or a conflict when a training of it is running.
+    pub fn claim(
+        self: &Arc<Self>,
+        app: &str,
+        stochastic: bool,
+    ) -> Result<TrainingClaim, ServiceError> {
+        let key = (app.to_string(), stochastic);
+        if !self.0.lock().insert(key.clone()) {
+            return Err(ServiceError::Conflict(format!(
+                "a training job for `{app}` ({}) is already running",
+                if stochastic {
+                    "stochastic"
+                } else {
+                    "deterministic"
+                }
+            )));
+        }
+        Ok(TrainingClaim {
+            slots: self.clone(),
+            key,
+        })
+    }
+}
