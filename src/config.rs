@@ -781,6 +781,27 @@ mod tests {
     }
 
     #[test]
+    fn models_dir_defaults_and_the_legacy_variable_is_an_alias_the_new_one_beats() {
+        let (src, _f) = sources(None, &[]);
+        assert_eq!(
+            Settings::load_from(&src).unwrap().models.dir,
+            PathBuf::from("models")
+        );
+        let vars = |legacy: Option<&str>, new: Option<&str>| {
+            let base: Vec<(String, String)> = new
+                .map(|v| vec![("ALPACA__MODELS__DIR".to_string(), v.to_string())])
+                .unwrap_or_default();
+            let (mut src, f) = sources(None, &[]);
+            src.env_vars = with_legacy_models_dir(base, legacy.map(str::to_string));
+            (Settings::load_from(&src).unwrap().models.dir, f)
+        };
+        assert_eq!(vars(Some("/old"), None).0, PathBuf::from("/old"));
+        assert_eq!(vars(Some("/old"), Some("/new")).0, PathBuf::from("/new"));
+        assert_eq!(vars(None, Some("/new")).0, PathBuf::from("/new"));
+        assert_eq!(vars(Some(""), None).0, PathBuf::from("models"));
+    }
+
+    #[test]
     fn file_layer_overrides_defaults() {
         let (src, _f) = sources(Some("[jobs]\nmax_concurrent = 5\n"), &[]);
         assert_eq!(Settings::load_from(&src).unwrap().jobs.max_concurrent, 5);

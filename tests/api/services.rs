@@ -162,3 +162,27 @@ async fn shutdown_ends_a_running_live_session_with_its_end_event_and_stores_it()
     );
     app.stop().await;
 }
+
+#[tokio::test]
+async fn episodes_check_expectations_like_the_cli() {
+    // The CLI and the route share `Expectations::validate`: a negative weight or
+    // speed is refused naming the field, before anything runs.
+    let app = spawn_app_with(|_| {}).await;
+    for (expectations, field) in [
+        (json!({"weight": -1.0}), "expectations.weight"),
+        (json!({"min_speed": -2.0}), "expectations.min_speed"),
+    ] {
+        let e = app
+            .client
+            .post(
+                "/api/v1/apps/uav/episodes",
+                &json!({"episodes": 1, "expectations": expectations}),
+            )
+            .await
+            .assert_error(422, "invalid_field");
+        assert_eq!(e["details"]["field"], field, "{e}");
+    }
+    let cli = alpaca::app::cli::parse_expectations(Some(r#"{"weight": -1}"#), None).unwrap_err();
+    assert!(cli.to_string().contains("expectations.weight"), "{cli}");
+    app.stop().await;
+}
