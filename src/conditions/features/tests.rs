@@ -220,12 +220,48 @@ fn matrix_drops_constant_and_duplicates_but_keeps_names() {
     .unwrap();
     for (k, info) in m.features.iter().enumerate() {
         for alias in &info.aliases {
+            assert!(m.features.iter().all(|f| f.name != *alias), "{alias}");
             let j = full.find(alias).unwrap();
-            for s in [0, 63, 64, 129] {
-                assert_eq!(full.value(j, s), m.value(k, s), "{alias}");
+            for s in 0..scenes.len() {
+                assert_eq!(
+                    full.value(j, s).to_bits(),
+                    m.value(k, s).to_bits(),
+                    "{alias}"
+                );
             }
         }
     }
+    // There are duplicates, and the alias counts add up: the wall closest to the
+    // origin is always the north wall (all three walls are 1 m from the origin, and
+    // a tie keeps the first member), so its distances duplicate the north wall's.
+    // The base element's name comes first and is kept; the role's is its alias.
+    assert!(m.dropped_duplicate > 0, "no duplicate dropped");
+    assert_eq!(
+        m.features.iter().map(|f| f.aliases.len()).sum::<usize>(),
+        m.dropped_duplicate
+    );
+    let (kept, alias) = (
+        "Distance(ball center, north wall)",
+        "Distance(ball center, wall closest to origin)",
+    );
+    let k = m.find(kept).unwrap_or_else(|| panic!("{kept} was dropped"));
+    assert_eq!(m.features[k].name, kept);
+    assert!(
+        m.features[k].aliases.iter().any(|a| a == alias),
+        "{alias} is no alias of {kept}: {:?}",
+        m.features[k].aliases
+    );
+    assert_eq!(m.find(alias), Some(k));
+    // The kept column is the generated one (it varies), and the alias's generated
+    // column equals it bit for bit.
+    let (jk, ja) = (full.find(kept).unwrap(), full.find(alias).unwrap());
+    assert_ne!(jk, ja);
+    for s in 0..scenes.len() {
+        assert_eq!(m.value(k, s).to_bits(), full.value(jk, s).to_bits());
+        assert_eq!(full.value(ja, s).to_bits(), full.value(jk, s).to_bits());
+    }
+    assert!((m.value(k, 0) - 1.0).abs() < 1e-6, "{}", m.value(k, 0));
+    assert!(m.value(k, 129) < 0.71, "{}", m.value(k, 129));
     // Column values agree with the per-scene computation.
     let vals = schema.values(&scenes[77]).unwrap();
     let names = schema.names();
