@@ -261,10 +261,37 @@ fn trace_format_reads_sections_and_names() {
     assert_eq!(s.var_index("q"), Some(1), "default alphabet alias");
 }
 
+/// Traces of `f` on `s` that it misclassifies (true on a negative or false on a positive).
+fn misclassified(s: &Sample, f: &str) -> usize {
+    recount_errors(s, &p(f))
+}
+
 #[test]
 fn shared_sample_files_parse() {
+    // (file, positives, negatives, trace lengths, the file's formula and how many
+    // traces it misclassifies). The Gaglione file is a noisy benchmark: its
+    // generating formula `G(!(x0))` is false on its 7th positive (`1,0;…`).
+    type Case = (
+        &'static str,
+        usize,
+        usize,
+        std::ops::RangeInclusive<usize>,
+        Option<(&'static str, usize)>,
+    );
+    let finite: &[Case] = &[
+        ("flie_GX1.trace", 3, 2, 1..=3, Some(("G(x1)", 0))),
+        (
+            "gaglione_misclass5_ab0000.trace",
+            11,
+            9,
+            5..=5,
+            Some(("G(!(x0))", 1)),
+        ),
+        ("scarlet_Ab0.trace", 10, 10, 5..=5, None),
+        ("scarlet_example.trace", 3, 3, 5..=5, None),
+    ];
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/ltl");
-    let mut n = 0;
+    let mut seen = Vec::new();
     for e in std::fs::read_dir(&dir).expect("tests/data/ltl") {
         let path = e.expect("entry").path();
         let name = path
@@ -274,20 +301,61 @@ fn shared_sample_files_parse() {
             .to_string();
         let r = Sample::from_path(&path, LassoPolicy::Reject);
         if name.contains("lasso") {
-            assert!(r.is_err(), "{name} must be rejected by default");
+            let e = r.expect_err("a lasso file must be rejected by default");
             assert!(
-                Sample::from_path(&path, LassoPolicy::Truncate).is_ok(),
-                "{name} truncated"
+                format!("{e:#}").contains("lasso suffix '::3'"),
+                "{name}: {e:#}"
             );
+            let s = Sample::from_path(&path, LassoPolicy::Truncate)
+                .unwrap_or_else(|e| panic!("{name} truncated: {e:#}"));
+            // Every line had a `::k` suffix: 10 positives and 6 negatives, each read
+            // as its 5 listed steps over 3 variables.
+            assert_eq!((s.positives.len(), s.negatives.len()), (10, 6), "{name}");
+            assert_eq!(s.lassos_dropped, 16, "{name}");
+            for t in s.all_traces() {
+                assert_eq!(t.steps.len(), 5, "{name}");
+                assert!(t.steps.iter().all(|st| st.len() == 3), "{name}");
+            }
+            assert_eq!(s.depth, Some(3));
+            // The first positive `1,1,1;0,1,1;1,1,0;1,1,0;0,0,1` as read.
+            assert_eq!(s.positives[0].steps[0], vec![1.0, 1.0, 1.0]);
+            assert_eq!(s.positives[0].steps[4], vec![0.0, 0.0, 1.0]);
+            // Its formula, stated for the infinite traces, still separates the finite
+            // prefixes (checked by hand with finite-trace semantics).
+            assert_eq!(s.expected.as_deref(), Some("->(F(x1),U(!(x0),x1))"));
+            assert_eq!(misclassified(&s, "->(F(x1),U(!(x0),x1))"), 0, "{name}");
         } else {
             let s = r.unwrap_or_else(|e| panic!("{name}: {e:#}"));
-            if let Some(f) = &s.expected {
-                check(&s, &p(f)).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let Some((_, np, nn, lens, expected)) = finite.iter().find(|c| c.0 == name) else {
+                panic!("{name}: not listed in this test");
+            };
+            assert_eq!((s.positives.len(), s.negatives.len()), (*np, *nn), "{name}");
+            assert_eq!(s.lassos_dropped, 0, "{name}");
+            for t in s.all_traces() {
+                assert!(
+                    lens.contains(&t.steps.len()),
+                    "{name}: length {}",
+                    t.steps.len()
+                );
+            }
+            assert_eq!(s.expected.as_deref(), expected.map(|e| e.0), "{name}");
+            if let Some((f, wrong)) = expected {
+                assert_eq!(misclassified(&s, f), *wrong, "{name}: {f}");
             }
         }
-        n += 1;
+        seen.push(name);
     }
-    assert!(n >= 3);
+    seen.sort();
+    assert_eq!(
+        seen,
+        [
+            "flie_0007_lasso.trace",
+            "flie_GX1.trace",
+            "gaglione_misclass5_ab0000.trace",
+            "scarlet_Ab0.trace",
+            "scarlet_example.trace"
+        ]
+    );
 }
 
 fn trace_err(text: &str) -> String {
@@ -450,21 +518,65 @@ fn max_error_tolerates_label_noise() {
     assert!(exact.errors > 0 || exact.size > noisy.size);
 }
 
+/// Misclassified traces of `f` on `s`, counted with [`check`] (independent of the
+/// learner's own bookkeeping).
+fn recount_errors(s: &Sample, f: &Formula) -> usize {
+    let np = s.positives.len();
+    check(s, f)
+        .expect("eval")
+        .iter()
+        .enumerate()
+        .filter(|&(i, &v)| v != (i < np))
+        .count()
+}
+
 #[test]
 fn anytime_search_returns_best_so_far() {
-    // A tiny time limit on a sample that needs a large formula.
+    // A tiny time limit on a sample that needs a large formula: the search is cut
+    // short and returns the best formula it has seen.
     let f = p("(!x1 U x0) | G !x1");
     let s = generate_sample(&f, 5, 300, 20, 40, 5).expect("sample");
-    let l = learn_binary(
-        &s,
-        &LearnConfig {
-            timeout: Duration::from_millis(1),
-            ..LearnConfig::default()
-        },
-    )
-    .expect("learn");
-    assert!(l.accuracy > 0.0);
-    assert!(l.timed_out || l.errors == 0);
+    let n = s.positives.len() + s.negatives.len();
+    let learn = |ms: u64| {
+        learn_binary(
+            &s,
+            &LearnConfig {
+                timeout: Duration::from_millis(ms),
+                ..LearnConfig::default()
+            },
+        )
+        .expect("learn")
+    };
+    let l = learn(1);
+    assert!(
+        l.timed_out,
+        "1 ms cannot finish: {} ({} errors)",
+        l.formula, l.errors
+    );
+    assert!(!l.optimal, "{}", l.formula);
+    // The reported errors and accuracy are those of the returned formula.
+    assert_eq!(recount_errors(&s, &l.formula), l.errors, "{}", l.formula);
+    assert!((l.accuracy - (1.0 - l.errors as f64 / n as f64)).abs() < 1e-12);
+    assert_eq!(l.size, l.formula.size());
+    // At least as good as the better of `true` / `false` (the majority class).
+    let majority = s.positives.len().max(s.negatives.len()) as f64 / n as f64;
+    assert!(
+        l.accuracy >= majority,
+        "{} accuracy {} below the majority baseline {majority}",
+        l.formula,
+        l.accuracy
+    );
+    // A longer budget explores a superset of the same enumeration: never worse.
+    let longer = learn(300);
+    assert_eq!(recount_errors(&s, &longer.formula), longer.errors);
+    assert!(
+        longer.errors <= l.errors,
+        "300 ms: {} ({} errors) is worse than 1 ms: {} ({} errors)",
+        longer.formula,
+        longer.errors,
+        l.formula,
+        l.errors
+    );
 }
 
 #[test]
