@@ -94,23 +94,56 @@ fn sampled_scenarios_are_valid_and_inside_the_range() {
     }
 }
 
+/// The value of a range key in a sampled scenario: a stored parameter, or one of the
+/// sampling-only polar coordinates (`ball_dist`, `target_angle` …) recomputed from
+/// the stored Cartesian position around the shoulder at the origin.
+fn range_value(s: &Scenario, key: &str) -> Option<f64> {
+    if let Some(v) = s.params.get(key) {
+        return Some(*v);
+    }
+    let (obj, coord) = key.rsplit_once('_')?;
+    let x = *s.params.get(&format!("{obj}_x"))?;
+    let y = *s.params.get(&format!("{obj}_y"))?;
+    match coord {
+        "dist" => Some(x.hypot(y)),
+        "angle" => Some(y.atan2(x)),
+        _ => None,
+    }
+}
+
 #[test]
 fn named_conditions_sample_inside_their_ranges() {
     let app = Pusher::new();
     let mut rng = ChaCha8Rng::seed_from_u64(5);
-    for c in app.conditions() {
+    let mut checked = std::collections::BTreeSet::new();
+    let conditions = app.conditions();
+    assert!(!conditions.is_empty());
+    for c in &conditions {
         for _ in 0..20 {
             let s = app.sample_scenario(&mut rng, &c.range, false).unwrap();
             for (k, iv) in &c.range.params {
-                if let Some(v) = s.params.get(k) {
-                    assert!(
-                        *v >= iv.min - 1e-6 && *v <= iv.max + 1e-6,
-                        "{} {k}={v}",
-                        c.name
-                    );
-                }
+                let v = range_value(&s, k)
+                    .unwrap_or_else(|| panic!("{}: `{k}` is neither stored nor derivable", c.name));
+                // Stored values are rounded to 6 decimals; the derived ones inherit that.
+                assert!(
+                    v >= iv.min - 1e-5 && v <= iv.max + 1e-5,
+                    "{} {k}={v} outside [{}, {}]",
+                    c.name,
+                    iv.min,
+                    iv.max
+                );
+                checked.insert(k.clone());
             }
         }
+    }
+    // Every key of every condition was checked, the sampling-only ones included.
+    let keys: std::collections::BTreeSet<String> = conditions
+        .iter()
+        .flat_map(|c| c.range.params.keys().cloned())
+        .collect();
+    assert_eq!(checked, keys);
+    for k in ["ball_dist", "target_dist", "target_angle"] {
+        assert!(checked.contains(k), "{k} was not checked");
     }
 }
 
