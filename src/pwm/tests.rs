@@ -535,7 +535,10 @@ fn periodic_dimensions_are_wrapped_in_rollouts() {
     let (mut model, mut spec) = bench_model();
     let pi = std::f32::consts::PI;
     spec.state[0] = crate::traj::Dim::new("angle", "rad", -pi, pi, "");
-    model.meta.norm.d_std[0] = 3.0; // large steps, so the angle crosses ±π
+    // Steps of a few tenths of a radian from 3.0 rad, 0.14 below +π: the angle
+    // crosses ±π, while one step stays far below π, so a wrapped jump of more than π
+    // between two steps can only be a crossing.
+    model.meta.norm.d_std[0] = 0.3;
     let agent = MlpAgent::new(BENCH_S, BENCH_K, BENCH_A, 5);
     let mut s0 = vec![0.1f32; BENCH_S];
     s0[0] = 3.0;
@@ -546,9 +549,10 @@ fn periodic_dimensions_are_wrapped_in_rollouts() {
         actions: &[],
         task: &task,
     };
+    let horizon = 30;
     for kind in [ModelKind::Ensemble, ModelKind::Vae, ModelKind::Baseline] {
         let out =
-            Rollouter::new(&model, &spec).run(&agent, kind, Precision::F32, &start, 20, 30, 1);
+            Rollouter::new(&model, &spec).run(&agent, kind, Precision::F32, &start, 20, horizon, 1);
         let a = out.states.narrow(2, 0, 1);
         let (lo, hi) = (a.min().double_value(&[]), a.max().double_value(&[]));
         assert!(
@@ -557,8 +561,24 @@ fn periodic_dimensions_are_wrapped_in_rollouts() {
         );
         // It did move: not all samples stay at the start value.
         assert!(
-            (a - 3.0).abs().max().double_value(&[]) > 0.5,
+            (&a - 3.0).abs().max().double_value(&[]) > 0.5,
             "{kind:?}: the angle never moved"
+        );
+        // Consecutive values of one sample: a jump of more than π is a crossing
+        // of ±π (an unwrapped step is ~0.3 rad); at least one sample crossed.
+        let t = horizon as i64;
+        let jumps = (a.narrow(0, 1, t) - a.narrow(0, 0, t)).abs();
+        let crossings = jumps
+            .gt(std::f64::consts::PI)
+            .sum(tch::Kind::Int64)
+            .int64_value(&[]);
+        assert!(crossings > 0, "{kind:?}: the angle never crossed ±π");
+        // Away from the crossings the steps stay small, as the model predicts them.
+        let small = jumps.lt(1.5).sum(tch::Kind::Int64).int64_value(&[]);
+        assert_eq!(
+            small + crossings,
+            jumps.numel() as i64,
+            "{kind:?}: a step of 1.5..π rad"
         );
     }
 }
