@@ -313,10 +313,45 @@ mod tests {
     #[test]
     fn trim_is_near_zero_elevator_at_cruise() {
         let a = Airframe::techpod();
-        let (alpha, elev, thr) = a.trim(2.65, 1.225, 14.0);
+        let (mass, rho, v) = (2.65, 1.225, 14.0);
+        let (alpha, elev, thr) = a.trim(mass, rho, v);
         assert!(alpha > 0.0 && alpha < 0.15, "alpha {alpha}");
         assert!(elev.abs() < 0.5, "elevator {elev}");
         assert!(thr > 0.1 && thr < 0.8, "throttle {thr}");
+        // Fed back into `forces`: level flight at α (body pitched up by α, the air
+        // coming from ahead and below), no rotation, the trim's controls.
+        let air = Vec3::new(v * alpha.cos(), 0.0, -v * alpha.sin());
+        let c = Controls {
+            elevator: elev,
+            throttle: thr,
+            ..Default::default()
+        };
+        let w = a.forces(air, Vec3::ZERO, rho, &c, true);
+        assert!((w.alpha - alpha).abs() < 1e-5, "α {} vs {alpha}", w.alpha);
+        // Aerodynamic lift (⊥ airflow) and drag (∥ airflow) in the body x–z plane,
+        // from the force without thrust.
+        let aero = a.forces(air, Vec3::ZERO, rho, &c, false).force;
+        let along = air / air.length();
+        let up = Vec3::new(alpha.sin(), 0.0, alpha.cos());
+        let (lift, drag) = (aero.dot(up), -aero.dot(along));
+        let weight = mass * 9.81;
+        assert!(
+            (lift - weight).abs() < 2e-3 * weight,
+            "lift {lift} N vs weight {weight} N"
+        );
+        assert!(
+            (w.thrust - drag).abs() < 1e-3 * drag,
+            "thrust {} N vs drag {drag} N",
+            w.thrust
+        );
+        // No pitching moment (scale: the moment of a 0.01 change of C_m).
+        let scale = 0.5 * rho * v * v * a.area * a.chord * 0.01;
+        assert!(
+            w.moment.y.abs() < 1e-3 * scale,
+            "pitch moment {}",
+            w.moment.y
+        );
+        assert!(w.moment.x.abs() < 1e-6 && w.moment.z.abs() < 1e-6);
     }
 
     #[test]

@@ -144,12 +144,24 @@ fn battery_drains_with_thrust_and_then_the_uav_glides() {
     let o = sim.reset(&s).unwrap();
     assert!((o.state[idx::BATTERY] - 0.3 * 0.6).abs() < 1e-4);
     let mut empty_at = None;
+    let mut empty_events = 0;
+    let mut after = Vec::new(); // states from the step the battery emptied on
     for k in 0..300 {
         let r = sim.step(&[0.0, 0.2, 0.0, 1.0]);
-        if r.events.iter().any(|e| e.kind == "battery_empty") {
+        let empty_now = r
+            .events
+            .iter()
+            .filter(|e| e.kind == "battery_empty")
+            .count();
+        empty_events += empty_now;
+        if empty_now > 0 {
             empty_at = Some(k);
         }
-        if r.done.is_some() {
+        if empty_at.is_some() {
+            after.push(r.obs.state.clone());
+        }
+        if r.done.is_some() || after.len() > 50 {
+            assert!(r.done.is_none(), "ended at step {k}: {:?}", r.done);
             break;
         }
     }
@@ -158,7 +170,38 @@ fn battery_drains_with_thrust_and_then_the_uav_glides() {
         k < 100,
         "full thrust lasted {k} steps on a cold 30% battery"
     );
+    assert_eq!(empty_events, 1, "one battery_empty event");
+    // Then 10 s at full throttle with no energy: the charge stays at 0 and there is no
+    // thrust, so the UAV glides (with the elevator held up it pitches through a
+    // phugoid): it loses height and keeps flying forward.
+    assert_eq!(after.len(), 51);
+    for st in &after {
+        assert_eq!(st[idx::BATTERY], 0.0, "charge came back");
+    }
+    let (z0, z1) = (after[0][idx::Z], after[50][idx::Z]);
+    assert!(z1 < z0 - GLIDE_MIN_DROP_M, "did not descend: {z0} -> {z1}");
+    for (i, st) in after.iter().enumerate() {
+        // Heading east (start_yaw 0, no wind): never stops or slides back.
+        assert!(
+            st[idx::VX] > GLIDE_MIN_FORWARD_SPEED,
+            "{i} steps after: forward speed {}",
+            st[idx::VX]
+        );
+    }
+    let covered = after[50][idx::X] - after[0][idx::X];
+    assert!(
+        covered > GLIDE_MIN_DISTANCE_M,
+        "covered only {covered} m in 10 s"
+    );
 }
+
+/// Least height lost in the 10 s after the battery empties (m; about 25 m here).
+const GLIDE_MIN_DROP_M: f32 = 10.0;
+/// Least forward speed at any step of that glide (m/s; the slowest is about 3 m/s,
+/// at the top of a phugoid).
+const GLIDE_MIN_FORWARD_SPEED: f32 = 2.0;
+/// Least distance flown forward in those 10 s (m; about 98 m here).
+const GLIDE_MIN_DISTANCE_M: f32 = 60.0;
 
 #[test]
 fn same_seed_same_trajectory_bit_for_bit() {
@@ -404,43 +447,6 @@ fn render_draws_both_views() {
     let svg = app.render_svg(&t);
     assert!(svg.starts_with("<svg") && svg.contains("top view") && svg.contains("side view"));
     assert!(svg.contains("goal 1") && svg.contains("building_0"));
-}
-
-#[test]
-#[ignore = "debugging aid: prints a pilot flight"]
-fn print_pilot_flight() {
-    let mut s = base_scenario();
-    s.params.insert("start_alt".into(), 40.0);
-    s.params.insert("goal0_alt".into(), 110.0);
-    s.params.insert("goal1_alt".into(), 110.0);
-    s.params.insert("goal0_bearing".into(), 0.0);
-    let mut sim = UavSimulator::new();
-    let mut pilot = PilotAgent::new(0.0);
-    let mut obs = sim.reset(&s).unwrap();
-    pilot.reset(&s, &obs);
-    for k in 0..300 {
-        let a = pilot.act(&obs, &Expectations::default());
-        let r = sim.step(&a);
-        let st = &r.obs.state;
-        println!(
-            "{k:3} z {:6.1} roll {:6.2} pitch {:6.2} yaw {:6.2} va {:5.1} a [{:5.2} {:5.2} {:5.2} {:5.2}] bat {:.3}",
-            st[idx::Z],
-            st[idx::ROLL],
-            st[idx::PITCH],
-            st[idx::YAW],
-            pilot::airspeed(st),
-            a[0],
-            a[1],
-            a[2],
-            a[3],
-            st[idx::BATTERY]
-        );
-        if let Some(d) = r.done {
-            println!("{d:?}");
-            break;
-        }
-        obs = r.obs;
-    }
 }
 
 /// Flies the trained planner for `steps` steps; returns the true states.
