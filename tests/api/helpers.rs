@@ -160,6 +160,38 @@ impl TestApp {
         }
     }
 
+    /// Starts the graceful shutdown (as on SIGTERM) without waiting for it; a later
+    /// [`TestApp::stop`] waits for it to finish.
+    pub fn begin_shutdown(&mut self) {
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+    }
+
+    /// `GET path` answered in process by the router over the same state, without
+    /// the network: what the server answers once its listener has closed (during
+    /// the graceful shutdown) or before it opens.
+    pub async fn get_in_process(&self, path: &str) -> Resp {
+        use tower::ServiceExt;
+        let req = axum::http::Request::get(path)
+            .body(axum::body::Body::empty())
+            .expect("request builds");
+        let r = alpaca::api::router(self.state.clone())
+            .oneshot(req)
+            .await
+            .expect("the router is infallible");
+        let status = r.status().as_u16();
+        let headers = r.headers().clone();
+        let body = axum::body::to_bytes(r.into_body(), usize::MAX)
+            .await
+            .expect("body read");
+        Resp {
+            status,
+            headers,
+            text: String::from_utf8_lossy(&body).into_owned(),
+        }
+    }
+
     /// A websocket client on `/api/v1/stream` (the `connected` status already read).
     pub async fn ws(&self) -> WsClient {
         let mut ws = WsClient::connect(&self.client, "/api/v1/stream").await;
