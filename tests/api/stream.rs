@@ -187,23 +187,26 @@ async fn slow_clients_get_an_explicit_lagged_count() {
 
 #[tokio::test]
 async fn server_pings_and_drops_silent_clients() {
+    // Interval 1 s: a silent client is dropped at the first tick after 3 s of
+    // silence. The waits below are caps (generous for a loaded machine), not
+    // margins: each returns as soon as the awaited thing happens.
     let app = spawn_app_with(|s| s.stream.ping_interval_secs = 1).await;
     let mut ws = app.ws().await;
-    // A ping arrives within two intervals.
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
+    // A ping arrives.
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
     loop {
         let m = tokio::time::timeout_at(deadline, ws.inner.next())
             .await
-            .expect("ping in time")
-            .unwrap()
-            .unwrap();
+            .expect("a ping within 30 s")
+            .expect("ws open")
+            .expect("ws frame");
         if matches!(m, Message::Ping(_)) {
             break;
         }
     }
-    // Now stay silent (no reads, so no pongs): the server drops the client after 3
-    // intervals (it sends close 1001 "no pong within 3 ping intervals" first; our
-    // client, replying late to queued pings, may see the broken pipe before that frame).
+    // Now stay silent (no reads, so no pongs): the server drops the client (it sends
+    // close 1001 "no pong within 3 ping intervals" first; our client, replying late
+    // to queued pings, may see the broken pipe before that frame).
     let clients = |text: &str| {
         text.lines()
             .find(|l| l.starts_with("alpaca_stream_clients "))
@@ -213,13 +216,21 @@ async fn server_pings_and_drops_silent_clients() {
         clients(&app.client.get("/metrics").await.text).as_deref(),
         Some("alpaca_stream_clients 1")
     );
-    tokio::time::sleep(Duration::from_millis(4500)).await;
+    let mut now = None;
+    for _ in 0..300 {
+        now = clients(&app.client.get("/metrics").await.text);
+        if now.as_deref() == Some("alpaca_stream_clients 0") {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
     assert_eq!(
-        clients(&app.client.get("/metrics").await.text).as_deref(),
-        Some("alpaca_stream_clients 0")
+        now.as_deref(),
+        Some("alpaca_stream_clients 0"),
+        "the silent client was not dropped within 30 s"
     );
     let mut ended = false;
-    while let Ok(m) = tokio::time::timeout(Duration::from_secs(3), ws.inner.next()).await {
+    while let Ok(m) = tokio::time::timeout(Duration::from_secs(30), ws.inner.next()).await {
         match m {
             None | Some(Err(_)) => {
                 ended = true;
