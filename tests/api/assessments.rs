@@ -16,6 +16,77 @@ fn scenario(app: &str, seed: u64) -> Value {
     serde_json::to_value(sc).expect("json")
 }
 
+/// The label of a GOA score, from the table in the docs of `Label`: an independent
+/// copy of the cut points, in the API's spelling.
+fn label_of(score: f64) -> &'static str {
+    if score < -0.6 {
+        "very_bad"
+    } else if score < -0.2 {
+        "bad"
+    } else if score <= 0.2 {
+        "fair"
+    } else if score <= 0.6 {
+        "good"
+    } else {
+        "very_good"
+    }
+}
+
+/// P(X ≤ k) for X ~ Binomial(n, p), by direct summation.
+fn binomial_cdf(k: usize, n: usize, p: f64) -> f64 {
+    let mut c = 1.0f64; // C(n, i)
+    let mut sum = 0.0;
+    for i in 0..=k {
+        if i > 0 {
+            c *= (n + 1 - i) as f64 / i as f64;
+        }
+        sum += c * p.powi(i as i32) * (1.0 - p).powi((n - i) as i32);
+    }
+    sum
+}
+
+/// The p in [0, 1] where the decreasing `f(p)` crosses `target` (bisection).
+fn solve_decreasing(f: impl Fn(f64) -> f64, target: f64) -> f64 {
+    let (mut lo, mut hi) = (0.0f64, 1.0f64);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if f(mid) > target { lo = mid } else { hi = mid }
+    }
+    0.5 * (lo + hi)
+}
+
+/// The Clopper–Pearson interval of k successes in n at `confidence`, from its
+/// definition: the lower end solves P(X ≥ k) = α/2, the upper P(X ≤ k) = α/2.
+fn clopper_pearson(k: usize, n: usize, confidence: f64) -> [f64; 2] {
+    let a = (1.0 - confidence) / 2.0;
+    let lo = if k == 0 {
+        0.0
+    } else {
+        // P(X ≥ k) = 1 − P(X ≤ k−1) grows with p: solve its complement.
+        solve_decreasing(|p| binomial_cdf(k - 1, n, p), 1.0 - a)
+    };
+    let hi = if k == n {
+        1.0
+    } else {
+        solve_decreasing(|p| binomial_cdf(k, n, p), a)
+    };
+    [lo, hi]
+}
+
+#[test]
+fn the_clopper_pearson_oracle_has_the_closed_forms_at_the_edges() {
+    // k = 0: [0, 1 − (α/2)^(1/n)]; k = n: [(α/2)^(1/n), 1].
+    let [lo, hi] = clopper_pearson(0, 4, 0.8);
+    assert_eq!(lo, 0.0);
+    assert!((hi - (1.0 - 0.1f64.powf(0.25))).abs() < 1e-12, "{hi}");
+    let [lo, hi] = clopper_pearson(4, 4, 0.8);
+    assert!((lo - 0.1f64.powf(0.25)).abs() < 1e-12, "{lo}");
+    assert_eq!(hi, 1.0);
+    // k = 1, n = 2: the lower end solves 1 − (1 − p)² = α/2.
+    let [lo, _] = clopper_pearson(1, 2, 0.8);
+    assert!((lo - (1.0 - 0.9f64.sqrt())).abs() < 1e-12, "{lo}");
+}
+
 #[tokio::test]
 async fn pusher_assessment_has_goa_labels_statements_and_a_fan_chart() {
     let app = spawn_app().await;
@@ -48,7 +119,7 @@ async fn pusher_assessment_has_goa_labels_statements_and_a_fan_chart() {
             ci[0].as_f64().unwrap() <= g + 1e-9 && g <= ci[1].as_f64().unwrap() + 1e-9,
             "{o}"
         );
-        assert!(o["label"].is_string(), "{o}");
+        assert_eq!(o["label"], label_of(g), "{o}");
         let p = o["p_acceptable"].as_f64().unwrap();
         let pci = o["p_acceptable_ci"].as_array().unwrap();
         assert!(
@@ -137,7 +208,27 @@ async fn uav_assessment_from_the_simulator_reference() {
     let v = r.json();
     assert_eq!(v["forecaster"], "simulator");
     assert_eq!(v["assessment"]["confidence"], 0.8);
+    assert_eq!(v["assessment"]["n_samples"], 4);
     assert!(v["fan_chart"].is_null());
+    // The one pass/fail outcome: k of 4 simulated flights succeeded.
+    let o = &v["assessment"]["outcomes"][0];
+    assert_eq!(o["metric"], "success", "{o}");
+    assert_eq!(o["n"], 4, "{o}");
+    let p = o["p_acceptable"].as_f64().expect("p_acceptable");
+    let k = (p * 4.0).round() as usize;
+    assert_eq!(k as f64 / 4.0, p, "{o}");
+    // Its interval is Clopper–Pearson's for k/4 at 80 %, and GOA's is 2·that − 1.
+    let cp = clopper_pearson(k, 4, 0.8);
+    let pci: Vec<f64> = serde_json::from_value(o["p_acceptable_ci"].clone()).expect("ci");
+    let gci: Vec<f64> = serde_json::from_value(o["goa_ci"].clone()).expect("ci");
+    for i in 0..2 {
+        assert!((pci[i] - cp[i]).abs() < 1e-9, "k={k}: {pci:?} vs {cp:?}");
+        assert!((gci[i] - (2.0 * cp[i] - 1.0)).abs() < 1e-9, "{gci:?}");
+    }
+    // GOA of a pass/fail outcome is 2p − 1; its label is that score's.
+    let g = o["goa"]["score"].as_f64().expect("score");
+    assert!((g - (2.0 * p - 1.0)).abs() < 1e-12, "{o}");
+    assert_eq!(o["label"], label_of(g), "{o}");
     assert!(
         v["statements"][0].as_str().unwrap().contains("80% CI"),
         "{}",

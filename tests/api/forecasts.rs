@@ -105,22 +105,61 @@ async fn forecast_validation_names_the_field() {
 #[tokio::test]
 async fn forecast_returns_probabilities_summary_and_a_fan_chart() {
     let app = spawn_app().await;
+    let scenario = pusher_scenario();
     let r = app
         .client
         .post(
             "/api/v1/apps/pusher/forecasts",
-            &json!({"scenario": pusher_scenario(), "samples": 10, "horizon": 6, "seed": 1,
+            &json!({"scenario": scenario, "samples": 10, "horizon": 6, "seed": 1,
                     "policy": "random", "trajectories": true}),
         )
         .await
         .assert_status(201)
         .json();
+    // Re-evaluate the returned trajectories with the application itself: the
+    // outcomes and `p_success` are those of these samples.
+    let pusher = alpaca::app::get("pusher").expect("pusher registered");
+    let sc: alpaca::traj::Scenario = serde_json::from_value(scenario.clone()).expect("scenario");
+    let task = pusher.initial_observation(&sc).expect("observation").task;
+    let states: Vec<Vec<Vec<f32>>> =
+        serde_json::from_value(r["trajectories"]["states"].clone()).expect("states");
+    let outcomes: Vec<alpaca::traj::Outcome> =
+        serde_json::from_value(r["trajectories"]["outcomes"].clone()).expect("outcomes");
+    assert_eq!(outcomes.len(), 10);
+    let mut distances = Vec::new();
+    let mut successes = 0;
+    for (smp, returned) in states.iter().zip(&outcomes) {
+        assert_eq!(smp.len(), 7, "horizon 6 + the start state");
+        let o = pusher.evaluate(&sc, smp, &vec![task.clone(); smp.len()]);
+        assert_eq!(&o, returned);
+        successes += usize::from(o.success);
+        distances.push(o.metrics["final_distance"]);
+    }
     let p = r["p_success"].as_f64().expect("p_success");
-    assert!((0.0..=1.0).contains(&p));
-    assert_eq!(r["summary"]["mean"].as_array().map(Vec::len), Some(7));
+    assert_eq!(p, successes as f64 / 10.0, "{}", r["p_success"]);
+    // A threshold's probability is the share of these samples meeting it: the same
+    // request (same seed, same samples) asking for the median final distance.
+    distances.sort_by(f64::total_cmp);
+    let cut = distances[4];
+    let meeting = distances.iter().filter(|&&d| d <= cut).count();
+    let threshold = format!("final_distance<={cut}");
+    let again = app
+        .client
+        .post(
+            "/api/v1/apps/pusher/forecasts",
+            &json!({"scenario": scenario, "samples": 10, "horizon": 6, "seed": 1,
+                    "policy": "random", "trajectories": true, "thresholds": [threshold]}),
+        )
+        .await
+        .assert_status(201)
+        .json();
+    assert_eq!(again["trajectories"]["states"], r["trajectories"]["states"]);
+    let key = format!("final_distance<={cut}");
     assert_eq!(
-        r["trajectories"]["states"].as_array().map(Vec::len),
-        Some(10)
+        again["probabilities"][&key].as_f64(),
+        Some(meeting as f64 / 10.0),
+        "{}",
+        again["probabilities"]
     );
     let id = r["id"].as_str().expect("id").to_string();
     let img = app
