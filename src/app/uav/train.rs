@@ -863,3 +863,70 @@ pub fn distil_batch_policy(
         "seconds": t0.elapsed().as_secs_f64(),
     }))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tiny_training_run_writes_a_loadable_model_and_policy() {
+        // One round on 4 exploration episodes, 1 epoch; then the 8 distillation
+        // flights of the planner with that model.
+        let dir = tempfile::tempdir().expect("temp dir");
+        let out = dir.path().join("uav").join("world_model.json");
+        let opts = TrainOptions {
+            out: Some(out.clone()),
+            seed: 5,
+            iterations: 1,
+            episodes: 4,
+            epochs: 1,
+            threads: 2,
+            batch_policy_only: false,
+        };
+        let r = train(&opts, Path::new("/nonexistent/default.json")).expect("train");
+        assert_eq!(r["app"], "uav");
+        assert_eq!(r["world_model"], out.display().to_string());
+        let rounds = r["rounds"].as_array().expect("rounds");
+        assert_eq!(rounds.len(), 1, "{r}");
+        assert_eq!(rounds[0]["episodes"], 4, "{r}");
+        for k in ["train_loss", "val_loss", "rollout10_position_error_m"] {
+            assert!(
+                rounds[0][k].as_f64().is_some_and(f64::is_finite),
+                "{k}: {r}"
+            );
+        }
+        // The world model loads (every shape checked) and says what it was trained on.
+        let m = WorldModel::load(&out).expect("the written world model loads");
+        assert_eq!(m.hidden, 32);
+        assert!(m.notes.contains("round 1/1: 4 episodes"), "{}", m.notes);
+        // The planner flies with it: finite actions inside the bounds.
+        let sc = scenario::sample(
+            &mut ChaCha8Rng::seed_from_u64(9),
+            &ScenarioRange::default(),
+            false,
+        )
+        .expect("scenario");
+        let mut sim = UavSimulator::new();
+        let obs = sim.reset(&sc).expect("reset");
+        let mut planner = PlannerAgent::new(std::sync::Arc::new(m), PlannerConfig::default());
+        planner.reset(&sc, &obs);
+        let a = planner.act(&obs, &Expectations::default());
+        assert_eq!(a.len(), ACTION_DIM);
+        assert!(a[..3].iter().all(|x| (-1.0..=1.0).contains(x)), "{a:?}");
+        assert!((0.0..=1.0).contains(&a[3]), "{a:?}");
+        // The distilled batch policy is written next to it and loads too.
+        let policy_path = out.with_file_name("batch_policy.json");
+        assert_eq!(r["batch_policy"], policy_path.display().to_string());
+        assert!(
+            r["distillation_samples"].as_u64().is_some_and(|n| n > 0),
+            "{r}"
+        );
+        let p = DistilledPolicy::load(&policy_path).expect("the written policy loads");
+        let s = Tensor::from_slice(&obs.state).view([1, -1]);
+        let k = Tensor::from_slice(&obs.task).view([1, -1]);
+        let pa = to_vec(&p.act_batch(&s, &k));
+        assert_eq!(pa.len(), ACTION_DIM);
+        assert!(pa[..3].iter().all(|x| (-1.0..=1.0).contains(x)), "{pa:?}");
+        assert!((0.0..=1.0).contains(&pa[3]), "{pa:?}");
+    }
+}
