@@ -154,7 +154,7 @@ fn logic_learn_signal_unsupervised_and_one_class_modes() {
     assert_eq!(clusters.len(), 2, "{v}");
     // The clusters partition the traces as the labels say, and each cluster's
     // formula (accuracy 1) holds exactly on its members, as `logic check` confirms.
-    let mut seen = vec![false; 6];
+    let mut seen = [false; 6];
     for (ci, c) in clusters.iter().enumerate() {
         let members: Vec<usize> = serde_json::from_value(c["members"].clone()).expect("members");
         for &m in &members {

@@ -132,11 +132,13 @@ fn pwm_train_then_eval_forecast_and_diagnose_the_toy_model() {
     // Forecasts of two input lines (a plain scenario, and one with a history): each
     // sample's outcome follows the toy's rule, and the probabilities are shares.
     let input = d.join("scenarios.jsonl");
-    let with_history = json!({"scenario": toy_scenario(-0.2, 0.4, 8),
+    // The history's last state is already within 0.1 of that goal: every sample
+    // succeeds at step 1 (the history's steps count).
+    let with_history = json!({"scenario": toy_scenario(-0.2, -0.1, 8),
         "history": {"states": [[-0.2, 0.0], [-0.19, 0.1]], "actions": [[0.5]]}});
     std::fs::write(
         &input,
-        format!("{}\n\n{}\n", toy_scenario(0.0, 0.3, 7), with_history),
+        format!("{}\n\n{}\n", toy_scenario(0.0, 0.12, 7), with_history),
     )
     .expect("write");
     let lines = json_lines(&alpaca(
@@ -161,11 +163,12 @@ fn pwm_train_then_eval_forecast_and_diagnose_the_toy_model() {
         ],
     ));
     assert_eq!(lines.len(), 2);
-    for (f, (line, goal, history)) in lines.iter().zip([(1, 0.3f32, 0usize), (3, 0.4, 1)]) {
-        assert_eq!(f["line"], line, "{f}");
+    for (f, (line, goal, history)) in lines.iter().zip([(1, 0.12f32, 0usize), (3, -0.1, 1)]) {
+        // (Messages name the line, not the whole forecast with its trajectories.)
+        assert_eq!(f["line"], line, "line {}", f["line"]);
         assert_eq!(f["samples"], 16);
         assert_eq!(f["kind"], "ensemble");
-        assert_eq!(f["start_step"], history as u64, "{f}");
+        assert_eq!(f["start_step"], history as u64, "line {line}");
         let states: Vec<Vec<Vec<f32>>> =
             serde_json::from_value(f["trajectories"]["states"].clone()).expect("states");
         assert_eq!(states.len(), 16);
@@ -184,11 +187,15 @@ fn pwm_train_then_eval_forecast_and_diagnose_the_toy_model() {
                 within += usize::from(t <= 10);
             }
         }
-        assert_eq!(f["p_success"].as_f64(), Some(reached as f64 / 16.0), "{f}");
+        assert_eq!(
+            f["p_success"].as_f64(),
+            Some(reached as f64 / 16.0),
+            "line {line}"
+        );
         assert_eq!(
             f["probabilities"]["time_to_goal<=1.05"].as_f64(),
             Some(within as f64 / 16.0),
-            "{}",
+            "line {line}: {}",
             f["probabilities"]
         );
     }
