@@ -21,8 +21,9 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use super::{ApiError, AppState, Json};
-use crate::pwm::{ForecastLimits, ForecastOptions, ModelKind, StepSummary, Threshold};
-use crate::traj::Scenario;
+use crate::pwm::StepSummary;
+use crate::service::forecast::forecast;
+pub use crate::service::forecast::{ForecastRequest, HistoryBody};
 
 /// Forecast summaries kept for the image endpoint.
 pub const KEEP: usize = 64;
@@ -32,49 +33,6 @@ pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
         .routes(routes!(create_forecast))
         .routes(routes!(forecast_image))
-}
-
-/// An observed history to re-forecast from.
-#[derive(Debug, Deserialize, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct HistoryBody {
-    /// Observed states, the reset state first (one row more than actions).
-    pub states: Vec<Vec<f32>>,
-    /// Observed actions.
-    #[serde(default)]
-    pub actions: Vec<Vec<f32>>,
-}
-
-/// A forecast request.
-#[derive(Debug, Deserialize, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct ForecastRequest {
-    /// The scenario (its seed and hidden parameters are not used).
-    pub scenario: Scenario,
-    /// Optional observed history (online re-forecasting).
-    #[serde(default)]
-    pub history: Option<HistoryBody>,
-    /// Samples (default 100).
-    #[serde(default)]
-    pub samples: Option<usize>,
-    /// Steps (default: the rest of the application's horizon).
-    #[serde(default)]
-    pub horizon: Option<usize>,
-    /// Seed of the forecast (default 0).
-    #[serde(default)]
-    pub seed: Option<u64>,
-    /// `vae` (default), `ensemble` or `baseline`.
-    #[serde(default)]
-    pub kind: Option<ModelKind>,
-    /// Outcome thresholds, e.g. `time_to_goal<=15`.
-    #[serde(default)]
-    pub thresholds: Vec<String>,
-    /// Include the sampled trajectories in the answer.
-    #[serde(default)]
-    pub trajectories: bool,
-    /// The agent in the loop (default: the application's trained agent), e.g. `random`.
-    #[serde(default)]
-    pub policy: Option<String>,
 }
 
 struct Stored {
@@ -150,54 +108,17 @@ async fn create_forecast(
     Json(req): Json<ForecastRequest>,
 ) -> Result<(StatusCode, Json<Value>), ApiError> {
     let app = crate::service::resolve_app(&app)?;
-    let limits = ForecastLimits::default();
-    let samples = req.samples.unwrap_or(100);
-    if samples == 0 || samples > limits.max_samples {
-        return Err(ApiError::invalid_field(
-            "samples",
-            format!("must be in 1..={}", limits.max_samples),
-        ));
-    }
-    let thresholds = req
-        .thresholds
-        .iter()
-        .enumerate()
-        .map(|(i, t)| {
-            t.parse::<Threshold>()
-                .map_err(|e| ApiError::invalid_field(format!("thresholds[{i}]"), e))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    let fc = {
-        let models = st.models.clone();
-        let app = app.clone();
-        let stochastic = req.scenario.stochastic;
-        crate::telemetry::spawn_blocking_with_span(move || models.forecaster(app, stochastic))
-            .await
-            .map_err(ApiError::internal)??
-    };
-    let opts = ForecastOptions {
-        samples,
-        horizon: req.horizon,
-        seed: req.seed.unwrap_or(0),
-        kind: req.kind.unwrap_or_default(),
-        thresholds,
-        policy: req.policy.clone(),
-        ..Default::default()
-    };
-    let trajectories = req.trajectories;
-    let spec = app.spec().clone();
+    let models = st.models.clone();
     let (report, stored) = crate::telemetry::spawn_blocking_with_span(move || {
-        let fc = fc.lock();
-        let history = req
-            .history
-            .as_ref()
-            .map(|h| (h.states.as_slice(), h.actions.as_slice()));
-        fc.forecast_with(&req.scenario, history, &opts)
-            .map(|f| (f.report(trajectories), Stored::new(&spec, &f)))
+        let plan = req.plan(app)?;
+        let f = forecast(&models, &plan)?;
+        Ok::<_, crate::service::ServiceError>((
+            f.report(plan.trajectories),
+            Stored::new(plan.app.spec(), &f),
+        ))
     })
     .await
-    .map_err(ApiError::internal)?
-    .map_err(crate::service::ServiceError::from)?;
+    .map_err(ApiError::internal)??;
     let id = st.recent_forecasts.keep(stored);
     let mut report = report;
     if let Some(o) = report.as_object_mut() {

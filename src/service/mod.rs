@@ -6,6 +6,7 @@
 //!
 //! - [`episodes`]: run a batch of episodes, store the trajectories, summarise them;
 //! - [`assess`]: the pre-mission specific competency assessment (GOA);
+//! - [`forecast`]: closed-loop world-model forecasts of a scenario;
 //! - [`live`]: ET-GOA live sessions (start, observe, stop, shutdown), publishing
 //!   their events through an [`live::EventSink`];
 //! - [`world_models`]: train an application's world models and install them;
@@ -21,6 +22,7 @@
 pub mod assess;
 pub mod conditions;
 pub mod episodes;
+pub mod forecast;
 pub mod live;
 pub mod models;
 pub mod world_models;
