@@ -11,7 +11,9 @@
 //! told how many events it missed (`lagged`), memory never grows.
 //!
 //! Modules that accept client writes on a topic prefix (e.g. `live/` observations)
-//! register a [`PublishHandler`] with [`StreamHub::on_publish`].
+//! register a [`PublishHandler`] with [`StreamHub::on_publish`]. The hub does not
+//! authenticate: the websocket front end (`api::stream`) calls a handler only for a
+//! connection that presented a valid bearer token, as HTTP writes must.
 
 use std::collections::HashMap;
 use std::sync::Arc;

@@ -115,7 +115,17 @@ fn load_or_create_dev_token(path: &Path) -> anyhow::Result<(Secret, bool)> {
 
 /// Checks the `Authorization` header against `tokens`.
 pub fn check(tokens: &Tokens, parts_headers: &axum::http::HeaderMap) -> Result<(), ApiError> {
-    let Some(value) = parts_headers.get(header::AUTHORIZATION) else {
+    check_authorization(tokens, parts_headers.get(header::AUTHORIZATION))
+}
+
+/// Checks one `Authorization` header value (`None`: the header is missing): 401
+/// `unauthorized` when missing or not `Bearer <token>`, 403 `forbidden` when the token
+/// is unknown. The one rule for HTTP writes and the websocket's write ops.
+pub fn check_authorization(
+    tokens: &Tokens,
+    value: Option<&axum::http::HeaderValue>,
+) -> Result<(), ApiError> {
+    let Some(value) = value else {
         return Err(ApiError::unauthorized(
             "missing `Authorization: Bearer <token>` header",
         ));
@@ -134,6 +144,12 @@ pub fn check(tokens: &Tokens, parts_headers: &axum::http::HeaderMap) -> Result<(
             "malformed Authorization header: expected `Bearer <token>`",
         ));
     };
+    check_token(tokens, token)
+}
+
+/// Checks a bare token (from the websocket subprotocol or `auth` op): 403 `forbidden`
+/// when it is not one of `tokens`.
+pub fn check_token(tokens: &Tokens, token: &str) -> Result<(), ApiError> {
     if tokens.accepts(token) {
         Ok(())
     } else {

@@ -12,7 +12,8 @@
 //! - `external`: the client plays the episode and sends each observation, over HTTP
 //!   (`POST …/observations`, answered with the step's report) or over the websocket
 //!   (`{"op":"publish","topic":"live/{id}","data":{"t":1,"state":[…],"action":[…]}}`,
-//!   answered `accepted` or `error`). A bad observation (wrong dimension, out of
+//!   answered `accepted` or `error`; like the POST it needs the bearer token, see
+//!   [`crate::api::stream`]). A bad observation (wrong dimension, out of
 //!   time order, not finite) is refused with the field named; the session goes on.
 //!   The session ends on `stop`, at the application's horizon, or after
 //!   [`IDLE_SECS`] without an observation; its actual outcome is then evaluated from

@@ -191,7 +191,7 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #ddd;padding:.2rem .5re
     h.push_str(
         "<h2>Conventions</h2><ul>\
 <li><b>Auth</b>: every POST/PUT/PATCH/DELETE needs <code>Authorization: Bearer &lt;token&gt;</code> \
-(401 when missing or malformed, 403 when unknown).</li>\
+(401 when missing or malformed, 403 when unknown), and so does every websocket write (below).</li>\
 <li><b>Errors</b>: <code>{\"error\":{\"code\":\"invalid_field\",\"message\":\"…\",\"details\":{\"field\":\"params.x\"}}}</code> \
 for every failure, with the matching status (400 malformed JSON, 404, 405, 413, 415, 422 …).</li>\
 <li><b>Request ids</b>: every response carries <code>x-request-id</code> (send your own to correlate logs).</li>\
@@ -200,7 +200,11 @@ for every failure, with the matching status (400 malformed JSON, 404, 405, 413, 
 <li><b>Stream</b> (<code>wss://…/api/v1/stream</code>): send <code>{\"op\":\"subscribe\",\"topic\":\"jobs/ID\",\"id\":1}</code>; \
 receive <code>status</code>, <code>event</code> (<code>topic</code>, <code>kind</code>, <code>seq</code>, <code>data</code>), \
 <code>lagged</code> (<code>missed</code> count when you were too slow), <code>error</code>; \
-<code>{\"op\":\"ping\"}</code> answers <code>pong</code>; <code>unsubscribe</code> stops a topic.</li></ul>",
+<code>{\"op\":\"ping\"}</code> answers <code>pong</code>; <code>unsubscribe</code> stops a topic. \
+Reads are open; writes (<code>publish</code>) need the bearer token as HTTP writes do: \
+<code>Authorization: Bearer &lt;token&gt;</code> on the upgrade, the subprotocols \
+<code>alpaca.stream.v1, bearer.&lt;token&gt;</code> (browsers), or <code>{\"op\":\"auth\",\"token\":\"…\"}</code>; \
+otherwise an <code>error</code> with code <code>unauthorized</code> or <code>forbidden</code> (the socket stays open).</li></ul>",
     );
     h.push_str("<h2>Endpoints</h2>");
     if let Some(paths) = doc.get("paths").and_then(Value::as_object) {

@@ -8,20 +8,35 @@
 //!
 //! **Protocol** (JSON text frames, every message an object tagged with `op`, in the
 //! spirit of rosbridge / Foxglove WebSocket; an optional `id` in a request is echoed
-//! in the reply):
+//! in the reply). Each client op is a *read* (open to anyone, like HTTP `GET`) or a
+//! *write* (needs a bearer token, like every HTTP write); [`CLIENT_OPS`] is the table
+//! the dispatcher enforces:
 //!
-//! | client → server | server → client |
-//! |---|---|
-//! | `{"op":"subscribe","topic":"jobs/abc","id":1}` | `{"op":"status","level":"info","message":"subscribed","topic":"jobs/abc","id":1}` |
-//! | `{"op":"unsubscribe","topic":"jobs/abc"}` | `{"op":"status","level":"info","message":"unsubscribed",…}` |
-//! | `{"op":"ping","id":"x"}` | `{"op":"pong","id":"x"}` |
-//! | `{"op":"publish","topic":"live/abc","data":{…},"id":2}` | `{"op":"status","level":"info","message":"accepted","topic":"live/abc","id":2,…}` or an `error` (only topics a module registered with [`StreamHub::on_publish`], e.g. `live/{id}` observations) |
-//! | anything else | `{"op":"error","code":"bad_message","message":"…","id":…}` (socket stays open) |
-//! | | `{"op":"event","topic":"jobs/abc","kind":"progress","seq":7,"ts":"…","data":{…}}` |
-//! | | `{"op":"lagged","topic":"jobs/abc","missed":12}` — you were too slow; 12 events skipped |
+//! | client → server | access | server → client |
+//! |---|---|---|
+//! | `{"op":"subscribe","topic":"jobs/abc","id":1}` | read | `{"op":"status","level":"info","message":"subscribed","topic":"jobs/abc","id":1}` |
+//! | `{"op":"unsubscribe","topic":"jobs/abc"}` | read | `{"op":"status","level":"info","message":"unsubscribed",…}` |
+//! | `{"op":"ping","id":"x"}` | read | `{"op":"pong","id":"x"}` |
+//! | `{"op":"auth","token":"…","id":3}` | open | `{"op":"status","level":"info","message":"authenticated","id":3}`, or `{"op":"error","code":"forbidden",…}` (the connection is then *not* authenticated, whatever it was before) |
+//! | `{"op":"publish","topic":"live/abc","data":{…},"id":2}` | **write** | `{"op":"status","level":"info","message":"accepted","topic":"live/abc","id":2,…}` or an `error` (only topics a module registered with [`StreamHub::on_publish`], e.g. `live/{id}` observations); without a token `{"op":"error","code":"unauthorized",…}`, with a refused one `{"op":"error","code":"forbidden",…}` |
+//! | anything else | | `{"op":"error","code":"bad_message","message":"…","id":…}` (socket stays open) |
+//! | | | `{"op":"event","topic":"jobs/abc","kind":"progress","seq":7,"ts":"…","data":{…}}` |
+//! | | | `{"op":"lagged","topic":"jobs/abc","missed":12}` — you were too slow; 12 events skipped |
 //!
 //! On connect the server sends `{"op":"status","level":"info","message":"connected",
-//! "protocol":"alpaca.stream.v1"}`.
+//! "protocol":"alpaca.stream.v1","authenticated":true|false}`.
+//!
+//! **Authentication** (the same tokens as the HTTP API, [`super::auth`]): a write op
+//! is accepted once the connection carries a valid token, given either on the upgrade
+//! request — the `Authorization: Bearer <token>` header, or, for browsers that cannot
+//! set headers, the subprotocols `Sec-WebSocket-Protocol: alpaca.stream.v1,
+//! bearer.<token>` (`new WebSocket(url, ["alpaca.stream.v1", "bearer." + token])`;
+//! the server answers with the protocol `alpaca.stream.v1`, never the token) — or
+//! later with an `auth` op. The `Authorization` header, when present, decides over a
+//! `bearer.` subprotocol. A missing, malformed or unknown token does not refuse the
+//! upgrade (reads stay open): the writes are refused with an `error` naming the reason
+//! (`unauthorized`: none given; `forbidden`: the one given is not valid) and the socket
+//! stays open.
 //!
 //! **Bounded fan-out**: each topic is a `tokio::sync::broadcast` ring of
 //! `stream.topic_buffer` events; each client has an outgoing queue of
@@ -36,6 +51,7 @@ use std::time::{Duration, Instant};
 
 use axum::extract::State;
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
+use axum::http::{HeaderMap, header};
 use axum::response::Response;
 use futures::{SinkExt, StreamExt};
 use serde_json::{Value, json};
@@ -44,10 +60,125 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use super::AppState;
+use super::auth::{self, Tokens};
 pub use crate::hub::{HubStats, PublishHandler, StreamEvent, StreamHub, validate_topic};
 
-/// The name clients can check in the `connected` status.
+/// The name clients can check in the `connected` status, and the websocket
+/// subprotocol the server selects when a client offers it.
 pub const PROTOCOL: &str = "alpaca.stream.v1";
+
+/// The prefix of the subprotocol that carries a bearer token (`bearer.<token>`), for
+/// clients (browsers) that cannot set an `Authorization` header on the upgrade.
+pub const BEARER_PROTOCOL_PREFIX: &str = "bearer.";
+
+/// What a client op needs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OpAccess {
+    /// Reads (or authenticates): open to every client, as HTTP `GET` is.
+    Open,
+    /// Changes state: needs a valid bearer token, as every HTTP write does.
+    Write,
+}
+
+/// Every op a client may send and what it needs: the one table the dispatcher checks
+/// before running an op (an op missing here is refused as unknown).
+pub const CLIENT_OPS: &[(&str, OpAccess)] = &[
+    ("subscribe", OpAccess::Open),
+    ("unsubscribe", OpAccess::Open),
+    ("ping", OpAccess::Open),
+    ("auth", OpAccess::Open),
+    ("publish", OpAccess::Write),
+];
+
+/// The access an op needs, `None` for an unknown op.
+pub fn op_access(op: &str) -> Option<OpAccess> {
+    CLIENT_OPS.iter().find(|(o, _)| *o == op).map(|(_, a)| *a)
+}
+
+/// A connection's credentials, as the upgrade request or the last `auth` op left them.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Credentials {
+    /// No token given: reads only.
+    Anonymous,
+    /// A token was given and refused: reads only. `code` is the HTTP API's for the
+    /// same credentials (`unauthorized`: malformed, `forbidden`: unknown token).
+    Refused {
+        /// `unauthorized` or `forbidden`.
+        code: String,
+        /// Why, naming where the token came from.
+        reason: String,
+    },
+    /// A valid token: reads and writes.
+    Authenticated,
+}
+
+impl Credentials {
+    /// The credentials of an upgrade request: its `Authorization` header if it has
+    /// one, else a `bearer.<token>` subprotocol, else none.
+    pub fn from_upgrade(tokens: &Tokens, headers: &HeaderMap) -> Credentials {
+        if let Some(value) = headers.get(header::AUTHORIZATION) {
+            return match auth::check_authorization(tokens, Some(value)) {
+                Ok(()) => Credentials::Authenticated,
+                Err(e) => Credentials::refused(e, "Authorization header"),
+            };
+        }
+        let offered = headers
+            .get_all(header::SEC_WEBSOCKET_PROTOCOL)
+            .iter()
+            .filter_map(|v| v.to_str().ok())
+            .flat_map(|v| v.split(','))
+            .map(str::trim)
+            .find_map(|p| p.strip_prefix(BEARER_PROTOCOL_PREFIX));
+        match offered {
+            None => Credentials::Anonymous,
+            Some(token) => Credentials::from_token(tokens, token, "the `bearer.` subprotocol"),
+        }
+    }
+
+    fn from_token(tokens: &Tokens, token: &str, source: &str) -> Credentials {
+        match auth::check_token(tokens, token) {
+            Ok(()) => Credentials::Authenticated,
+            Err(e) => Credentials::refused(e, source),
+        }
+    }
+
+    fn refused(e: super::ApiError, source: &str) -> Credentials {
+        Credentials::Refused {
+            code: e.code,
+            reason: format!("{source}: {}", e.message),
+        }
+    }
+
+    /// Whether writes are allowed.
+    pub fn is_authenticated(&self) -> bool {
+        *self == Credentials::Authenticated
+    }
+
+    /// The refusal of a write op `op` under these credentials (`None`: allowed).
+    fn refuse_write(&self, op: &str, id: Option<&Value>) -> Option<Value> {
+        let (code, message) = match self {
+            Credentials::Authenticated => return None,
+            Credentials::Anonymous => (
+                "unauthorized",
+                format!(
+                    "`{op}` changes state and needs a bearer token: send `Authorization: Bearer \
+                     <token>` (or the subprotocol `{BEARER_PROTOCOL_PREFIX}<token>`) on the \
+                     upgrade request, or {{\"op\":\"auth\",\"token\":\"<token>\"}} first"
+                ),
+            ),
+            Credentials::Refused { code, reason: why } => (
+                code.as_str(),
+                format!(
+                    "`{op}` changes state and needs a valid bearer token; {why}; send a valid \
+                     one with {{\"op\":\"auth\",\"token\":\"<token>\"}}"
+                ),
+            ),
+        };
+        let mut v = error_msg(code, &message, id);
+        v["refused_op"] = Value::String(op.to_string());
+        Some(v)
+    }
+}
 
 /// Routes of this resource (`/stream`, nested under `/api/v1`).
 pub fn router() -> OpenApiRouter<AppState> {
@@ -59,19 +190,45 @@ pub fn router() -> OpenApiRouter<AppState> {
     get,
     path = "/stream",
     tag = "stream",
+    description = "Websocket upgrade to the protocol `alpaca.stream.v1`: JSON messages tagged with `op`. \
+Reads are open to every client: `subscribe`, `unsubscribe`, `ping` (→ `status`, `event`, `lagged`, `pong`, `error`). \
+Writes (`publish`, e.g. observations into an external live session on `live/{id}`) need the same bearer token \
+as HTTP writes: on the upgrade (`Authorization: Bearer <token>`, or the subprotocols \
+`alpaca.stream.v1, bearer.<token>` for browsers, answered with `alpaca.stream.v1`) or with an \
+`{\"op\":\"auth\",\"token\":\"<token>\"}` message; otherwise they are refused with an `error` \
+(`unauthorized` without a token, `forbidden` with an invalid one) and the socket stays open.",
+    params(
+        ("authorization" = Option<String>, Header, description = "`Bearer <token>`: allows the write ops (`publish`)"),
+        ("sec-websocket-protocol" = Option<String>, Header, description = "`alpaca.stream.v1` and, for browsers, `bearer.<token>` (allows the write ops)"),
+    ),
     responses(
-        (status = 101, description = "Switching to the websocket protocol `alpaca.stream.v1`: JSON messages tagged with `op` (subscribe, unsubscribe, ping → status, event, lagged, pong, error)"),
+        (status = 101, description = "Switching to the websocket protocol `alpaca.stream.v1`: JSON messages tagged with `op` (subscribe, unsubscribe, ping, auth → status, event, lagged, pong, error; publish needs a token)"),
         (status = 400, description = "Not a websocket upgrade request", body = crate::api::error::ErrorBody),
     )
 )]
-async fn stream(State(state): State<AppState>, ws: WebSocketUpgrade) -> Response {
+async fn stream(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    ws: WebSocketUpgrade,
+) -> Response {
     let settings = state.settings.stream.clone();
-    ws.max_message_size(64 * 1024)
+    let credentials = Credentials::from_upgrade(&state.auth, &headers);
+    let tokens = state.auth.clone();
+    ws.protocols([PROTOCOL])
+        .max_message_size(64 * 1024)
         .max_frame_size(64 * 1024)
-        .on_upgrade(move |socket| client_session(socket, state.hub.clone(), settings))
+        .on_upgrade(move |socket| {
+            client_session(socket, state.hub.clone(), settings, tokens, credentials)
+        })
 }
 
-async fn client_session(socket: WebSocket, hub: StreamHub, cfg: crate::config::StreamSettings) {
+async fn client_session(
+    socket: WebSocket,
+    hub: StreamHub,
+    cfg: crate::config::StreamSettings,
+    tokens: Arc<Tokens>,
+    mut credentials: Credentials,
+) {
     hub.client_connected(true);
     let (mut sink, mut source) = socket.split();
     let (out_tx, mut out_rx) = mpsc::channel::<Message>(cfg.client_buffer.max(1));
@@ -92,8 +249,11 @@ async fn client_session(socket: WebSocket, hub: StreamHub, cfg: crate::config::S
                 .is_ok()
         }
     };
-    send(json!({"op": "status", "level": "info", "message": "connected", "protocol": PROTOCOL}))
-        .await;
+    send(json!({
+        "op": "status", "level": "info", "message": "connected", "protocol": PROTOCOL,
+        "authenticated": credentials.is_authenticated(),
+    }))
+    .await;
 
     let mut subs: HashMap<String, tokio::task::JoinHandle<()>> = HashMap::new();
     let interval = Duration::from_secs(cfg.ping_interval_secs.max(1));
@@ -117,7 +277,8 @@ async fn client_session(socket: WebSocket, hub: StreamHub, cfg: crate::config::S
                 last_seen = Instant::now();
                 match frame {
                     Message::Text(text) => {
-                        let reply = handle_client_message(text.as_str(), &hub, &out_tx, &mut subs, &cfg);
+                        let mut client = Client { hub: &hub, out_tx: &out_tx, subs: &mut subs, cfg: &cfg, tokens: &tokens, credentials: &mut credentials };
+                        let reply = client.handle(text.as_str());
                         if !send(reply).await { break; }
                     }
                     Message::Binary(_) => {
@@ -164,131 +325,196 @@ fn status_msg(message: &str, topic: &str, id: Option<&Value>) -> Value {
     v
 }
 
-fn handle_client_message(
-    text: &str,
-    hub: &StreamHub,
-    out_tx: &mpsc::Sender<Message>,
-    subs: &mut HashMap<String, tokio::task::JoinHandle<()>>,
-    cfg: &crate::config::StreamSettings,
-) -> Value {
-    let msg: Value = match serde_json::from_str(text) {
-        Ok(v) => v,
-        Err(e) => return error_msg("bad_message", &format!("not JSON: {e}"), None),
-    };
-    let Some(obj) = msg.as_object() else {
-        return error_msg(
-            "bad_message",
-            "expected a JSON object with an `op` field",
-            None,
-        );
-    };
-    let id = obj.get("id").filter(|v| !v.is_null());
-    if let Some(bad) = obj
-        .keys()
-        .find(|k| !matches!(k.as_str(), "op" | "id" | "topic" | "data"))
-    {
-        return error_msg(
-            "bad_message",
-            &format!("unknown field `{bad}` (expected op, topic, data, id)"),
-            id,
-        );
-    }
-    let Some(op) = obj.get("op").and_then(Value::as_str) else {
-        return error_msg("bad_message", "missing string field `op`", id);
-    };
-    let topic = || -> Result<String, Value> {
-        let t = obj.get("topic").and_then(Value::as_str).ok_or_else(|| {
-            error_msg(
+/// One client's side of the protocol: its subscriptions and credentials.
+struct Client<'a> {
+    hub: &'a StreamHub,
+    out_tx: &'a mpsc::Sender<Message>,
+    subs: &'a mut HashMap<String, tokio::task::JoinHandle<()>>,
+    cfg: &'a crate::config::StreamSettings,
+    tokens: &'a Tokens,
+    credentials: &'a mut Credentials,
+}
+
+impl Client<'_> {
+    /// Handles one text frame; returns the reply.
+    fn handle(&mut self, text: &str) -> Value {
+        let Client {
+            hub,
+            out_tx,
+            subs,
+            cfg,
+            tokens,
+            credentials,
+        } = self;
+        let msg: Value = match serde_json::from_str(text) {
+            Ok(v) => v,
+            Err(e) => return error_msg("bad_message", &format!("not JSON: {e}"), None),
+        };
+        let Some(obj) = msg.as_object() else {
+            return error_msg(
                 "bad_message",
-                &format!("`{op}` needs a string field `topic`"),
+                "expected a JSON object with an `op` field",
+                None,
+            );
+        };
+        let id = obj.get("id").filter(|v| !v.is_null());
+        if let Some(bad) = obj
+            .keys()
+            .find(|k| !matches!(k.as_str(), "op" | "id" | "topic" | "data" | "token"))
+        {
+            return error_msg(
+                "bad_message",
+                &format!("unknown field `{bad}` (expected op, topic, data, token, id)"),
                 id,
-            )
-        })?;
-        validate_topic(t).map_err(|m| error_msg("bad_topic", &m, id))?;
-        Ok(t.to_string())
-    };
-    match op {
-        "subscribe" => {
-            let topic = match topic() {
-                Ok(t) => t,
-                Err(e) => return e,
-            };
-            if subs.get(&topic).is_some_and(|t| !t.is_finished()) {
-                return status_msg("already subscribed", &topic, id);
-            }
-            if subs.len() >= cfg.max_subscriptions {
-                return error_msg(
-                    "too_many_subscriptions",
-                    &format!("at most {} subscriptions per client", cfg.max_subscriptions),
-                    id,
-                );
-            }
-            let rx = hub.subscribe(&topic);
-            let task = tokio::spawn(forward(rx, out_tx.clone(), topic.clone(), hub.clone()));
-            subs.insert(topic.clone(), task);
-            status_msg("subscribed", &topic, id)
+            );
         }
-        "unsubscribe" => {
-            let topic = match topic() {
-                Ok(t) => t,
-                Err(e) => return e,
-            };
-            match subs.remove(&topic) {
-                Some(task) => {
-                    task.abort();
-                    status_msg("unsubscribed", &topic, id)
+        let Some(op) = obj.get("op").and_then(Value::as_str) else {
+            return error_msg("bad_message", "missing string field `op`", id);
+        };
+        let Some(access) = op_access(op) else {
+            let known: Vec<&str> = CLIENT_OPS.iter().map(|(o, _)| *o).collect();
+            return error_msg(
+                "bad_message",
+                &format!("unknown op `{op}` (expected {})", known.join(", ")),
+                id,
+            );
+        };
+        // The one auth rule: checked here, before the op looks at its topic or data.
+        if access == OpAccess::Write
+            && let Some(refusal) = credentials.refuse_write(op, id)
+        {
+            return refusal;
+        }
+        if op != "auth" && obj.contains_key("token") {
+            return error_msg(
+                "bad_message",
+                &format!("`token` belongs to the `auth` op, not `{op}`"),
+                id,
+            );
+        }
+        let topic = || -> Result<String, Value> {
+            let t = obj.get("topic").and_then(Value::as_str).ok_or_else(|| {
+                error_msg(
+                    "bad_message",
+                    &format!("`{op}` needs a string field `topic`"),
+                    id,
+                )
+            })?;
+            validate_topic(t).map_err(|m| error_msg("bad_topic", &m, id))?;
+            Ok(t.to_string())
+        };
+        match op {
+            "subscribe" => {
+                let topic = match topic() {
+                    Ok(t) => t,
+                    Err(e) => return e,
+                };
+                if subs.get(&topic).is_some_and(|t| !t.is_finished()) {
+                    return status_msg("already subscribed", &topic, id);
                 }
-                None => error_msg(
-                    "not_subscribed",
-                    &format!("not subscribed to `{topic}`"),
-                    id,
-                ),
+                if subs.len() >= cfg.max_subscriptions {
+                    return error_msg(
+                        "too_many_subscriptions",
+                        &format!("at most {} subscriptions per client", cfg.max_subscriptions),
+                        id,
+                    );
+                }
+                let rx = hub.subscribe(&topic);
+                let task = tokio::spawn(forward(rx, out_tx.clone(), topic.clone(), hub.clone()));
+                subs.insert(topic.clone(), task);
+                status_msg("subscribed", &topic, id)
             }
-        }
-        "publish" => {
-            let topic = match topic() {
-                Ok(t) => t,
-                Err(e) => return e,
-            };
-            let Some(data) = obj.get("data") else {
-                return error_msg("bad_message", "`publish` needs a field `data`", id);
-            };
-            let Some(handler) = hub.publish_handler(&topic) else {
-                return error_msg(
-                    "not_publishable",
-                    &format!("topic `{topic}` does not accept published messages"),
-                    id,
-                );
-            };
-            match handler(&topic, data.clone()) {
-                Ok(ack) => {
-                    let mut v = status_msg("accepted", &topic, id);
-                    if let (Some(o), Value::Object(extra)) = (v.as_object_mut(), ack) {
-                        for (k, x) in extra {
-                            o.entry(k).or_insert(x);
-                        }
+            "unsubscribe" => {
+                let topic = match topic() {
+                    Ok(t) => t,
+                    Err(e) => return e,
+                };
+                match subs.remove(&topic) {
+                    Some(task) => {
+                        task.abort();
+                        status_msg("unsubscribed", &topic, id)
                     }
-                    v
-                }
-                Err((code, message)) => {
-                    let mut v = error_msg(&code, &message, id);
-                    v["topic"] = Value::String(topic);
-                    v
+                    None => error_msg(
+                        "not_subscribed",
+                        &format!("not subscribed to `{topic}`"),
+                        id,
+                    ),
                 }
             }
-        }
-        "ping" => {
-            let mut v = json!({"op": "pong"});
-            if let Some(id) = id {
-                v["id"] = id.clone();
+            "publish" => {
+                let topic = match topic() {
+                    Ok(t) => t,
+                    Err(e) => return e,
+                };
+                let Some(data) = obj.get("data") else {
+                    return error_msg("bad_message", "`publish` needs a field `data`", id);
+                };
+                let Some(handler) = hub.publish_handler(&topic) else {
+                    return error_msg(
+                        "not_publishable",
+                        &format!("topic `{topic}` does not accept published messages"),
+                        id,
+                    );
+                };
+                match handler(&topic, data.clone()) {
+                    Ok(ack) => {
+                        let mut v = status_msg("accepted", &topic, id);
+                        if let (Some(o), Value::Object(extra)) = (v.as_object_mut(), ack) {
+                            for (k, x) in extra {
+                                o.entry(k).or_insert(x);
+                            }
+                        }
+                        v
+                    }
+                    Err((code, message)) => {
+                        let mut v = error_msg(&code, &message, id);
+                        v["topic"] = Value::String(topic);
+                        v
+                    }
+                }
             }
-            v
+            "auth" => {
+                let Some(token) = obj
+                    .get("token")
+                    .and_then(Value::as_str)
+                    .filter(|t| !t.is_empty())
+                else {
+                    return error_msg(
+                        "bad_message",
+                        "`auth` needs a non-empty string field `token`",
+                        id,
+                    );
+                };
+                **credentials = Credentials::from_token(tokens, token, "the `auth` token");
+                match &**credentials {
+                    Credentials::Authenticated => {
+                        let mut v =
+                            json!({"op": "status", "level": "info", "message": "authenticated"});
+                        if let Some(id) = id {
+                            v["id"] = id.clone();
+                        }
+                        v
+                    }
+                    _ => error_msg(
+                        "forbidden",
+                        "the bearer token is not valid; this connection is not authenticated",
+                        id,
+                    ),
+                }
+            }
+            "ping" => {
+                let mut v = json!({"op": "pong"});
+                if let Some(id) = id {
+                    v["id"] = id.clone();
+                }
+                v
+            }
+            other => error_msg(
+                "internal",
+                &format!("op `{other}` is listed but not handled"),
+                id,
+            ),
         }
-        other => error_msg(
-            "bad_message",
-            &format!("unknown op `{other}` (expected subscribe, unsubscribe, publish, ping)"),
-            id,
-        ),
     }
 }
 

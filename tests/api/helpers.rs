@@ -128,10 +128,12 @@ pub async fn spawn_app_in(dir: &Arc<tempfile::TempDir>, f: impl FnOnce(&mut Sett
     panic!("test server did not come up at {}", app.base);
 }
 
-/// A reqwest client trusting `cert_pem` (HTTP/1.1, no proxy).
+/// A reqwest client trusting `cert_pem` (HTTP/1.1 only — the websocket upgrade needs
+/// it —, no proxy).
 pub fn http_client(cert_pem: Option<&[u8]>) -> reqwest::Client {
     let mut b = reqwest::Client::builder()
         .no_proxy()
+        .http1_only()
         .timeout(Duration::from_secs(20));
     if let Some(pem) = cert_pem {
         b = b
@@ -160,9 +162,21 @@ impl TestApp {
         }
     }
 
-    /// A websocket client on `/api/v1/stream` (the `connected` status already read).
+    /// A websocket client on `/api/v1/stream`, authenticated with [`TEST_TOKEN`] on
+    /// the upgrade (the `connected` status already read).
     pub async fn ws(&self) -> WsClient {
-        let mut ws = WsClient::connect(&self.client, "/api/v1/stream").await;
+        self.ws_of(&self.client).await
+    }
+
+    /// A websocket client on `/api/v1/stream` without any token (reads only).
+    pub async fn ws_anon(&self) -> WsClient {
+        self.ws_of(&self.client.without_token()).await
+    }
+
+    /// A websocket client of `client` (its token, if any, in the `Authorization`
+    /// header of the upgrade), the `connected` status already read.
+    pub async fn ws_of(&self, client: &ApiClient) -> WsClient {
+        let mut ws = WsClient::connect(client, "/api/v1/stream").await;
         let hello = ws.next().await;
         assert_eq!(hello["op"], "status", "{hello}");
         assert_eq!(hello["message"], "connected", "{hello}");
@@ -328,11 +342,28 @@ pub struct WsClient {
 
 impl WsClient {
     /// Opens a websocket on `path` through the client's TLS connection (reqwest
-    /// HTTP/1.1 upgrade; no token needed for the stream).
+    /// HTTP/1.1 upgrade), sending the client's token (if any) as `Authorization`.
     pub async fn connect(client: &ApiClient, path: &str) -> WsClient {
-        let resp = client
-            .http
-            .get(format!("{}{path}", client.base))
+        let mut headers = Vec::new();
+        if let Some(t) = &client.token {
+            headers.push(("authorization".to_string(), format!("Bearer {t}")));
+        }
+        let (ws, _) = WsClient::connect_with(client, path, &headers).await;
+        ws
+    }
+
+    /// Opens a websocket on `path` with exactly these extra upgrade headers (the
+    /// client's token is not added); returns it with the 101 response's headers.
+    pub async fn connect_with(
+        client: &ApiClient,
+        path: &str,
+        headers: &[(String, String)],
+    ) -> (WsClient, reqwest::header::HeaderMap) {
+        let mut rb = client.http.get(format!("{}{path}", client.base));
+        for (k, v) in headers {
+            rb = rb.header(k.as_str(), v.as_str());
+        }
+        let resp = rb
             .header("connection", "upgrade")
             .header("upgrade", "websocket")
             .header("sec-websocket-version", "13")
@@ -341,10 +372,12 @@ impl WsClient {
             .await
             .expect("upgrade request sent");
         assert_eq!(resp.status().as_u16(), 101, "websocket upgrade refused");
+        let response_headers = resp.headers().clone();
         let upgraded = resp.upgrade().await.expect("upgraded");
-        WsClient {
+        let ws = WsClient {
             inner: WebSocketStream::from_raw_socket(upgraded, Role::Client, None).await,
-        }
+        };
+        (ws, response_headers)
     }
 
     /// Sends a JSON message.

@@ -18,3 +18,4 @@ mod stream;
 mod torch;
 mod uav;
 mod world_models;
+mod write_auth;
