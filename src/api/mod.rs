@@ -37,7 +37,10 @@
 //! [`Json`] (our extractor) turns bad bodies into our error shape (415 wrong content
 //! type, 400 malformed JSON, 422 wrong type/unknown/missing field with
 //! `details.field`, 413 too large); [`ApiError`] for every failure; request ids
-//! (`x-request-id`), a tracing span per request, per-route metrics, a timeout.
+//! (`x-request-id`), a tracing span per request, per-route metrics, a timeout, and
+//! early answers that reach HTTP/2 clients every time ([`body`]: the request body
+//! lives until the response is sent, then what nobody read is drained, bounded, so
+//! the stream is not reset under a client that is still uploading).
 //! Handlers parse, call a use case of [`crate::service`] and render; orchestration a
 //! CLI command or the V&V harness also needs belongs there, not here. Domain errors
 //! convert into [`ApiError`] in one place ([`error`]). Heavy work goes to
@@ -48,6 +51,7 @@
 pub mod apps;
 pub mod assessments;
 pub mod auth;
+pub mod body;
 pub mod conditions;
 pub mod episodes;
 pub mod error;
@@ -187,6 +191,11 @@ pub fn router(state: AppState) -> Router {
                 .layer(PropagateRequestIdLayer::new(x_request_id)),
         )
         .layer(axum::Extension(Arc::new(doc)))
+        // Outermost: early answers (401, 404, 413 …) reach HTTP/2 clients (`body`).
+        .layer(middleware::from_fn_with_state(
+            body::Drain::from_settings(&state.settings),
+            body::hold_request_body,
+        ))
         .with_state(state)
 }
 

@@ -10,6 +10,7 @@ mod episodes;
 mod errors;
 mod forecasts;
 mod health;
+mod http2;
 mod jobs;
 mod live;
 mod openapi;
