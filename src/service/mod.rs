@@ -10,6 +10,8 @@
 //!   their events through an [`live::EventSink`];
 //! - [`world_models`]: train an application's world models and install them;
 //! - [`conditions`]: the conditions analysis of stored trajectories;
+//! - [`trajectories`]: bring your own agent — upload trajectories checked against
+//!   the application's spec, list stored ones a page at a time;
 //! - [`models`]: the one [`ModelRegistry`] (models directory from the settings, the
 //!   loaded world models, the ET-GOA calibration, versioned installs).
 //!
@@ -23,6 +25,7 @@ pub mod conditions;
 pub mod episodes;
 pub mod live;
 pub mod models;
+pub mod trajectories;
 pub mod world_models;
 
 use std::sync::Arc;

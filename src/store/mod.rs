@@ -36,7 +36,7 @@ use sqlx::sqlite::{
 pub use jobs::{JobRecord, JobStatus};
 pub use records::{JsonRecord, NewRecord, RecordFilter, RecordKind};
 pub use runs::RunRecord;
-pub use trajectories::TrajectorySummary;
+pub use trajectories::{TrajectoryCursor, TrajectoryFilter, TrajectorySummary};
 
 /// Errors of the store.
 #[derive(Debug, thiserror::Error)]

@@ -27,6 +27,47 @@ pub struct TrajectorySummary {
     pub created_at: String,
 }
 
+/// Filters of [`Store::page_trajectories`] (each `None` matches everything).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct TrajectoryFilter<'a> {
+    /// Only this application.
+    pub app: Option<&'a str>,
+    /// Only this policy.
+    pub policy: Option<&'a str>,
+    /// Only successful / failed episodes.
+    pub success: Option<bool>,
+}
+
+/// A position in the newest-first order of trajectories (`created_at`, then `id`,
+/// both descending): a page starts after it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TrajectoryCursor {
+    /// `created_at` (µs) of the last item of the previous page.
+    pub created_at: i64,
+    /// Its id.
+    pub id: String,
+}
+
+impl TrajectoryCursor {
+    /// The opaque text form (`<created_at>_<id>`).
+    pub fn encode(&self) -> String {
+        format!("{}_{}", self.created_at, self.id)
+    }
+
+    /// Parses [`TrajectoryCursor::encode`]'s form; `None` for anything else.
+    pub fn parse(text: &str) -> Option<TrajectoryCursor> {
+        let (ts, id) = text.split_once('_')?;
+        let created_at = ts.parse::<i64>().ok()?;
+        let id_ok = !id.is_empty()
+            && id.len() <= 64
+            && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-');
+        id_ok.then(|| TrajectoryCursor {
+            created_at,
+            id: id.to_string(),
+        })
+    }
+}
+
 const FULL_COLUMNS: &str = "id, run_id, app, policy, scenario, outcome, payload";
 
 fn row_to_trajectory(row: &SqliteRow) -> StoreResult<Trajectory> {
@@ -157,6 +198,53 @@ impl Store {
             .collect()
     }
 
+    /// One page of summaries, newest first (`created_at`, then `id`, descending),
+    /// starting after `after`; with the cursor of the next page when there is one.
+    pub async fn page_trajectories(
+        &self,
+        filter: &TrajectoryFilter<'_>,
+        after: Option<&TrajectoryCursor>,
+        limit: usize,
+    ) -> StoreResult<(Vec<TrajectorySummary>, Option<TrajectoryCursor>)> {
+        let limit = limit.clamp(1, 10_000);
+        let rows = sqlx::query(
+            "SELECT id, run_id, app, policy, seed, outcome, created_at FROM trajectories \
+             WHERE ($1 IS NULL OR app = $1) AND ($2 IS NULL OR policy = $2) \
+             AND ($3 IS NULL OR success = $3) \
+             AND ($4 IS NULL OR created_at < $4 OR (created_at = $4 AND id < $5)) \
+             ORDER BY created_at DESC, id DESC LIMIT $6",
+        )
+        .bind(filter.app)
+        .bind(filter.policy)
+        .bind(filter.success)
+        .bind(after.map(|c| c.created_at))
+        .bind(after.map(|c| c.id.as_str()))
+        .bind((limit + 1) as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        let mut items = Vec::with_capacity(rows.len().min(limit));
+        let mut last = None;
+        for r in rows.iter().take(limit) {
+            let created_at: i64 = r.try_get("created_at")?;
+            let id: String = r.try_get("id")?;
+            last = Some(TrajectoryCursor {
+                created_at,
+                id: id.clone(),
+            });
+            items.push(TrajectorySummary {
+                id,
+                run_id: r.try_get("run_id")?,
+                app: r.try_get("app")?,
+                policy: r.try_get("policy")?,
+                seed: r.try_get::<i64, _>("seed")? as u64,
+                outcome: serde_json::from_str(&r.try_get::<String, _>("outcome")?)?,
+                created_at: rfc3339(created_at),
+            });
+        }
+        let next = if rows.len() > limit { last } else { None };
+        Ok((items, next))
+    }
+
     /// Number of stored trajectories of an application.
     pub async fn count_trajectories(&self, app: &str) -> StoreResult<i64> {
         Ok(
@@ -234,6 +322,55 @@ mod tests {
                 .len(),
             6
         );
+    }
+
+    #[tokio::test]
+    async fn pages_walk_every_match_once_newest_first() {
+        let (store, _dir) = temp_store().await;
+        let mut batch: Vec<_> = (0..7).map(|s| sample("toy", s)).collect();
+        for t in batch.iter_mut().step_by(2) {
+            t.policy = "external:x".into();
+        }
+        // One transaction: equal `created_at` values are ordered by id.
+        store.insert_trajectories(&batch, None).await.unwrap();
+        store
+            .insert_trajectory(&sample("other", 9), None)
+            .await
+            .unwrap();
+        let filter = TrajectoryFilter {
+            app: Some("toy"),
+            ..Default::default()
+        };
+        let mut seen = Vec::new();
+        let mut cursor = None;
+        loop {
+            let (items, next) = store
+                .page_trajectories(&filter, cursor.as_ref(), 3)
+                .await
+                .unwrap();
+            assert!(items.len() <= 3);
+            seen.extend(items.into_iter().map(|s| (s.created_at, s.id)));
+            match next {
+                Some(c) => {
+                    assert_eq!(TrajectoryCursor::parse(&c.encode()), Some(c.clone()));
+                    cursor = Some(c);
+                }
+                None => break,
+            }
+        }
+        assert_eq!(seen.len(), 7);
+        let mut sorted = seen.clone();
+        sorted.sort_by(|a, b| b.cmp(a));
+        sorted.dedup();
+        assert_eq!(sorted, seen, "newest first, no repeats");
+        let external = TrajectoryFilter {
+            policy: Some("external:x"),
+            ..filter
+        };
+        let (items, next) = store.page_trajectories(&external, None, 10).await.unwrap();
+        assert_eq!((items.len(), next), (4, None));
+        assert!(TrajectoryCursor::parse("nope").is_none());
+        assert!(TrajectoryCursor::parse("12_a b").is_none());
     }
 
     #[tokio::test]

@@ -17,6 +17,7 @@ mod openapi;
 mod services;
 mod stream;
 mod torch;
+mod trajectories;
 mod uav;
 mod world_models;
 mod write_auth;

@@ -1,0 +1,403 @@
+//! Bring your own agent: trajectories uploaded by a client ([`UploadRequest`]) are
+//! checked against the application's [`Spec`] and stored with the policy
+//! `external:<agent>`, and stored trajectories are listed a page at a time
+//! ([`ListQuery`] → [`Page`]).
+//!
+//! An upload carries trajectories in the shape `alpaca simulate` writes (one JSON
+//! object per trajectory: `app`, `scenario`, `states` (T+1 rows), `tasks` (T+1),
+//! `actions` (T), `rewards` (T), `events`, `outcome`). [`UploadRequest::plan`]
+//! validates every one before anything is stored (all or none) and names the first
+//! bad field as `trajectories[i].<field>` (`states[k][j]`, `outcome.steps` …).
+//! Ids are assigned by the server (an uploaded `id` is ignored).
+
+use serde::{Deserialize, Serialize};
+
+use super::{ServiceError, resolve_app};
+use crate::app::Application;
+use crate::store::{Store, TrajectoryCursor, TrajectoryFilter, TrajectorySummary};
+use crate::traj::{Spec, Trajectory};
+
+/// At most this many trajectories per upload (the body limit applies as well).
+pub const MAX_UPLOAD: usize = 1000;
+
+/// Page sizes of the listing: default and maximum.
+pub const DEFAULT_PAGE: usize = 50;
+/// The largest page.
+pub const MAX_PAGE: usize = 500;
+
+/// Body of `POST /apps/{app}/trajectories`.
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct UploadRequest {
+    /// Name of the agent that produced them (1–64 of `A-Z a-z 0-9 _ - .`); stored as
+    /// the policy `external:<agent>`. Without it each trajectory's own `policy`
+    /// names the agent (`external:` is not doubled).
+    #[serde(default)]
+    pub agent: Option<String>,
+    /// The trajectories (1–1000), in the shape `alpaca simulate` writes.
+    pub trajectories: Vec<Trajectory>,
+}
+
+/// Validated trajectories, ready to store.
+#[derive(Debug)]
+pub struct UploadPlan {
+    /// The trajectories with their `policy` set and `id` cleared.
+    pub trajectories: Vec<Trajectory>,
+}
+
+/// What an upload stored.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct Uploaded {
+    /// Ids of the stored trajectories, in upload order.
+    pub ids: Vec<String>,
+    /// The policies they were stored with (`external:<agent>`), sorted, distinct.
+    pub policies: Vec<String>,
+}
+
+fn check_agent(name: &str, field: &str) -> Result<(), ServiceError> {
+    let ok = !name.is_empty()
+        && name.len() <= 64
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c));
+    if ok {
+        Ok(())
+    } else {
+        Err(ServiceError::field(
+            field,
+            "an agent name is 1 to 64 of A-Z a-z 0-9 _ - .",
+        ))
+    }
+}
+
+/// The stored policy for an agent name (`external:` added once).
+fn external_policy(name: &str) -> String {
+    let bare = name.strip_prefix("external:").unwrap_or(name);
+    format!("external:{bare}")
+}
+
+impl UploadRequest {
+    /// Checks the upload against application `app` (the route's) and returns what to
+    /// store; the first bad field is named `trajectories[i].<field>`.
+    pub fn plan(self, app: &str) -> Result<UploadPlan, ServiceError> {
+        let application = resolve_app(app)?;
+        if self.trajectories.is_empty() || self.trajectories.len() > MAX_UPLOAD {
+            return Err(ServiceError::field(
+                "trajectories",
+                format!(
+                    "1 to {MAX_UPLOAD} trajectories per upload, got {}",
+                    self.trajectories.len()
+                ),
+            ));
+        }
+        if let Some(agent) = &self.agent {
+            check_agent(agent.strip_prefix("external:").unwrap_or(agent), "agent")?;
+        }
+        let mut out = Vec::with_capacity(self.trajectories.len());
+        for (i, mut t) in self.trajectories.into_iter().enumerate() {
+            let at = |e: ServiceError| e.prefixed(&format!("trajectories[{i}]."));
+            let policy = match &self.agent {
+                Some(agent) => external_policy(agent),
+                None => {
+                    let own = t.policy.strip_prefix("external:").unwrap_or(&t.policy);
+                    check_agent(own, "policy").map_err(at)?;
+                    external_policy(own)
+                }
+            };
+            check_trajectory(application.as_ref(), app, &t).map_err(at)?;
+            t.id = None;
+            t.policy = policy;
+            out.push(t);
+        }
+        Ok(UploadPlan { trajectories: out })
+    }
+}
+
+impl UploadPlan {
+    /// Stores the trajectories (one transaction: all or none).
+    pub async fn store(self, store: &Store) -> Result<Uploaded, ServiceError> {
+        let mut policies: Vec<String> =
+            self.trajectories.iter().map(|t| t.policy.clone()).collect();
+        policies.sort();
+        policies.dedup();
+        let ids = store.insert_trajectories(&self.trajectories, None).await?;
+        Ok(Uploaded { ids, policies })
+    }
+}
+
+/// Checks one trajectory against the application: ids, scenario, matrix shapes and
+/// dimensions (`states` = `actions` + 1 rows, `tasks` as many as `states`, `rewards`
+/// as many as `actions`, at most the horizon), finite numbers, events within the
+/// episode, and an outcome that agrees with the length. Field paths are relative to
+/// the trajectory.
+pub fn check_trajectory(
+    application: &dyn Application,
+    app: &str,
+    t: &Trajectory,
+) -> Result<(), ServiceError> {
+    let spec: &Spec = application.spec();
+    if t.app != app {
+        return Err(ServiceError::field(
+            "app",
+            format!("`{}` uploaded to application `{app}`", t.app),
+        ));
+    }
+    if t.scenario.app != app {
+        return Err(ServiceError::field(
+            "scenario.app",
+            format!("`{}` in a trajectory of `{app}`", t.scenario.app),
+        ));
+    }
+    application
+        .validate_scenario(&t.scenario)
+        .map_err(|e| ServiceError::from(e).prefixed("scenario."))?;
+    let steps = t.actions.len();
+    if steps == 0 {
+        return Err(ServiceError::field("actions", "at least one step"));
+    }
+    if steps > spec.horizon {
+        return Err(ServiceError::field(
+            "actions",
+            format!("{steps} steps, more than the horizon of {}", spec.horizon),
+        ));
+    }
+    if t.states.len() != steps + 1 {
+        return Err(ServiceError::field(
+            "states",
+            format!(
+                "{} rows for {steps} actions: states need actions + 1 rows (the reset state first)",
+                t.states.len()
+            ),
+        ));
+    }
+    if t.tasks.len() != t.states.len() {
+        return Err(ServiceError::field(
+            "tasks",
+            format!(
+                "{} rows for {} states: one task row per state",
+                t.tasks.len(),
+                t.states.len()
+            ),
+        ));
+    }
+    if t.rewards.len() != steps {
+        return Err(ServiceError::field(
+            "rewards",
+            format!(
+                "{} values for {steps} actions: one per action",
+                t.rewards.len()
+            ),
+        ));
+    }
+    check_matrix("states", &t.states, spec.state.len())?;
+    check_matrix("tasks", &t.tasks, spec.task.len())?;
+    check_matrix("actions", &t.actions, spec.action.len())?;
+    if let Some(k) = t.rewards.iter().position(|r| !r.is_finite()) {
+        return Err(ServiceError::field(format!("rewards[{k}]"), "not finite"));
+    }
+    for (k, e) in t.events.iter().enumerate() {
+        if e.step > steps {
+            return Err(ServiceError::field(
+                format!("events[{k}].step"),
+                format!("step {} after the last step {steps}", e.step),
+            ));
+        }
+        if e.kind.is_empty() {
+            return Err(ServiceError::field(format!("events[{k}].kind"), "empty"));
+        }
+    }
+    let o = &t.outcome;
+    if o.steps != steps {
+        return Err(ServiceError::field(
+            "outcome.steps",
+            format!("{} but the trajectory has {steps} actions", o.steps),
+        ));
+    }
+    if o.reason.is_empty() {
+        return Err(ServiceError::field(
+            "outcome.reason",
+            "empty (say why it ended: success, timeout …)",
+        ));
+    }
+    if o.terminated && o.truncated {
+        return Err(ServiceError::field(
+            "outcome.truncated",
+            "an episode ends either by its task (terminated) or by the time limit (truncated), not both",
+        ));
+    }
+    if let Some((name, _)) = o.metrics.iter().find(|(_, v)| !v.is_finite()) {
+        return Err(ServiceError::field(
+            format!("outcome.metrics.{name}"),
+            "not finite",
+        ));
+    }
+    Ok(())
+}
+
+fn check_matrix(field: &str, rows: &[Vec<f32>], dim: usize) -> Result<(), ServiceError> {
+    for (k, row) in rows.iter().enumerate() {
+        if row.len() != dim {
+            return Err(ServiceError::field(
+                format!("{field}[{k}]"),
+                format!("{} values, the dimension is {dim}", row.len()),
+            ));
+        }
+        if let Some(j) = row.iter().position(|v| !v.is_finite()) {
+            return Err(ServiceError::field(
+                format!("{field}[{k}][{j}]"),
+                "not finite",
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Query of `GET /trajectories`: filters, page size and the cursor of the page.
+#[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct ListQuery {
+    /// Only this application.
+    pub app: Option<String>,
+    /// Only this policy (`agent`, `external:my-ppo` …).
+    pub policy: Option<String>,
+    /// Only successful (`true`) or failed (`false`) episodes.
+    pub success: Option<bool>,
+    /// Page size, 1–500 (default 50).
+    pub limit: Option<usize>,
+    /// `next_cursor` of the previous page (omit for the first page).
+    pub cursor: Option<String>,
+}
+
+/// One page of stored trajectories (summaries, no matrices), newest first — the
+/// `{items, next_cursor}` shape of a paged listing.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct TrajectoryPage {
+    /// The items of this page.
+    pub items: Vec<TrajectorySummary>,
+    /// Pass as `cursor` for the next page; `null` on the last page.
+    pub next_cursor: Option<String>,
+}
+
+/// Lists stored trajectories a page at a time (newest first, stable under inserts:
+/// the cursor is the position of the last item returned).
+pub async fn list(store: &Store, q: ListQuery) -> Result<TrajectoryPage, ServiceError> {
+    let limit = q.limit.unwrap_or(DEFAULT_PAGE);
+    if limit == 0 || limit > MAX_PAGE {
+        return Err(ServiceError::field(
+            "limit",
+            format!("1 to {MAX_PAGE}, got {limit}"),
+        ));
+    }
+    if let Some(app) = &q.app {
+        resolve_app(app)?;
+    }
+    let after = match q.cursor.as_deref() {
+        None | Some("") => None,
+        Some(c) => Some(TrajectoryCursor::parse(c).ok_or_else(|| {
+            ServiceError::field("cursor", "not a cursor this server gave (use next_cursor)")
+        })?),
+    };
+    let filter = TrajectoryFilter {
+        app: q.app.as_deref(),
+        policy: q.policy.as_deref(),
+        success: q.success,
+    };
+    let (items, next) = store
+        .page_trajectories(&filter, after.as_ref(), limit)
+        .await?;
+    Ok(TrajectoryPage {
+        items,
+        next_cursor: next.map(|c| c.encode()),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn toy_traj() -> Trajectory {
+        let a = crate::app::get("pusher").unwrap();
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(3);
+        let sc = a
+            .sample_scenario(&mut rng, &a.default_range(), false)
+            .unwrap();
+        crate::app::run_episode(
+            a.as_ref(),
+            &crate::app::EpisodeRequest {
+                scenario: sc,
+                policy: "random".into(),
+                expectations: Default::default(),
+            },
+        )
+        .unwrap()
+    }
+
+    fn field_of(r: Result<UploadPlan, ServiceError>) -> String {
+        match r {
+            Err(ServiceError::InvalidField { path, .. }) => path,
+            other => panic!("expected an invalid field, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn uploads_are_checked_field_by_field() {
+        let good = toy_traj();
+        let req = |ts: Vec<Trajectory>| UploadRequest {
+            agent: Some("my-ppo".into()),
+            trajectories: ts,
+        };
+        let plan = req(vec![good.clone(), good.clone()])
+            .plan("pusher")
+            .unwrap();
+        assert!(
+            plan.trajectories
+                .iter()
+                .all(|t| t.policy == "external:my-ppo")
+        );
+
+        let mut t = good.clone();
+        t.states.pop();
+        assert_eq!(
+            field_of(req(vec![good.clone(), t]).plan("pusher")),
+            "trajectories[1].states"
+        );
+        let mut t = good.clone();
+        t.states[3][2] = f32::NAN;
+        assert_eq!(
+            field_of(req(vec![t]).plan("pusher")),
+            "trajectories[0].states[3][2]"
+        );
+        let mut t = good.clone();
+        t.actions[0].push(0.0);
+        assert_eq!(
+            field_of(req(vec![t]).plan("pusher")),
+            "trajectories[0].actions[0]"
+        );
+        let mut t = good.clone();
+        t.outcome.steps += 1;
+        assert_eq!(
+            field_of(req(vec![t]).plan("pusher")),
+            "trajectories[0].outcome.steps"
+        );
+        let mut t = good.clone();
+        t.app = "uav".into();
+        assert_eq!(field_of(req(vec![t]).plan("pusher")), "trajectories[0].app");
+        assert_eq!(field_of(req(vec![]).plan("pusher")), "trajectories");
+        let bad_agent = UploadRequest {
+            agent: Some("no spaces".into()),
+            trajectories: vec![good.clone()],
+        };
+        assert_eq!(field_of(bad_agent.plan("pusher")), "agent");
+        // Without `agent`, the trajectory's own policy names it, `external:` once.
+        let mut t = good;
+        t.policy = "external:sb3".into();
+        let plan = UploadRequest {
+            agent: None,
+            trajectories: vec![t],
+        }
+        .plan("pusher")
+        .unwrap();
+        assert_eq!(plan.trajectories[0].policy, "external:sb3");
+    }
+}
