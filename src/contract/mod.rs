@@ -10,6 +10,7 @@
 //! services (`service`), then the front ends (`api`, the CLI). See
 //! `docs/ARCHITECTURE.md` for the import rule.
 
+pub mod abstraction;
 mod scene;
 pub mod traj;
 
@@ -18,6 +19,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+pub use abstraction::{AbstractFeature, FeatureKind, Level, abstract_values};
 pub use scene::{Element, Geom, Observable, Scene};
 pub use traj::{
     Dim, Event, Interval, NamedCondition, Outcome, Phase, Scenario, ScenarioRange, Spec, Trajectory,
@@ -224,6 +226,17 @@ pub trait Application: Send + Sync {
     /// `push`, `tap`, `wall bounce`), used by `simulate --summary`. Default: none.
     fn behaviour(&self, _trajectory: &Trajectory) -> Option<String> {
         None
+    }
+    /// Expert-proposed abstract features of a trajectory step (report §4.4.1),
+    /// scored and grouped into strategy categories by `strategy`. Default: none.
+    fn abstract_features(&self) -> Vec<AbstractFeature> {
+        Vec::new()
+    }
+    /// Raw values of [`Application::abstract_features`] for every control step of
+    /// `trajectory` (one row per action, one value per feature; see
+    /// [`abstract_values`] for the levels). Default: no features, empty rows.
+    fn feature_values(&self, trajectory: &Trajectory) -> Result<Vec<Vec<f64>>, AppError> {
+        Ok(vec![Vec::new(); trajectory.actions.len()])
     }
     /// Retrains the application's default agent (`alpaca train-agent --app …`) and
     /// returns a short report. Default: the application has no trainable agent.

@@ -16,6 +16,7 @@
 
 pub mod agent;
 pub mod expert;
+pub mod features;
 pub mod geometry;
 mod render;
 pub mod scenario;
@@ -408,6 +409,37 @@ impl Application for Pusher {
     fn behaviour(&self, t: &Trajectory) -> Option<String> {
         Some(contact_pattern(t).to_string())
     }
+
+    fn abstract_features(&self) -> Vec<crate::contract::AbstractFeature> {
+        features::features()
+    }
+
+    fn feature_values(&self, t: &Trajectory) -> Result<Vec<Vec<f64>>, AppError> {
+        check_rows(t, STATE_DIM)?;
+        Ok(features::values(t, self.spec().dt as f64))
+    }
+}
+
+/// Checks a trajectory's shape before its features are computed: states have
+/// one row more than actions and `width` columns each.
+fn check_rows(t: &Trajectory, width: usize) -> Result<(), AppError> {
+    if t.states.len() != t.actions.len() + 1 {
+        return Err(AppError::field(
+            "states",
+            format!(
+                "expected {} rows (actions + 1), got {}",
+                t.actions.len() + 1,
+                t.states.len()
+            ),
+        ));
+    }
+    if let Some(i) = t.states.iter().position(|s| s.len() != width) {
+        return Err(AppError::field(
+            format!("states[{i}]"),
+            format!("expected {width} values"),
+        ));
+    }
+    Ok(())
 }
 
 /// Arm contacts at least this many control steps long count as a push (shorter: a tap).

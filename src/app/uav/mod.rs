@@ -37,6 +37,7 @@
 pub mod aero;
 mod agent;
 mod eval;
+pub mod features;
 mod pilot;
 mod render;
 mod scenario;
@@ -339,6 +340,32 @@ impl Application for UavApp {
             return train::distil_batch_policy(opts, &self.model_path);
         }
         train::train(opts, &self.model_path)
+    }
+
+    fn abstract_features(&self) -> Vec<crate::contract::AbstractFeature> {
+        features::features()
+    }
+
+    fn feature_values(&self, t: &Trajectory) -> Result<Vec<Vec<f64>>, AppError> {
+        if t.states.len() != t.actions.len() + 1 {
+            return Err(AppError::field(
+                "states",
+                format!("expected {} rows (actions + 1)", t.actions.len() + 1),
+            ));
+        }
+        if let Some(i) = t.states.iter().position(|s| s.len() != STATE_DIM) {
+            return Err(AppError::field(
+                format!("states[{i}]"),
+                format!("expected {STATE_DIM} values"),
+            ));
+        }
+        if let Some(i) = t.actions.iter().position(|a| a.len() != ACTION_DIM) {
+            return Err(AppError::field(
+                format!("actions[{i}]"),
+                format!("expected {ACTION_DIM} values"),
+            ));
+        }
+        Ok(features::values(t))
     }
 
     fn scene(&self, scenario: &Scenario) -> Scene {
