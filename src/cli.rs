@@ -4,7 +4,7 @@
 
 use clap::{Parser, Subcommand};
 
-use crate::{app, competency, conditions, logic, pwm, server};
+use crate::{app, competency, conditions, logic, pwm, server, strategy};
 
 /// alpaca — competency-aware reinforcement-learning agents (ALPACA as a service).
 ///
@@ -48,6 +48,8 @@ pub enum Command {
     Logic(logic::cli::LogicArgs),
     /// Conditions: experience features and decision trees.
     Conditions(conditions::cli::ConditionsArgs),
+    /// Strategies: abstraction, categories, clusters, formulas; label trajectories.
+    Strategies(strategy::cli::StrategiesArgs),
     /// Specific competency assessment (GOA) of scenarios.
     Assess(competency::cli::AssessArgs),
     /// Benchmarks that print figures.
@@ -106,6 +108,7 @@ pub fn main() -> anyhow::Result<()> {
         Command::Forecast(a) => pwm::cli::run_forecast(a),
         Command::Logic(a) => logic::cli::run_logic(a),
         Command::Conditions(a) => conditions::cli::run_conditions(a),
+        Command::Strategies(a) => strategy::cli::run_strategies(a),
         Command::Assess(a) => competency::cli::run_assess(a),
         Command::Bench(BenchCmd::Sim(a)) => app::cli::run_bench_sim(a),
         Command::Bench(BenchCmd::Forecast(a)) => pwm::cli::run_bench_forecast(a),

@@ -1,0 +1,224 @@
+//! Command-line entry points of `strategy`: `alpaca strategies build` and
+//! `alpaca strategies label`.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+
+use super::{BuildConfig, Distance, StrategyModel, build};
+use crate::app;
+
+/// `alpaca strategies …`
+#[derive(Debug, clap::Args)]
+pub struct StrategiesArgs {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: StrategiesCmd,
+}
+
+/// Subcommands of `alpaca strategies`.
+#[derive(Debug, clap::Subcommand)]
+pub enum StrategiesCmd {
+    /// Abstract, score, categorise, cluster and describe trajectories; prints the model JSON.
+    Build(BuildArgs),
+    /// Label trajectories with a model written by `build` (JSON lines to stdout).
+    Label(LabelArgs),
+}
+
+/// Arguments of `alpaca strategies build`.
+#[derive(Debug, clap::Args)]
+pub struct BuildArgs {
+    /// Application id.
+    #[arg(long)]
+    pub app: String,
+    /// Trajectories (JSON lines, as written by `alpaca simulate`).
+    #[arg(long, value_name = "FILE.jsonl")]
+    pub episodes: PathBuf,
+    /// Distance between abstract trajectories: dtw, edit or stretch.
+    #[arg(long, default_value = "stretch")]
+    pub distance: String,
+    /// DTW warping penalty per non-diagonal step.
+    #[arg(long, default_value_t = super::DEFAULT_WARP_PENALTY)]
+    pub warp_penalty: f64,
+    /// Largest number of strategies per category (≥ 2).
+    #[arg(long, default_value_t = 6)]
+    pub k_max: usize,
+    /// Smallest share of trajectories per strategy preferred when choosing k.
+    #[arg(long, default_value_t = 0.05)]
+    pub min_support: f64,
+    /// Largest misclassified fraction of the formula learner.
+    #[arg(long, default_value_t = 0.02)]
+    pub max_error: f64,
+    /// Time limit of each formula search, in seconds.
+    #[arg(long, default_value_t = 20.0)]
+    pub formula_timeout: f64,
+    /// Write the model JSON here (default: stdout).
+    #[arg(long, value_name = "FILE.json")]
+    pub out: Option<PathBuf>,
+    /// Print a table summary to stderr.
+    #[arg(long)]
+    pub summary: bool,
+}
+
+/// Arguments of `alpaca strategies label`.
+#[derive(Debug, clap::Args)]
+pub struct LabelArgs {
+    /// A model written by `alpaca strategies build --out`.
+    #[arg(long, value_name = "FILE.json")]
+    pub model: PathBuf,
+    /// Trajectories to label (JSON lines).
+    #[arg(long, value_name = "FILE.jsonl")]
+    pub episodes: PathBuf,
+}
+
+/// Runs `alpaca strategies …`.
+pub fn run_strategies(args: StrategiesArgs) -> anyhow::Result<()> {
+    match args.command {
+        StrategiesCmd::Build(a) => run_build(a),
+        StrategiesCmd::Label(a) => run_label(a),
+    }
+}
+
+/// The build configuration of the flags; errors name the flag.
+pub fn build_config(a: &BuildArgs) -> anyhow::Result<BuildConfig> {
+    let distance = match Distance::parse(&a.distance) {
+        Some(Distance::Dtw { .. }) => {
+            if !a.warp_penalty.is_finite() || a.warp_penalty < 0.0 {
+                bail!("--warp-penalty must be a finite number ≥ 0");
+            }
+            Distance::Dtw {
+                penalty: a.warp_penalty,
+            }
+        }
+        Some(d) => d,
+        None => bail!(
+            "--distance: unknown distance `{}` (dtw, edit, stretch)",
+            a.distance
+        ),
+    };
+    if a.k_max < 2 {
+        bail!("--k-max must be at least 2, got {}", a.k_max);
+    }
+    if !a.formula_timeout.is_finite() || a.formula_timeout <= 0.0 {
+        bail!("--formula-timeout must be a positive number of seconds");
+    }
+    if !(0.0..0.5).contains(&a.min_support) {
+        bail!("--min-support must be in [0, 0.5)");
+    }
+    if !(0.0..0.5).contains(&a.max_error) {
+        bail!("--max-error must be in [0, 0.5)");
+    }
+    Ok(BuildConfig {
+        distance,
+        k_max: a.k_max,
+        min_support: a.min_support,
+        max_error: a.max_error,
+        formula_timeout: Duration::from_secs_f64(a.formula_timeout),
+        ..BuildConfig::default()
+    })
+}
+
+fn run_build(a: BuildArgs) -> anyhow::Result<()> {
+    let cfg = build_config(&a)?;
+    let application = app::get(&a.app).with_context(|| "--app")?;
+    let ts = app::cli::read_trajectories(&a.episodes).with_context(|| "--episodes")?;
+    let model = build(application.as_ref(), &ts, &cfg)?;
+    if a.summary {
+        eprintln!("{}", summary(&model));
+    }
+    let text = serde_json::to_string_pretty(&model)?;
+    match &a.out {
+        Some(p) => std::fs::write(p, text + "\n")
+            .with_context(|| format!("--out: cannot write {}", p.display()))?,
+        None => println!("{text}"),
+    }
+    Ok(())
+}
+
+fn run_label(a: LabelArgs) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(&a.model)
+        .with_context(|| format!("--model: cannot read {}", a.model.display()))?;
+    let model: StrategyModel = serde_json::from_str(&text)
+        .with_context(|| format!("--model {}: not a strategy model", a.model.display()))?;
+    let application = app::get(&model.app).with_context(|| "--model: app")?;
+    let ts = app::cli::read_trajectories(&a.episodes).with_context(|| "--episodes")?;
+    for l in model.label(application.as_ref(), &ts)? {
+        println!("{}", serde_json::to_string(&l)?);
+    }
+    Ok(())
+}
+
+/// A plain-text summary: feature table, granularity, categories and strategies.
+pub fn summary(m: &StrategyModel) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{} trajectories of `{}`, distance {}",
+        m.n_trajectories,
+        m.app,
+        m.distance.name()
+    );
+    let _ = writeln!(
+        s,
+        "{:<22} {:<12} {:>10} {:>9} {:>10} {:>6}",
+        "feature", "kind", "contextual", "relevant", "deliberate", "kept"
+    );
+    for f in &m.features {
+        let _ = writeln!(
+            s,
+            "{:<22} {:<12} {:>10} {:>9} {:>10.3} {:>6}",
+            f.name,
+            f.kind,
+            f.contextual,
+            f.relevant.map_or("n/a".to_string(), |r| format!("{r:.2}")),
+            f.deliberate,
+            if f.kept { "yes" } else { "no" }
+        );
+    }
+    let _ = writeln!(
+        s,
+        "granularity: {} steps ({:.2} s); candidates {}",
+        m.granularity.steps,
+        m.granularity.seconds,
+        m.granularity
+            .candidates
+            .iter()
+            .map(|c| format!("{}:{:.3}", c.steps, c.preserved))
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    for c in &m.categories {
+        let _ = writeln!(
+            s,
+            "category {} [{}]: {} unique of {} (mean length {:.1}), k = {}, silhouette {:.3}, support ok {}, classifier agreement {:.3}",
+            c.id,
+            c.features.join(", "),
+            c.unique_trajectories,
+            m.n_trajectories,
+            c.mean_length,
+            c.k,
+            c.silhouette,
+            c.support_ok,
+            c.classifier_agreement
+        );
+        for st in &c.strategies {
+            let _ = writeln!(
+                s,
+                "  {} support {:.3} ({}), members {:.3}, non-members {:.3}: {}\n      {}",
+                st.id,
+                st.support,
+                st.count,
+                st.member_accuracy,
+                st.non_member_accuracy,
+                st.formula,
+                st.english
+            );
+        }
+    }
+    for (k, v) in &m.seconds {
+        let _ = writeln!(s, "{k}: {v:.2} s");
+    }
+    s
+}
