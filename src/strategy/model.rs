@@ -439,7 +439,6 @@ pub fn build(
         }
     }
     let features = app_features(app)?;
-    let mut seconds = BTreeMap::new();
     let t0 = Instant::now();
     let levels: Vec<Vec<Vec<u8>>> = trajectories
         .par_iter()
@@ -453,17 +452,63 @@ pub fn build(
             })
         })
         .collect::<Result<_, _>>()?;
-    seconds.insert("abstraction".into(), t0.elapsed().as_secs_f64());
+    let abstraction = t0.elapsed().as_secs_f64();
+    let s0 = initial_states(trajectories);
+    let ids: Vec<Option<String>> = trajectories.iter().map(|t| t.id.clone()).collect();
+    let mut model = build_levels(
+        &spec.app,
+        spec.dt as f64,
+        &features,
+        &levels,
+        &s0,
+        &ids,
+        cfg,
+    )?;
+    model.seconds.insert("abstraction".into(), abstraction);
+    Ok(model)
+}
 
+/// The pipeline after abstraction: `levels[i][t][f]` is feature `f`'s level at
+/// step `t` of trajectory `i`, `s0[i]` its (standardised) initial state, `ids[i]`
+/// its store id. [`build`] calls it; tests call it on synthetic levels.
+pub fn build_levels(
+    app_id: &str,
+    dt: f64,
+    features: &[AbstractFeature],
+    levels: &[Vec<Vec<u8>>],
+    s0: &[Vec<f64>],
+    ids: &[Option<String>],
+    cfg: &BuildConfig,
+) -> Result<StrategyModel, StrategyError> {
+    cfg.validate()?;
+    if levels.len() < cfg.min_trajectories {
+        return Err(invalid(
+            "trajectories",
+            format!(
+                "{} trajectories; at least {} are needed",
+                levels.len(),
+                cfg.min_trajectories
+            ),
+        ));
+    }
+    if let Some(i) = levels
+        .iter()
+        .position(|r| r.is_empty() || r.iter().any(|row| row.len() != features.len()))
+    {
+        return Err(invalid(
+            format!("trajectories[{i}]"),
+            "no steps, or a level row of the wrong width",
+        ));
+    }
+    let mut seconds: BTreeMap<String, f64> = BTreeMap::new();
     // Scores.
     let t1 = Instant::now();
-    let s0 = initial_states(trajectories);
     let mut reports: Vec<FeatureReport> = features
         .iter()
         .enumerate()
         .map(|(f, feat)| {
             let tokens: Vec<Vec<u8>> = levels.iter().map(|r| token(r, f)).collect();
-            let (i, h, hc) = deliberate(&tokens, &s0);
+            let (i, h, hc) = deliberate(&tokens, s0);
             FeatureReport {
                 name: feat.name.clone(),
                 description: feat.description.clone(),
@@ -512,7 +557,7 @@ pub fn build(
 
     // Granularity and coarse rows.
     let t2 = Instant::now();
-    let granularity = choose_granularity(&levels, &kept, spec.dt as f64);
+    let granularity = choose_granularity(levels, &kept, dt);
     let coarse: Vec<Vec<Vec<u8>>> = levels
         .iter()
         .map(|r| coarsen(&project(r, &kept), granularity.steps))
@@ -549,14 +594,14 @@ pub fn build(
     );
 
     // Per category.
-    let n = trajectories.len();
+    let n = levels.len();
     let mut categories = Vec::new();
-    let mut labels: Vec<Labelled> = trajectories
+    let mut labels: Vec<Labelled> = ids
         .iter()
         .enumerate()
-        .map(|(index, t)| Labelled {
+        .map(|(index, id)| Labelled {
             index,
-            id: t.id.clone(),
+            id: id.clone(),
             labels: BTreeMap::new(),
             by: BTreeMap::new(),
         })
@@ -636,10 +681,9 @@ pub fn build(
             traces: &traces,
             folded: &folded,
             feats: &feats,
-            trajectories,
+            ids,
             cfg,
         };
-        let mut ulabel = ulabel;
         let mut medoids = medoids;
         let mut strategies = ctx.strategies(&ulabel, &medoids)?;
         let mut best_score = mean_accuracy(&strategies);
@@ -746,7 +790,7 @@ pub fn build(
     seconds.insert("clustering".into(), t_cluster);
     seconds.insert("formulas".into(), t_formula);
     Ok(StrategyModel {
-        app: spec.app.clone(),
+        app: app_id.to_string(),
         distance: cfg.distance,
         n_trajectories: n,
         features: reports,
@@ -788,7 +832,7 @@ struct FormulaCtx<'a> {
     traces: &'a [Trace],
     folded: &'a super::abstraction::Folded,
     feats: &'a [&'a AbstractFeature],
-    trajectories: &'a [Trajectory],
+    ids: &'a [Option<String>],
     cfg: &'a BuildConfig,
 }
 
@@ -845,7 +889,7 @@ impl FormulaCtx<'_> {
                 non_member_accuracy: non_ok as f64 / (n - np).max(1) as f64,
                 medoid_trajectory: MedoidTrajectory {
                     index,
-                    id: self.trajectories[index].id.clone(),
+                    id: self.ids.get(index).cloned().flatten(),
                     abstract_levels: med_rows
                         .iter()
                         .map(|r| {
