@@ -110,7 +110,9 @@ pub struct BuildConfig {
 impl Default for BuildConfig {
     fn default() -> Self {
         BuildConfig {
-            distance: Distance::Stretch,
+            distance: Distance::Dtw {
+                penalty: super::distance::DEFAULT_WARP_PENALTY,
+            },
             k_max: 6,
             min_support: 0.05,
             min_deliberate: 0.02,
