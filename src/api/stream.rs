@@ -526,13 +526,17 @@ async fn forward(
 ) {
     loop {
         let msg = match rx.recv().await {
-            Ok(ev) => {
-                hub.count_delivered();
-                Message::Text(
-                    Utf8Bytes::try_from(ev.text.clone())
-                        .unwrap_or_else(|_| Utf8Bytes::from_static("{}")),
-                )
-            }
+            Ok(ev) => match Utf8Bytes::try_from(ev.text.clone()) {
+                // Always UTF-8: the hub serialises each event from a `String`.
+                Ok(text) => {
+                    hub.count_delivered();
+                    Message::Text(text)
+                }
+                Err(e) => {
+                    tracing::error!(topic = %ev.topic, error = %e, "stream event is not UTF-8; skipped");
+                    continue;
+                }
+            },
             Err(broadcast::error::RecvError::Lagged(n)) => {
                 hub.count_lagged(n);
                 Message::Text(Utf8Bytes::from(
