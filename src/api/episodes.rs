@@ -79,7 +79,7 @@ async fn create_episodes(
         let (plan, trajs) = spawn_blocking_with_span(move || {
             let mut out = Vec::with_capacity(n);
             plan.run_stored(&store, &rt, n, &mut |chunk, _| {
-                out.extend_from_slice(chunk);
+                out.extend(chunk);
                 Ok(())
             })
             .map(|_| (plan, out))

@@ -201,9 +201,10 @@ impl EpisodesRequest {
     }
 }
 
-/// What [`EpisodePlan::run_stored`] hands each stored chunk to: the chunk and the
-/// number of episodes done so far; an error stops the batch.
-pub type ChunkSink<'a> = dyn FnMut(&[Trajectory], usize) -> Result<(), ServiceError> + 'a;
+/// What [`EpisodePlan::run_stored`] hands each stored chunk to (by value: the caller
+/// keeps or drops it): the chunk and the number of episodes done so far; an error
+/// stops the batch.
+pub type ChunkSink<'a> = dyn FnMut(Vec<Trajectory>, usize) -> Result<(), ServiceError> + 'a;
 
 /// Counts of a finished batch.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
@@ -262,7 +263,7 @@ impl EpisodePlan {
             }
             tally.episodes += trajs.len();
             tally.successes += trajs.iter().filter(|t| t.outcome.success).count();
-            each(&trajs, tally.episodes)?;
+            each(trajs, tally.episodes)?;
         }
         Ok(tally)
     }
