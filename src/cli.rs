@@ -88,6 +88,8 @@ pub enum BenchCmd {
     Trees(conditions::cli::BenchTreesArgs),
     /// ET-GOA threshold sweep.
     Etgoa(competency::cli::BenchEtgoaArgs),
+    /// Strategy pipeline: abstraction, pairwise DTW against dtaidistance, the whole build.
+    Strategies(strategy::cli::BenchStrategiesArgs),
 }
 
 /// Parses the command line and runs it.
@@ -115,5 +117,6 @@ pub fn main() -> anyhow::Result<()> {
         Command::Bench(BenchCmd::Logic(a)) => logic::cli::run_bench_logic(a),
         Command::Bench(BenchCmd::Trees(a)) => conditions::cli::run_bench_trees(a),
         Command::Bench(BenchCmd::Etgoa(a)) => competency::cli::run_bench_etgoa(a),
+        Command::Bench(BenchCmd::Strategies(a)) => strategy::cli::run_bench_strategies(a),
     }
 }

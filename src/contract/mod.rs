@@ -12,6 +12,7 @@
 
 pub mod abstraction;
 mod scene;
+pub mod symmetry;
 pub mod traj;
 
 use std::fmt;
@@ -21,6 +22,7 @@ use serde::{Deserialize, Serialize};
 
 pub use abstraction::{AbstractFeature, FeatureKind, Level, abstract_values};
 pub use scene::{Element, Geom, Observable, Scene};
+pub use symmetry::SymmetryCandidate;
 pub use traj::{
     Dim, Event, Interval, NamedCondition, Outcome, Phase, Scenario, ScenarioRange, Spec, Trajectory,
 };
@@ -237,6 +239,26 @@ pub trait Application: Send + Sync {
     /// [`abstract_values`] for the levels). Default: no features, empty rows.
     fn feature_values(&self, trajectory: &Trajectory) -> Result<Vec<Vec<f64>>, AppError> {
         Ok(vec![Vec::new(); trajectory.actions.len()])
+    }
+    /// Transformations of this application's trajectories that might be behaviour
+    /// symmetries (report §4.4.2), tested by `strategy::symmetry`. Default: none.
+    fn symmetry_candidates(&self) -> Vec<SymmetryCandidate> {
+        Vec::new()
+    }
+    /// `trajectory` under the candidate `name` (states, tasks, actions and the
+    /// events that name oriented objects, all transformed consistently); `u` in
+    /// [0, 1) picks the amount of a continuous transformation (a translation's
+    /// direction). Default: no candidates, so every name is unknown.
+    fn transform_trajectory(
+        &self,
+        _trajectory: &Trajectory,
+        name: &str,
+        _u: f64,
+    ) -> Result<Trajectory, AppError> {
+        Err(AppError::field(
+            "symmetry",
+            format!("`{}` offers no transformation `{name}`", self.spec().app),
+        ))
     }
     /// Retrains the application's default agent (`alpaca train-agent --app …`) and
     /// returns a short report. Default: the application has no trainable agent.

@@ -54,6 +54,15 @@ pub struct BuildArgs {
     /// Time limit of each formula search, in seconds.
     #[arg(long, default_value_t = 20.0)]
     pub formula_timeout: f64,
+    /// Skip symmetry detection (then the relevant score is null).
+    #[arg(long)]
+    pub no_symmetry: bool,
+    /// Largest held-out discriminator accuracy of a symmetry (0.5–1).
+    #[arg(long, default_value_t = 0.6)]
+    pub symmetry_max_accuracy: f64,
+    /// Drop features whose relevance is below this (0–1; 0 keeps all).
+    #[arg(long, default_value_t = 0.0)]
+    pub min_relevance: f64,
     /// Write the model JSON here (default: stdout).
     #[arg(long, value_name = "FILE.json")]
     pub out: Option<PathBuf>,
@@ -110,8 +119,21 @@ pub fn build_config(a: &BuildArgs) -> anyhow::Result<BuildConfig> {
     if !(0.0..0.5).contains(&a.max_error) {
         bail!("--max-error must be in [0, 0.5)");
     }
+    if !(0.5..=1.0).contains(&a.symmetry_max_accuracy) {
+        bail!("--symmetry-max-accuracy must be in [0.5, 1]");
+    }
+    if !(0.0..=1.0).contains(&a.min_relevance) {
+        bail!("--min-relevance must be in [0, 1]");
+    }
+    let symmetry = super::symmetry::SymmetryConfig {
+        enabled: !a.no_symmetry,
+        max_accuracy: a.symmetry_max_accuracy,
+        ..Default::default()
+    };
     Ok(BuildConfig {
         distance,
+        symmetry,
+        min_relevance: a.min_relevance,
         k_max: a.k_max,
         min_support: a.min_support,
         max_error: a.max_error,
@@ -178,6 +200,22 @@ pub fn summary(m: &StrategyModel) -> String {
             if f.kept { "yes" } else { "no" }
         );
     }
+    for y in &m.symmetries {
+        let _ = writeln!(
+            s,
+            "symmetry {:<20} discriminator accuracy {:.3} [{:.3}, {:.3}] (n = {}): {}",
+            y.transform,
+            y.discriminator_accuracy,
+            y.accuracy_interval[0],
+            y.accuracy_interval[1],
+            y.n_test,
+            if y.symmetric {
+                "symmetric"
+            } else {
+                "not a symmetry"
+            }
+        );
+    }
     let _ = writeln!(
         s,
         "granularity: {} steps ({:.2} s); candidates {}",
@@ -222,4 +260,43 @@ pub fn summary(m: &StrategyModel) -> String {
         let _ = writeln!(s, "{k}: {v:.2} s");
     }
     s
+}
+
+/// Arguments of `alpaca bench strategies`.
+#[derive(Debug, clap::Args)]
+pub struct BenchStrategiesArgs {
+    /// Application id.
+    #[arg(long)]
+    pub app: String,
+    /// Agent trajectories (JSON lines from `alpaca simulate`), e.g. 4,000 of them.
+    #[arg(long, value_name = "FILE.jsonl")]
+    pub episodes: PathBuf,
+    /// Abstract trajectories in the DTW matrix.
+    #[arg(long, default_value_t = 1000)]
+    pub n_dtw: usize,
+    /// Repetitions (the median is printed).
+    #[arg(long, default_value_t = 3)]
+    pub reps: usize,
+    /// Also time the whole pipeline on all trajectories.
+    #[arg(long)]
+    pub pipeline: bool,
+    /// Python with `dtaidistance` (scripts/bench_strategies.sh makes it).
+    #[arg(long, default_value = ".venv-dtw/bin/python")]
+    pub python: PathBuf,
+}
+
+/// Runs `alpaca bench strategies` (see [`super::bench`]).
+pub fn run_bench_strategies(a: BenchStrategiesArgs) -> anyhow::Result<()> {
+    let application = app::get(&a.app).with_context(|| "--app")?;
+    let ts = app::cli::read_trajectories(&a.episodes).with_context(|| "--episodes")?;
+    let opts = super::bench::BenchOptions {
+        n_dtw: a.n_dtw,
+        reps: a.reps,
+        pipeline: a.pipeline,
+        python: Some(a.python.clone()),
+    };
+    for row in super::bench::run(application.as_ref(), &ts, &opts)? {
+        println!("{row}");
+    }
+    Ok(())
 }

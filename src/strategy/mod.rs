@@ -19,19 +19,24 @@
 //!   each cluster against the rest) with member / non-member accuracy and
 //!   English, and the classifier (formula, else nearest medoid).
 //!
-//! **Not built** (issue 16): the *relevant* score and symmetry detection (no
-//! discriminator is trained; `relevant` is null and `symmetries` empty, which
-//! the output states in `notes`), the neural estimator of `H(x | s0)`, the
-//! unsupervised and one-class LTL fallbacks for unclear clusters, and
-//! `alpaca bench strategies`.
+//! * [`symmetry`] — symmetry detection (a discriminator between original and
+//!   transformed trajectories, per application-proposed candidate plus a
+//!   time-reversal control) and the *relevant* score (invariance of each
+//!   feature's levels under the detected symmetries);
+//!
+//! **Not built** (issue 16): the neural estimator of `H(x | s0)`, the
+//! unsupervised and one-class LTL fallbacks for unclear clusters. [`bench`]
+//! is `alpaca bench strategies`.
 
 pub mod abstraction;
+pub mod bench;
 pub mod categories;
 pub mod cli;
 pub mod cluster;
 pub mod distance;
 pub mod model;
 pub mod scores;
+pub mod symmetry;
 
 #[cfg(test)]
 mod tests;

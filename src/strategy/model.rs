@@ -4,9 +4,10 @@
 //! Steps of [`build`]:
 //! 1. levels of every application feature at every control step;
 //! 2. feature scores: contextual (declared reads), deliberate (`I(x; s0)`, see
-//!    [`super::scores`]); relevant is not computed (no symmetry detection);
-//!    a feature is *kept* when its deliberate score is at least
-//!    [`BuildConfig::min_deliberate`];
+//!    [`super::scores`]), relevant (invariance under the symmetries
+//!    [`super::symmetry`] detects); a feature is *kept* when its deliberate
+//!    score is at least [`BuildConfig::min_deliberate`] and its relevance (when
+//!    defined) at least [`BuildConfig::min_relevance`];
 //! 3. the granularity over the kept features ([`super::abstraction`]);
 //! 4. categories by correlation clustering of the kept features
 //!    ([`super::categories`]);
@@ -49,6 +50,7 @@ use super::categories::{ASSOCIATION_THRESHOLD, correlation_clusters, cramers_v};
 use super::cluster::{KCheck, Matrix, choose_k};
 use super::distance::Distance;
 use super::scores::{deliberate, initial_states, token};
+use super::symmetry::{self, SymmetryConfig, SymmetryResult};
 use crate::contract::{AbstractFeature, AppError, Application, Trajectory};
 use crate::logic::{
     Descriptions, Formula, LearnConfig, Op, OpSet, Sample, Syntax, Trace, VarKind, Variable, check,
@@ -105,6 +107,11 @@ pub struct BuildConfig {
     pub min_trajectories: usize,
     /// Rounds of formula-driven refinement after k-medoids (0: none).
     pub refine_rounds: usize,
+    /// Symmetry detection (the *relevant* score; [`super::symmetry`]).
+    pub symmetry: SymmetryConfig,
+    /// Smallest relevance of a kept feature (0 = relevance is reported and
+    /// orders nothing out; features without a relevance are never dropped by it).
+    pub min_relevance: f64,
 }
 
 impl Default for BuildConfig {
@@ -122,6 +129,8 @@ impl Default for BuildConfig {
             max_unique: 2500,
             min_trajectories: 20,
             refine_rounds: 6,
+            symmetry: SymmetryConfig::default(),
+            min_relevance: 0.0,
         }
     }
 }
@@ -146,6 +155,19 @@ impl BuildConfig {
         {
             return Err(invalid("distance", "DTW penalty must be finite and ≥ 0"));
         }
+        if !(0.0..=1.0).contains(&self.min_relevance) {
+            return Err(invalid("min_relevance", "must be in [0, 1]"));
+        }
+        let sy = &self.symmetry;
+        if sy.window < 2 || sy.stride == 0 || sy.windows_per_trajectory == 0 || sy.epochs == 0 {
+            return Err(invalid(
+                "symmetry",
+                "window ≥ 2, stride ≥ 1, windows_per_trajectory ≥ 1 and epochs ≥ 1",
+            ));
+        }
+        if !(0.5..=1.0).contains(&sy.max_accuracy) {
+            return Err(invalid("symmetry.max_accuracy", "must be in [0.5, 1]"));
+        }
         if self.max_size == 0 || self.max_unique < 2 {
             return Err(invalid("max_size", "max_size ≥ 1 and max_unique ≥ 2"));
         }
@@ -168,7 +190,8 @@ pub struct FeatureReport {
     pub reads: Vec<String>,
     /// Number of declared dimensions.
     pub contextual: usize,
-    /// Invariance under detected symmetries: not computed (always null).
+    /// Invariance under the detected symmetries (share of steps whose level is
+    /// unchanged by them); null when no candidate is a symmetry.
     pub relevant: Option<f64>,
     /// `I(x; s0)` in nats.
     pub deliberate: f64,
@@ -180,16 +203,8 @@ pub struct FeatureReport {
     pub kept: bool,
 }
 
-/// A candidate symmetry and its discriminator result (none are computed yet).
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct SymmetryReport {
-    /// The transformation.
-    pub transform: String,
-    /// Held-out accuracy of the discriminator.
-    pub discriminator_accuracy: f64,
-    /// Whether it counts as a symmetry.
-    pub symmetric: bool,
-}
+/// A candidate symmetry and its discriminator result.
+pub type SymmetryReport = SymmetryResult;
 
 /// A logic proposition of a category: one level of one feature.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -309,7 +324,7 @@ pub struct StrategyModel {
     pub n_trajectories: usize,
     /// The feature table.
     pub features: Vec<FeatureReport>,
-    /// Symmetry detection results (not computed: empty).
+    /// Symmetry detection results, one per candidate (the control included).
     pub symmetries: Vec<SymmetryReport>,
     /// The chosen granularity.
     pub granularity: Granularity,
@@ -457,7 +472,14 @@ pub fn build(
     let abstraction = t0.elapsed().as_secs_f64();
     let s0 = initial_states(trajectories);
     let ids: Vec<Option<String>> = trajectories.iter().map(|t| t.id.clone()).collect();
-    let mut model = build_levels(
+    let t_sym = Instant::now();
+    let sym = (cfg.symmetry.enabled && !app.symmetry_candidates().is_empty()).then(|| {
+        let results = symmetry::detect(app, trajectories, &cfg.symmetry);
+        let relevance = symmetry::relevance(app, &features, trajectories, &results, &cfg.symmetry);
+        (relevance, results)
+    });
+    let t_sym = t_sym.elapsed().as_secs_f64();
+    let mut model = build_levels_with(
         &spec.app,
         spec.dt as f64,
         &features,
@@ -465,8 +487,10 @@ pub fn build(
         &s0,
         &ids,
         cfg,
+        sym,
     )?;
     model.seconds.insert("abstraction".into(), abstraction);
+    model.seconds.insert("symmetry".into(), t_sym);
     Ok(model)
 }
 
@@ -482,7 +506,27 @@ pub fn build_levels(
     ids: &[Option<String>],
     cfg: &BuildConfig,
 ) -> Result<StrategyModel, StrategyError> {
+    build_levels_with(app_id, dt, features, levels, s0, ids, cfg, None)
+}
+
+/// [`build_levels`] with the symmetry results: per feature its relevance, and
+/// the per-candidate discriminator results (`None`: detection did not run).
+#[allow(clippy::too_many_arguments)]
+fn build_levels_with(
+    app_id: &str,
+    dt: f64,
+    features: &[AbstractFeature],
+    levels: &[Vec<Vec<u8>>],
+    s0: &[Vec<f64>],
+    ids: &[Option<String>],
+    cfg: &BuildConfig,
+    sym: Option<(Vec<Option<f64>>, Vec<SymmetryResult>)>,
+) -> Result<StrategyModel, StrategyError> {
     cfg.validate()?;
+    let (relevance, symmetries) = match sym {
+        Some((r, s)) => (r, Some(s)),
+        None => (vec![None; features.len()], None),
+    };
     if levels.len() < cfg.min_trajectories {
         return Err(invalid(
             "trajectories",
@@ -518,16 +562,32 @@ pub fn build_levels(
                 levels: (0..feat.n_levels()).map(|l| feat.level_id(l)).collect(),
                 reads: feat.reads.clone(),
                 contextual: feat.contextual(),
-                relevant: None,
+                relevant: relevance.get(f).copied().flatten(),
                 deliberate: i,
                 entropy: h,
                 conditional_entropy: hc,
-                kept: i >= cfg.min_deliberate,
+                kept: i >= cfg.min_deliberate
+                    && relevance
+                        .get(f)
+                        .copied()
+                        .flatten()
+                        .is_none_or(|r| r >= cfg.min_relevance),
             }
         })
         .collect();
+    let relevance_note = match &symmetries {
+        None => "relevant: not computed — symmetry detection did not run (disabled, or the application offers no candidate transformations)".to_string(),
+        Some(s) => {
+            let found: Vec<&str> = s.iter().filter(|r| r.symmetric && r.transform != symmetry::CONTROL).map(|r| r.transform.as_str()).collect();
+            if found.is_empty() {
+                format!("relevant: undefined — no candidate of {} passed the discriminator test (held-out accuracy ≤ {})", s.len(), cfg.symmetry.max_accuracy)
+            } else {
+                format!("relevant: share of steps whose level is unchanged under the detected symmetries ({}); a windowed MLP discriminator, not the report's recurrent one", found.join(", "))
+            }
+        }
+    };
     let mut notes = vec![
-        "relevant: not computed — symmetry detection (a discriminator between original and transformed trajectories) is not built; no symmetries are listed".to_string(),
+        relevance_note,
         "deliberate: leave-one-out k-nearest-neighbour estimate of I(x; s0) over the standardised initial state and task (x = the feature's collapsed level sequence, first 8 runs), not the report's neural estimator".to_string(),
     ];
     let mut kept: Vec<usize> = (0..features.len()).filter(|&f| reports[f].kept).collect();
@@ -796,7 +856,7 @@ pub fn build_levels(
         distance: cfg.distance,
         n_trajectories: n,
         features: reports,
-        symmetries: Vec::new(),
+        symmetries: symmetries.unwrap_or_default(),
         granularity,
         category_criterion,
         categories,

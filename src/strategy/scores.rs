@@ -16,10 +16,8 @@
 //!   `s0` (Euclidean), shrunk towards that marginal with [`SHRINKAGE`]
 //!   pseudo-counts: `p(x_i | s0_i) = (same_i + β·p_marg(x_i)) / (k + β)`. Held-out estimation does not inflate the figure the way a
 //!   plug-in estimate on high-cardinality tokens does; the value is clipped at 0.
-//! * **Relevant** (invariance under detected symmetries) is **not computed**:
-//!   the symmetry-detection pipeline (a tch discriminator between original and
-//!   transformed trajectories) is not built. The output says so per feature
-//!   (`relevant: null`) and lists no symmetries.
+//! * **Relevant** (invariance under detected symmetries) lives in
+//!   [`super::symmetry`], because it needs the application's transformations.
 
 use std::collections::HashMap;
 

@@ -285,8 +285,12 @@ fn end_to_end_build_and_label_on_simulated_pusher_episodes() {
     let m = build(&app, &ts, &cfg).unwrap();
     assert_eq!(m.n_trajectories, 40);
     assert_eq!(m.features.len(), app.abstract_features().len());
-    assert!(m.features.iter().all(|f| f.relevant.is_none()));
-    assert!(m.symmetries.is_empty());
+    // one result per candidate plus the time-reversal control
+    assert_eq!(m.symmetries.len(), app.symmetry_candidates().len() + 1);
+    assert_eq!(
+        m.symmetries.last().map(|s| s.transform.as_str()),
+        Some(crate::strategy::symmetry::CONTROL)
+    );
     assert!(m.granularity.steps >= 1);
     // The JSON round-trips and labels its own trajectories like its classifier.
     let json = serde_json::to_string(&m).unwrap();
@@ -320,4 +324,48 @@ fn end_to_end_build_and_label_on_simulated_pusher_episodes() {
     assert!(e.contains("trajectories[2].app"), "{e}");
     let e = back.label(&app, &other).unwrap_err().to_string();
     assert!(e.contains("trajectories[2].app"), "{e}");
+}
+
+#[test]
+fn symmetry_detection_accepts_the_pens_rotations_and_rejects_time_reversal() {
+    use crate::strategy::symmetry::{CONTROL, SymmetryConfig, detect, relevance};
+    // Random torques in a square pen: the physics and the scenario distribution are
+    // invariant under the pen's rotations and mirrors, not under playing time backwards.
+    let app = crate::app::pusher::Pusher::new();
+    let ts = simulate(&app, "random", 200, 11);
+    let cfg = SymmetryConfig {
+        windows_per_trajectory: 8,
+        ..SymmetryConfig::default()
+    };
+    let r = detect(&app, &ts, &cfg);
+    let get = |n: &str| r.iter().find(|x| x.transform == n).unwrap();
+    for n in ["rotate_90", "mirror_x", "mirror_diagonal"] {
+        assert!(get(n).symmetric, "{n}: {:?}", get(n));
+    }
+    let ctl = get(CONTROL);
+    assert!(!ctl.symmetric && ctl.accuracy_interval[0] > 0.6, "{ctl:?}");
+    assert!(ctl.n_test > 0 && ctl.accuracy_interval[0] <= ctl.discriminator_accuracy);
+    // Relevance: features that read only orientation-free quantities are invariant,
+    // the shoulder's turning direction (clockwise becomes counter-clockwise in a
+    // mirror) is not.
+    let features = app.abstract_features();
+    let rel = relevance(&app, &features, &ts, &r, &cfg);
+    let of = |n: &str| rel[features.iter().position(|f| f.name == n).unwrap()].unwrap();
+    assert!(
+        of("ball_target_distance") > 0.99,
+        "{}",
+        of("ball_target_distance")
+    );
+    assert!(of("shoulder_rotation") < 0.9, "{}", of("shoulder_rotation"));
+    // No detected symmetry: relevance is undefined.
+    let none: Vec<_> = r
+        .iter()
+        .filter(|x| x.transform == CONTROL)
+        .cloned()
+        .collect();
+    assert!(
+        relevance(&app, &features, &ts, &none, &cfg)
+            .iter()
+            .all(Option::is_none)
+    );
 }

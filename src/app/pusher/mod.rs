@@ -23,6 +23,7 @@ pub mod scenario;
 mod scene;
 mod sim;
 pub mod status;
+mod symmetry;
 mod train;
 
 use std::sync::Arc;
@@ -417,6 +418,20 @@ impl Application for Pusher {
     fn feature_values(&self, t: &Trajectory) -> Result<Vec<Vec<f64>>, AppError> {
         check_rows(t, STATE_DIM)?;
         Ok(features::values(t, self.spec().dt as f64))
+    }
+
+    fn symmetry_candidates(&self) -> Vec<crate::contract::SymmetryCandidate> {
+        symmetry::candidates()
+    }
+
+    fn transform_trajectory(
+        &self,
+        t: &Trajectory,
+        name: &str,
+        _u: f64,
+    ) -> Result<Trajectory, AppError> {
+        check_rows(t, STATE_DIM)?;
+        symmetry::transform(t, name)
     }
 }
 

@@ -42,6 +42,7 @@ mod pilot;
 mod render;
 mod scenario;
 mod sim;
+mod symmetry;
 pub mod train;
 mod weather;
 pub mod world_model;
@@ -344,6 +345,19 @@ impl Application for UavApp {
 
     fn abstract_features(&self) -> Vec<crate::contract::AbstractFeature> {
         features::features()
+    }
+
+    fn symmetry_candidates(&self) -> Vec<crate::contract::SymmetryCandidate> {
+        symmetry::candidates()
+    }
+
+    fn transform_trajectory(
+        &self,
+        t: &Trajectory,
+        name: &str,
+        u: f64,
+    ) -> Result<Trajectory, AppError> {
+        symmetry::transform(t, name, u)
     }
 
     fn feature_values(&self, t: &Trajectory) -> Result<Vec<Vec<f64>>, AppError> {
