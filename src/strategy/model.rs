@@ -473,11 +473,15 @@ pub fn build(
     let s0 = initial_states(trajectories);
     let ids: Vec<Option<String>> = trajectories.iter().map(|t| t.id.clone()).collect();
     let t_sym = Instant::now();
-    let sym = (cfg.symmetry.enabled && !app.symmetry_candidates().is_empty()).then(|| {
-        let results = symmetry::detect(app, trajectories, &cfg.symmetry);
-        let relevance = symmetry::relevance(app, &features, trajectories, &results, &cfg.symmetry);
-        (relevance, results)
-    });
+    let sym = (cfg.symmetry.enabled
+        && !app.symmetry_candidates().is_empty()
+        && trajectories.len() >= cfg.symmetry.min_trajectories)
+        .then(|| {
+            let results = symmetry::detect(app, trajectories, &cfg.symmetry);
+            let relevance =
+                symmetry::relevance(app, &features, trajectories, &results, &cfg.symmetry);
+            (relevance, results)
+        });
     let t_sym = t_sym.elapsed().as_secs_f64();
     let mut model = build_levels_with(
         &spec.app,
@@ -576,13 +580,27 @@ fn build_levels_with(
         })
         .collect();
     let relevance_note = match &symmetries {
-        None => "relevant: not computed — symmetry detection did not run (disabled, or the application offers no candidate transformations)".to_string(),
+        None => format!(
+            "relevant: not computed — symmetry detection did not run (disabled, the application offers no candidate transformations, or fewer than {} trajectories)",
+            cfg.symmetry.min_trajectories
+        ),
         Some(s) => {
-            let found: Vec<&str> = s.iter().filter(|r| r.symmetric && r.transform != symmetry::CONTROL).map(|r| r.transform.as_str()).collect();
+            let found: Vec<&str> = s
+                .iter()
+                .filter(|r| r.symmetric && r.transform != symmetry::CONTROL)
+                .map(|r| r.transform.as_str())
+                .collect();
             if found.is_empty() {
-                format!("relevant: undefined — no candidate of {} passed the discriminator test (held-out accuracy ≤ {})", s.len(), cfg.symmetry.max_accuracy)
+                format!(
+                    "relevant: undefined — no candidate of {} passed the discriminator test (held-out accuracy ≤ {})",
+                    s.len(),
+                    cfg.symmetry.max_accuracy
+                )
             } else {
-                format!("relevant: share of steps whose level is unchanged under the detected symmetries ({}); a windowed MLP discriminator, not the report's recurrent one", found.join(", "))
+                format!(
+                    "relevant: share of steps whose level is unchanged under the detected symmetries ({}); a windowed MLP discriminator, not the report's recurrent one",
+                    found.join(", ")
+                )
             }
         }
     };

@@ -59,6 +59,9 @@ pub struct SymmetryConfig {
     pub relevance_trajectories: usize,
     /// At most this many trajectories (evenly spaced) take part in detection.
     pub max_trajectories: usize,
+    /// Fewer trajectories than this: detection does not run (its held-out
+    /// accuracy would be too noisy to decide anything), and `build` says so.
+    pub min_trajectories: usize,
     /// Seed of the split, windows, amounts and network initialisation.
     pub seed: u64,
 }
@@ -74,6 +77,7 @@ impl Default for SymmetryConfig {
             epochs: 80,
             relevance_trajectories: 200,
             max_trajectories: 600,
+            min_trajectories: 100,
             seed: 17,
         }
     }

@@ -285,12 +285,9 @@ fn end_to_end_build_and_label_on_simulated_pusher_episodes() {
     let m = build(&app, &ts, &cfg).unwrap();
     assert_eq!(m.n_trajectories, 40);
     assert_eq!(m.features.len(), app.abstract_features().len());
-    // one result per candidate plus the time-reversal control
-    assert_eq!(m.symmetries.len(), app.symmetry_candidates().len() + 1);
-    assert_eq!(
-        m.symmetries.last().map(|s| s.transform.as_str()),
-        Some(crate::strategy::symmetry::CONTROL)
-    );
+    // 40 trajectories are too few for the discriminator: it does not run, and says so
+    assert!(m.symmetries.is_empty() && m.features.iter().all(|f| f.relevant.is_none()));
+    assert!(m.notes[0].contains("fewer than 100"), "{}", m.notes[0]);
     assert!(m.granularity.steps >= 1);
     // The JSON round-trips and labels its own trajectories like its classifier.
     let json = serde_json::to_string(&m).unwrap();
