@@ -23,6 +23,7 @@ pub mod cli;
 mod etgoa;
 pub mod forecasters;
 mod goa;
+pub mod model;
 mod outcomes;
 pub mod stats;
 mod surprise;

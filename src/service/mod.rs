@@ -11,6 +11,8 @@
 //!   their events through an [`live::EventSink`];
 //! - [`world_models`]: train an application's world models and install them;
 //! - [`conditions`]: the conditions analysis of stored trajectories;
+//! - [`competency_models`]: general competency models (build, store, page,
+//!   export/import, load for assessments);
 //! - [`trajectories`]: bring your own agent — upload trajectories checked against
 //!   the application's spec, list stored ones a page at a time;
 //! - [`models`]: the one [`ModelRegistry`] (models directory from the settings, the
@@ -22,6 +24,7 @@
 //! it and never `api` or a `cli` module.
 
 pub mod assess;
+pub mod competency_models;
 pub mod conditions;
 pub mod episodes;
 pub mod forecast;

@@ -12,6 +12,8 @@
 //!   assessments ([`RecordKind`], [`NewRecord`], [`JsonRecord`], [`RecordFilter`]:
 //!   [`Store::insert_record`], [`Store::update_record`], [`Store::get_record`],
 //!   [`Store::list_records`], [`Store::delete_record`]).
+//! - `competency.rs` — atomic visibility of competency models:
+//!   [`Store::publish_competency_model`], [`Store::discard_competency_model`].
 //! - `jobs.rs` — background job rows ([`JobRecord`]), used by [`crate::jobs`].
 //!
 //! Connection: WAL journal, foreign keys on, a busy timeout, the database file and
@@ -20,6 +22,7 @@
 //! and portable SQL so a Postgres backend can follow. Missing rows are
 //! [`StoreError::NotFound`], which the API turns into a 404.
 
+mod competency;
 mod jobs;
 mod records;
 mod runs;
