@@ -52,6 +52,8 @@ pub enum Command {
     Strategies(strategy::cli::StrategiesArgs),
     /// Specific competency assessment (GOA) of scenarios.
     Assess(competency::cli::AssessArgs),
+    /// General competency models: build one, check it against held-out trajectories.
+    Competency(competency::general::cli::CompetencyArgs),
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -110,6 +112,7 @@ pub fn main() -> anyhow::Result<()> {
         Command::Conditions(a) => conditions::cli::run_conditions(a),
         Command::Strategies(a) => strategy::cli::run_strategies(a),
         Command::Assess(a) => competency::cli::run_assess(a),
+        Command::Competency(a) => competency::general::cli::run_competency(a),
         Command::Bench(BenchCmd::Sim(a)) => app::cli::run_bench_sim(a),
         Command::Bench(BenchCmd::Forecast(a)) => pwm::cli::run_bench_forecast(a),
         Command::Bench(BenchCmd::Logic(a)) => logic::cli::run_bench_logic(a),

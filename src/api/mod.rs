@@ -52,6 +52,7 @@ pub mod apps;
 pub mod assessments;
 pub mod auth;
 pub mod body;
+pub mod competency_models;
 pub mod conditions;
 pub mod episodes;
 pub mod error;
@@ -143,6 +144,7 @@ pub fn v1_router() -> OpenApiRouter<AppState> {
         .merge(openapi::router())
         .merge(apps::router())
         .merge(conditions::router())
+        .merge(competency_models::router())
         .merge(jobs::router())
         .merge(stream::router())
         .merge(forecasts::router())

@@ -22,6 +22,7 @@ mod calibration;
 pub mod cli;
 mod etgoa;
 pub mod forecasters;
+pub mod general;
 mod goa;
 pub mod model;
 mod outcomes;

@@ -279,21 +279,33 @@ impl FeatureSpace {
         out
     }
 
-    /// The named feature values of one scene in this space (`None` per name
-    /// that the scene's layout cannot give).
+    /// The named feature values of one scene in this space (a name the scene's
+    /// layout cannot give is absent).
     pub fn values(&self, scene: &Scene) -> Result<Vec<(String, f64)>, CompetencyError> {
-        let mut scenes = self.layout.clone();
-        scenes.push(scene.clone());
+        let (names, rows) = self.values_many(std::slice::from_ref(scene))?;
+        let row = rows.into_iter().next().unwrap_or_default();
+        Ok(names.into_iter().zip(row).collect())
+    }
+
+    /// Feature names and, per scene, the values (in name order) of many scenes at once.
+    pub fn values_many(
+        &self,
+        scenes: &[Scene],
+    ) -> Result<(Vec<String>, Vec<Vec<f64>>), CompetencyError> {
+        let mut all = self.layout.clone();
+        let k = all.len();
+        all.extend_from_slice(scenes);
         let cfg = FeatureConfig {
             dedup: false,
             ..self.config.clone()
         };
-        let (m, _) = FeatureMatrix::from_scenes(&scenes, &cfg)
+        let (m, _) = FeatureMatrix::from_scenes(&all, &cfg)
             .map_err(|e| CompetencyError::field("scenario", e.to_string()))?;
-        let s = m.n_samples - 1;
-        Ok((0..m.n_features())
-            .map(|f| (m.features[f].name.clone(), m.value(f, s)))
-            .collect())
+        let names = m.features.iter().map(|f| f.name.clone()).collect();
+        let rows = (k..m.n_samples)
+            .map(|s| (0..m.n_features()).map(|f| m.value(f, s)).collect())
+            .collect();
+        Ok((names, rows))
     }
 }
 
