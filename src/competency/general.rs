@@ -528,10 +528,10 @@ pub fn build(
             "every condition feature is constant: nothing to split on",
         ));
     }
-    let features = FeatureSpace {
+    let mut features = FeatureSpace {
         config: fcfg,
         layout: FeatureSpace::reference_scenes(&scenes),
-        names: m.features.iter().map(|f| f.name.clone()).collect(),
+        names: Vec::new(),
     };
     drop(scenes);
     seconds.insert("features".to_string(), t1.elapsed().as_secs_f64());
@@ -865,6 +865,19 @@ pub fn build(
         }
     }
     seconds.insert("trees".to_string(), t2.elapsed().as_secs_f64());
+    // The features the trees split on (the document stays small: not all generated ones).
+    let mut used: Vec<String> = trees
+        .iter()
+        .flat_map(|t| {
+            t.tree
+                .nodes
+                .iter()
+                .filter_map(|n| n.split.as_ref().map(|s| s.name.clone()))
+        })
+        .collect();
+    used.sort();
+    used.dedup();
+    features.names = used;
     seconds.insert("total".to_string(), t_all.elapsed().as_secs_f64());
     let statements = std::mem::take(&mut em.out);
     (em.hooks.progress)(1.0, &format!("{} statements", statements.len()));

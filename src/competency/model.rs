@@ -225,7 +225,7 @@ pub struct FeatureSpace {
     /// Reference scenes fixing the layout.
     #[schema(value_type = Vec<Object>)]
     pub layout: Vec<Scene>,
-    /// Names of the features the trees could split on (kept after de-duplication).
+    /// Names of the features the trees split on.
     pub names: Vec<String>,
 }
 

@@ -5,6 +5,7 @@ mod helpers;
 
 mod assessments;
 mod auth;
+mod competency_models;
 mod conditions;
 mod episodes;
 mod errors;
