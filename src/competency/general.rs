@@ -53,6 +53,9 @@ use crate::conditions::{
 };
 use crate::strategy::{self, StrategyModel};
 
+/// The trajectories of one strategy (category id, strategy), or all (`None`).
+type StrategyGroup = Option<(String, strategy::Strategy)>;
+
 /// Smallest number of a member's imagined samples in a node for its mean to count.
 const MIN_MEMBER_SAMPLES: usize = 5;
 
@@ -737,8 +740,7 @@ pub fn build(
     }
 
     // 4b. One tree per measure over all trajectories, then per strategy.
-    let mut groups: Vec<(Option<(String, strategy::Strategy)>, Vec<usize>)> =
-        vec![(None, all_rows.clone())];
+    let mut groups: Vec<(StrategyGroup, Vec<usize>)> = vec![(None, all_rows.clone())];
     if cfg.per_strategy
         && let Some(sm) = &strategy_model
     {
@@ -1050,26 +1052,27 @@ pub fn check(
                 inside_two_sample: obs >= lo2 && obs <= hi2,
             });
         };
-        if let (Some(sr), Some(share)) = (&st.strategy, st.strategy.as_ref().and_then(|s| s.share))
-        {
-            if let Some(l) = &labels {
-                let vals: Vec<f64> = idx
-                    .iter()
-                    .map(|&i| {
-                        f64::from(u8::from(
-                            l[i].labels.get(&sr.category) == Some(&sr.strategy),
-                        ))
-                    })
-                    .collect();
-                push(
-                    "strategy_share",
-                    share,
-                    sr.lo.unwrap_or(share),
-                    sr.hi.unwrap_or(share),
-                    vals,
-                    true,
-                );
-            }
+        if let (Some(sr), Some(share), Some(l)) = (
+            &st.strategy,
+            st.strategy.as_ref().and_then(|s| s.share),
+            &labels,
+        ) {
+            let vals: Vec<f64> = idx
+                .iter()
+                .map(|&i| {
+                    f64::from(u8::from(
+                        l[i].labels.get(&sr.category) == Some(&sr.strategy),
+                    ))
+                })
+                .collect();
+            push(
+                "strategy_share",
+                share,
+                sr.lo.unwrap_or(share),
+                sr.hi.unwrap_or(share),
+                vals,
+                true,
+            );
         }
         let p = &st.performance;
         let vals: Vec<f64> = idx
