@@ -249,13 +249,25 @@ impl EpisodePlan {
         chunk: usize,
         each: &mut ChunkSink<'_>,
     ) -> Result<BatchTally, ServiceError> {
+        self.run_stored_in(None, store, rt, chunk, each)
+    }
+
+    /// [`EpisodePlan::run_stored`] with the stored trajectories linked to a V&V run.
+    pub fn run_stored_in(
+        &self,
+        run_id: Option<&str>,
+        store: &Store,
+        rt: &tokio::runtime::Handle,
+        chunk: usize,
+        each: &mut ChunkSink<'_>,
+    ) -> Result<BatchTally, ServiceError> {
         let mut tally = BatchTally::default();
         for reqs in self.requests.chunks(chunk.max(1)) {
             let mut trajs: Vec<Trajectory> = run_episodes_parallel(self.app.as_ref(), reqs)
                 .into_iter()
                 .collect::<Result<_, _>>()?;
             if self.store {
-                let ids = rt.block_on(store.insert_trajectories(&trajs, None))?;
+                let ids = rt.block_on(store.insert_trajectories(&trajs, run_id))?;
                 for (t, id) in trajs.iter_mut().zip(&ids) {
                     t.id = Some(id.clone());
                 }

@@ -13,6 +13,8 @@
 //! - [`conditions`]: the conditions analysis of stored trajectories;
 //! - [`trajectories`]: bring your own agent — upload trajectories checked against
 //!   the application's spec, list stored ones a page at a time;
+//! - [`runs`]: V&V runs of the harness (plan, predict-before-simulate, resume, report);
+//! - [`strategy_models`]: the strategy model (and statements) predictions use;
 //! - [`models`]: the one [`ModelRegistry`] (models directory from the settings, the
 //!   loaded world models, the ET-GOA calibration, versioned installs).
 //!
@@ -27,6 +29,8 @@ pub mod episodes;
 pub mod forecast;
 pub mod live;
 pub mod models;
+pub mod runs;
+pub mod strategy_models;
 pub mod trajectories;
 pub mod world_models;
 

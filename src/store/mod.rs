@@ -8,6 +8,8 @@
 //!   scenario and outcome are JSON columns.
 //! - `runs.rs` — V&V runs: [`Store::create_run`], [`Store::get_run`],
 //!   [`Store::update_run`], [`Store::list_runs`].
+//! - `run_items.rs` — one row per trajectory slot of a V&V run ([`RunItem`]: the
+//!   prediction stored before the episode, then the actual outcome).
 //! - `records.rs` — generic JSON documents for competency models, statements and
 //!   assessments ([`RecordKind`], [`NewRecord`], [`JsonRecord`], [`RecordFilter`]:
 //!   [`Store::insert_record`], [`Store::update_record`], [`Store::get_record`],
@@ -22,6 +24,7 @@
 
 mod jobs;
 mod records;
+mod run_items;
 mod runs;
 mod trajectories;
 
@@ -35,6 +38,7 @@ use sqlx::sqlite::{
 
 pub use jobs::{JobRecord, JobStatus};
 pub use records::{JsonRecord, NewRecord, RecordFilter, RecordKind};
+pub use run_items::RunItem;
 pub use runs::RunRecord;
 pub use trajectories::{TrajectoryCursor, TrajectoryFilter, TrajectorySummary};
 

@@ -30,6 +30,7 @@ pub mod categories;
 pub mod cli;
 pub mod cluster;
 pub mod distance;
+pub mod maintain;
 pub mod model;
 pub mod scores;
 

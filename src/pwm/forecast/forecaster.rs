@@ -243,8 +243,9 @@ impl Forecaster {
         };
         let pool;
         let m = self.model.meta.config.members.max(1) as usize;
+        let expect = opts.expectations.clone().filter(|e| !e.is_empty());
         let policy: &dyn BatchPolicy = match (&opts.policy, &self.policy) {
-            (None, Some(p)) => p.as_ref(),
+            (None, Some(p)) if expect.is_none() => p.as_ref(),
             (name, _) => {
                 let name = name.as_deref().unwrap_or("agent");
                 pool = AgentPool::new(
@@ -258,7 +259,8 @@ impl Forecaster {
                 .map_err(|e| match e {
                     PwmError::Invalid(f, msg) if f == "policy" => PwmError::Invalid(f, msg),
                     other => other,
-                })?;
+                })?
+                .with_expectations(expect.unwrap_or_default());
                 &pool
             }
         };

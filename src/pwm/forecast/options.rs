@@ -189,6 +189,11 @@ pub struct ForecastOptions {
     /// `BatchPolicy` when it has one), or a named policy of the application
     /// (`random`, `pilot` …) run as one `Agent` per sample.
     pub policy: Option<String>,
+    /// The operator's expectations the agent in the loop honours: when set (and not
+    /// empty), the forecast runs one [`Agent`](crate::app::Agent) per sample with
+    /// them (the batched policy does not take expectations), so an assessment of a
+    /// mission flown with expectations forecasts that mission.
+    pub expectations: Option<crate::app::Expectations>,
 }
 
 impl Default for ForecastOptions {
@@ -201,6 +206,7 @@ impl Default for ForecastOptions {
             thresholds: Vec::new(),
             precision: Precision::Auto,
             policy: None,
+            expectations: None,
         }
     }
 }

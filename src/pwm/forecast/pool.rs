@@ -13,6 +13,7 @@ use crate::traj::Scenario;
 /// native [`BatchPolicy`] (slower: one `act` call per sample and step).
 pub struct AgentPool {
     agents: Mutex<(usize, Vec<Box<dyn Agent>>)>,
+    expect: Expectations,
     s: usize,
     k: usize,
 }
@@ -43,9 +44,18 @@ impl AgentPool {
         }
         Ok(Self {
             agents: Mutex::new((obs.t, agents)),
+            expect: Expectations::default(),
             s: app.spec().state.len(),
             k: app.spec().task.len(),
         })
+    }
+}
+
+impl AgentPool {
+    /// The same pool with the operator's expectations passed to every agent.
+    pub fn with_expectations(mut self, expect: Expectations) -> Self {
+        self.expect = expect;
+        self
     }
 }
 
@@ -59,7 +69,7 @@ impl BatchPolicy for AgentPool {
             Err(p) => p.into_inner(),
         };
         let (t, agents) = &mut *guard;
-        let expect = Expectations::default();
+        let expect = &self.expect;
         let mut out = Vec::new();
         let mut a_dim = 0;
         for i in 0..n {
@@ -70,7 +80,7 @@ impl BatchPolicy for AgentPool {
             };
             let na = agents.len().max(1);
             let a = match agents.get_mut(i % na) {
-                Some(ag) => ag.act(&obs, &expect),
+                Some(ag) => ag.act(&obs, expect),
                 None => Vec::new(),
             };
             a_dim = a.len();

@@ -1,0 +1,139 @@
+//! "Maintain strategy" (report §4.8): a per-state score of how much a predicted
+//! state looks like a strategy, for planners that score candidate action sequences
+//! over predicted states (the UAV planner's `Expectations::strategy_score`).
+//!
+//! The classifier's nearest-medoid rule applied to one predicted state: the state
+//! becomes a one-step trajectory (the state twice, the action bounds' midpoint), its
+//! abstract levels are projected on the strategy's category, and the score is
+//! `d_other − d_target`, the Hamming distance to the nearest row of any other
+//! strategy's medoid minus that to the nearest row of the target's medoid (in
+//! [−1, 1]; positive when the state is closer to the target strategy). Features
+//! that need more than one state or the real action (changes of roll/yaw, gliding)
+//! read as "no change" / "throttle at mid" — a simplification: the formula-based
+//! part of the classifier needs whole traces and is not used per state.
+
+use std::sync::Arc;
+
+use super::abstraction::{hamming, levels_of, project};
+use super::model::{StrategyError, StrategyModel, app_features};
+use crate::contract::{Application, Outcome, StrategyScore, Trajectory};
+use crate::traj::Scenario;
+
+fn invalid(field: &str, message: String) -> StrategyError {
+    StrategyError::InvalidField {
+        field: field.into(),
+        message,
+    }
+}
+
+/// The category id of a strategy id of the model, if it has it.
+pub fn category_of<'a>(model: &'a StrategyModel, strategy: &str) -> Option<&'a str> {
+    model
+        .categories
+        .iter()
+        .find(|c| c.strategies.iter().any(|s| s.id == strategy))
+        .map(|c| c.id.as_str())
+}
+
+/// The per-state score of `strategy` (see the module docs) for the scenario whose
+/// task vector is `task` (held constant, as the world models do).
+pub fn state_score(
+    model: &StrategyModel,
+    app: Arc<dyn Application>,
+    scenario: &Scenario,
+    strategy: &str,
+    task: Vec<f32>,
+) -> Result<StrategyScore, StrategyError> {
+    let cat = model
+        .categories
+        .iter()
+        .find(|c| c.strategies.iter().any(|s| s.id == strategy))
+        .ok_or_else(|| {
+            invalid(
+                "expectations.maintain_strategy",
+                format!("unknown strategy `{strategy}`"),
+            )
+        })?;
+    let features = app_features(app.as_ref())?;
+    let kept_names: Vec<&str> = model
+        .features
+        .iter()
+        .filter(|r| r.kept)
+        .map(|r| r.name.as_str())
+        .collect();
+    let kept: Vec<usize> = kept_names
+        .iter()
+        .map(|n| {
+            features
+                .iter()
+                .position(|f| f.name == *n)
+                .ok_or_else(|| invalid("model.features", format!("`{n}` is not a feature")))
+        })
+        .collect::<Result<_, _>>()?;
+    let cols: Vec<usize> = cat
+        .features
+        .iter()
+        .map(|n| {
+            kept_names
+                .iter()
+                .position(|k| k == n)
+                .ok_or_else(|| invalid("model.categories", format!("`{n}` is not kept")))
+        })
+        .collect::<Result<_, _>>()?;
+    let mut target: Vec<Vec<u8>> = Vec::new();
+    let mut others: Vec<Vec<u8>> = Vec::new();
+    for s in &cat.strategies {
+        let rows = s.medoid_trajectory.levels.clone();
+        if s.id == strategy {
+            target.extend(rows);
+        } else {
+            others.extend(rows);
+        }
+    }
+    let action: Vec<f32> = app
+        .spec()
+        .action
+        .iter()
+        .map(|d| 0.5 * (d.low + d.high))
+        .collect();
+    let scenario = scenario.clone();
+    Ok(Arc::new(move |state: &[f32]| {
+        let t = Trajectory {
+            id: None,
+            app: scenario.app.clone(),
+            scenario: scenario.clone(),
+            policy: "forecast".into(),
+            states: vec![state.to_vec(), state.to_vec()],
+            tasks: vec![task.clone(), task.clone()],
+            actions: vec![action.clone()],
+            rewards: vec![0.0],
+            events: Vec::new(),
+            outcome: Outcome {
+                success: false,
+                steps: 1,
+                terminated: false,
+                truncated: false,
+                reason: String::new(),
+                metrics: Default::default(),
+            },
+        };
+        let Ok(lv) = levels_of(app.as_ref(), &features, &t) else {
+            return 0.0;
+        };
+        let row = project(&project(&lv, &kept), &cols);
+        let Some(r) = row.first() else { return 0.0 };
+        let near = |rows: &[Vec<u8>]| {
+            rows.iter()
+                .map(|m| hamming(r, m))
+                .fold(f64::INFINITY, f64::min)
+        };
+        let (dt, mut d_o) = (near(&target), near(&others));
+        if !d_o.is_finite() {
+            d_o = 1.0;
+        }
+        if !dt.is_finite() {
+            return 0.0;
+        }
+        (d_o - dt) as f32
+    }))
+}
