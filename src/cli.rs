@@ -55,6 +55,8 @@ pub enum Command {
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// The V&V harness: runs (condition, replication, range, boundary) and reports.
+    Vv(crate::vv::cli::VvArgs),
 }
 
 /// `alpaca config …`
@@ -115,5 +117,6 @@ pub fn main() -> anyhow::Result<()> {
         Command::Bench(BenchCmd::Logic(a)) => logic::cli::run_bench_logic(a),
         Command::Bench(BenchCmd::Trees(a)) => conditions::cli::run_bench_trees(a),
         Command::Bench(BenchCmd::Etgoa(a)) => competency::cli::run_bench_etgoa(a),
+        Command::Vv(a) => crate::vv::cli::run_vv(config, a),
     }
 }

@@ -62,6 +62,7 @@ pub mod json;
 pub mod live;
 pub mod metrics;
 pub mod openapi;
+pub mod runs;
 pub mod stream;
 pub mod tls;
 pub mod trajectories;
@@ -151,6 +152,7 @@ pub fn v1_router() -> OpenApiRouter<AppState> {
         .merge(assessments::router())
         .merge(live::router())
         .merge(world_models::router())
+        .merge(runs::router())
 }
 
 /// The whole application: routes, fallbacks, middleware, state.

@@ -40,6 +40,7 @@ Live events: websocket `/api/v1/stream`."
         (name = "apps", description = "Application systems and their specs"),
         (name = "jobs", description = "Background jobs"),
         (name = "stream", description = "Websocket event stream"),
+        (name = "runs", description = "V&V harness runs: per-trajectory predictions, outcomes, Table 2 metrics, reports"),
     )
 )]
 struct BaseDoc;

@@ -127,6 +127,14 @@ pub struct AssessArgs {
     /// Print the whole assessment as one JSON line per scenario instead of statements.
     #[arg(long)]
     pub json: bool,
+    /// Operator expectations as JSON (`{"min_speed":8,"maintain_strategy":"c1.s2","weight":1}`):
+    /// the forecast runs the agent under them.
+    #[arg(long, value_name = "JSON")]
+    pub expectations: Option<String>,
+    /// Leave out the strategy outcomes (labelled samples; on by default when
+    /// `<models>/<app>/strategy.json` exists).
+    #[arg(long)]
+    pub no_strategies: bool,
 }
 
 /// Parses one `--outcomes` item (see [`AssessArgs::outcomes`]).
@@ -219,6 +227,12 @@ pub fn run_assess(args: AssessArgs) -> anyhow::Result<()> {
         .map_err(|e: String| anyhow::anyhow!("--kind: {e}"))?;
     tch::set_num_threads(1);
     let models = crate::service::ModelRegistry::new(args.models.clone());
+    let expectations: Option<crate::service::runs::ExpectationsBody> = args
+        .expectations
+        .as_deref()
+        .map(serde_json::from_str)
+        .transpose()
+        .map_err(|e| anyhow::anyhow!("--expectations: {e}"))?;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     for (i, scenario) in read_scenarios(&args.scenario)?.into_iter().enumerate() {
@@ -235,6 +249,8 @@ pub fn run_assess(args: AssessArgs) -> anyhow::Result<()> {
             kind: Some(kind),
             seed: Some(args.seed.wrapping_add(i as u64)),
             policy: Some(args.policy.clone()),
+            expectations: expectations.clone(),
+            strategies: args.no_strategies.then_some(false),
         };
         let plan = req
             .plan(app.clone())
@@ -245,6 +261,7 @@ pub fn run_assess(args: AssessArgs) -> anyhow::Result<()> {
             let line = serde_json::json!({
                 "app": args.app, "scenario": plan.scenario, "forecaster": format!("{:?}", args.forecaster).to_lowercase(),
                 "seconds": secs, "assessment": a, "model_version": result.model_version,
+                "expectations": result.expectations, "strategy_outcomes": result.strategy_outcomes,
             });
             writeln!(out, "{line}")?;
         } else {
@@ -259,6 +276,15 @@ pub fn run_assess(args: AssessArgs) -> anyhow::Result<()> {
             )?;
             for s in &a.statements {
                 writeln!(out, "{s}")?;
+            }
+            for c in result.strategy_outcomes["categories"]
+                .as_array()
+                .into_iter()
+                .flatten()
+            {
+                for s in c["strategies"].as_array().into_iter().flatten() {
+                    writeln!(out, "{}", s["statement"].as_str().unwrap_or_default())?;
+                }
             }
         }
     }

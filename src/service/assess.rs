@@ -15,10 +15,9 @@ use serde_json::{Value, json};
 
 use super::{ModelRegistry, ServiceError, Services};
 use crate::app::Application;
-use crate::competency::forecasters::SimulatorForecaster;
 use crate::competency::{
-    AssessConfig, Assessment, Forecaster, History, OutcomeRequest, ProportionInterval,
-    ResolvedOutcome, assess as goa_assess, resolve_requests,
+    AssessConfig, Assessment, OutcomeRequest, ProportionInterval, ResolvedOutcome,
+    assess as goa_assess, resolve_requests,
 };
 use crate::pwm::{Forecast, ForecastOptions, ModelKind};
 use crate::store::{NewRecord, RecordKind};
@@ -70,6 +69,15 @@ pub struct AssessmentRequest {
     /// The policy in the loop (default `agent`, the application's trained agent).
     #[serde(default)]
     pub policy: Option<String>,
+    /// The operator's expectations (`min_speed`, `maintain_strategy`, `weight`): the
+    /// forecast runs the agent under them, as the mission will be flown.
+    #[serde(default)]
+    pub expectations: Option<super::runs::ExpectationsBody>,
+    /// Add strategy outcomes (default true when a strategy model is available): the
+    /// samples labelled by the strategy classifier, per category the probability of
+    /// each strategy with its interval and a sentence, and success conditioned on it.
+    #[serde(default)]
+    pub strategies: Option<bool>,
 }
 
 /// A validated assessment.
@@ -92,6 +100,13 @@ pub struct AssessPlan {
     pub seed: u64,
     /// The policy in the loop.
     pub policy: String,
+    /// The operator's expectations (checked against the strategy model in [`assess`]).
+    pub expectations: super::runs::ExpectationsBody,
+    /// Strategy outcomes asked for (`None`: when a strategy model is available).
+    pub strategies: Option<bool>,
+    /// The strategy model to label samples with (`None`: the application's
+    /// `strategy.json` in the models directory, when there is one).
+    pub strategy_model: Option<Arc<crate::strategy::StrategyModel>>,
 }
 
 /// Checks a scenario against the application: `scenario.app` must match, and the
@@ -147,6 +162,9 @@ impl AssessmentRequest {
             kind: self.kind.unwrap_or_default(),
             seed: self.seed.unwrap_or(0),
             policy,
+            expectations: self.expectations.unwrap_or_default(),
+            strategies: self.strategies,
+            strategy_model: None,
         })
     }
 }
@@ -161,13 +179,63 @@ pub struct AssessOutcome {
     pub model_version: Option<String>,
     /// Compute time, seconds.
     pub seconds: f64,
+    /// Strategy outcomes (see [`AssessmentRequest::strategies`]), or why there are none.
+    pub strategy_outcomes: Value,
+    /// The expectations the forecast ran the agent under.
+    pub expectations: Value,
 }
 
-/// Runs the assessment. Blocking (libtorch or the simulator): call it off the executor.
+/// Runs the assessment under the plan's expectations, with strategy outcomes when
+/// a strategy model is available. Blocking (libtorch or the simulator): call it
+/// off the executor.
 #[tracing::instrument(skip_all, fields(app = %plan.app.spec().app, samples = plan.samples))]
 pub fn assess(models: &ModelRegistry, plan: &AssessPlan) -> Result<AssessOutcome, ServiceError> {
     let t0 = std::time::Instant::now();
-    match plan.source {
+    let app_id = plan.app.spec().app.clone();
+    let strategy = match &plan.strategy_model {
+        Some(m) => Some(m.clone()),
+        None if plan.strategies != Some(false) || plan.expectations.maintain_strategy.is_some() => {
+            super::strategy_models::from_file(models, &app_id)?.map(Arc::new)
+        }
+        None => None,
+    };
+    plan.expectations
+        .validate(strategy.as_deref(), "expectations")?;
+    if plan.expectations.maintain_strategy.as_deref() == Some("predicted") {
+        return Err(ServiceError::field(
+            "expectations.maintain_strategy",
+            "`predicted` is for V&V runs; name the strategy to maintain",
+        ));
+    }
+    if plan.strategies == Some(true) && strategy.is_none() {
+        return Err(ServiceError::field(
+            "strategies",
+            format!("no strategy model is available for `{app_id}`"),
+        ));
+    }
+    let mut expect = crate::app::Expectations {
+        min_speed: plan.expectations.min_speed,
+        weight: plan.expectations.weight,
+        ..Default::default()
+    };
+    if let (Some(s), Some(m)) = (&plan.expectations.maintain_strategy, strategy.as_deref()) {
+        let task = plan
+            .app
+            .initial_observation(&plan.scenario)
+            .map_err(|e| ServiceError::from(e).prefixed("scenario."))?
+            .task;
+        expect.strategy_score = Some(
+            crate::strategy::maintain::state_score(m, plan.app.clone(), &plan.scenario, s, task)
+                .map_err(|e| ServiceError::Internal(e.to_string()))?,
+        );
+        expect.strategy = Some(s.clone());
+    }
+    let expectations = json!({
+        "min_speed": expect.min_speed,
+        "maintain_strategy": expect.strategy,
+        "weight": expect.weight,
+    });
+    let (outcomes, trajs, forecast, version) = match plan.source {
         SampleSource::Pwm => {
             let fc = models.forecaster(plan.app.clone(), plan.scenario.stochastic)?;
             let opts = ForecastOptions {
@@ -175,6 +243,7 @@ pub fn assess(models: &ModelRegistry, plan: &AssessPlan) -> Result<AssessOutcome
                 seed: plan.seed,
                 kind: plan.kind,
                 policy: (plan.policy != "agent").then(|| plan.policy.clone()),
+                expectations: (!expect.is_empty()).then(|| expect.clone()),
                 ..ForecastOptions::default()
             };
             let (f, version) = {
@@ -182,31 +251,127 @@ pub fn assess(models: &ModelRegistry, plan: &AssessPlan) -> Result<AssessOutcome
                 let f = fc.forecast_with(&plan.scenario, None, &opts)?;
                 (f, fc.meta().version.clone())
             };
-            let assessment = goa_assess(&f.outcomes, &plan.requests, &plan.cfg)?;
-            Ok(AssessOutcome {
-                assessment,
-                forecast: Some(f),
-                model_version: Some(version),
-                seconds: t0.elapsed().as_secs_f64(),
-            })
+            let trajs = if strategy.is_some() {
+                super::runs::forecast_trajectories(&plan.scenario, &plan.policy, &f)
+            } else {
+                Vec::new()
+            };
+            (f.outcomes.clone(), trajs, Some(f), Some(version))
         }
         SampleSource::Simulator => {
-            let obs = plan
-                .app
+            plan.app
                 .initial_observation(&plan.scenario)
                 .map_err(|e| ServiceError::from(e).prefixed("scenario."))?;
-            let mut f =
-                SimulatorForecaster::new(plan.app.clone(), plan.scenario.clone(), &plan.policy);
-            let s = f.forecast(&History::new(obs.state, obs.task), plan.samples)?;
-            let assessment = goa_assess(&s.outcomes, &plan.requests, &plan.cfg)?;
-            Ok(AssessOutcome {
-                assessment,
-                forecast: None,
-                model_version: None,
-                seconds: t0.elapsed().as_secs_f64(),
-            })
+            // The stochastic simulator's episodes with the seeds of
+            // `SimulatorForecaster`'s first call, kept whole for labelling.
+            let reqs: Vec<crate::app::EpisodeRequest> = (0..plan.samples as u64)
+                .map(|k| {
+                    let mut s = plan.scenario.clone();
+                    s.stochastic = true;
+                    s.seed = crate::competency::forecasters::sample_seed(plan.scenario.seed, 1, k);
+                    crate::app::EpisodeRequest {
+                        scenario: s,
+                        policy: plan.policy.clone(),
+                        expectations: expect.clone(),
+                    }
+                })
+                .collect();
+            let trajs: Vec<crate::traj::Trajectory> =
+                crate::app::run_episodes_parallel(plan.app.as_ref(), &reqs)
+                    .into_iter()
+                    .collect::<Result<_, _>>()?;
+            (
+                trajs.iter().map(|t| t.outcome.clone()).collect(),
+                trajs,
+                None,
+                None,
+            )
         }
+    };
+    let assessment = goa_assess(&outcomes, &plan.requests, &plan.cfg)?;
+    let strategy_outcomes = match strategy.as_deref() {
+        Some(m) if plan.strategies != Some(false) => strategy_outcomes(m, plan, &trajs)?,
+        _ if plan.strategies == Some(false) => json!({"note": "not asked for"}),
+        _ => {
+            json!({"note": format!("no strategy model for `{app_id}` (no competency model, no strategy.json): no strategy outcomes")})
+        }
+    };
+    Ok(AssessOutcome {
+        assessment,
+        forecast,
+        model_version: version,
+        seconds: t0.elapsed().as_secs_f64(),
+        strategy_outcomes,
+        expectations,
+    })
+}
+
+/// Strategy outcomes of labelled samples (report §4.7.1): per category, each
+/// strategy's probability with its interval and sentence, and success given it.
+pub fn strategy_outcomes(
+    model: &crate::strategy::StrategyModel,
+    plan: &AssessPlan,
+    samples: &[crate::traj::Trajectory],
+) -> Result<Value, ServiceError> {
+    use crate::competency::stats::proportion_ci;
+    let labels = model
+        .label(plan.app.as_ref(), samples)
+        .map_err(|e| ServiceError::Internal(format!("labelling the samples: {e}")))?;
+    let n = labels.len();
+    let conf = plan.cfg.confidence;
+    let kind = plan.cfg.interval;
+    let pc = |v: f64| (v * 100.0).round();
+    let mut cats = Vec::new();
+    for c in model.categories.iter().filter(|c| !c.strategies.is_empty()) {
+        let mut rows = Vec::new();
+        for s in &c.strategies {
+            let members: Vec<usize> = labels
+                .iter()
+                .filter(|l| l.labels.get(&c.id) == Some(&s.id))
+                .map(|l| l.index)
+                .collect();
+            let k = members.len();
+            let [lo, hi] = proportion_ci(k, n.max(1), conf, kind);
+            let p = k as f64 / n.max(1) as f64;
+            let ks = members
+                .iter()
+                .filter(|&&i| samples[i].outcome.success)
+                .count();
+            let success = if k > 0 {
+                let [slo, shi] = proportion_ci(ks, k, conf, kind);
+                json!({"p": ks as f64 / k as f64, "lo": slo, "hi": shi, "n": k})
+            } else {
+                Value::Null
+            };
+            let mut metrics = serde_json::Map::new();
+            for m in plan.app.outcome_metrics().iter().filter(|m| !m.binary) {
+                let v: Vec<f64> = members
+                    .iter()
+                    .filter_map(|&i| samples[i].outcome.metrics.get(&m.name).copied())
+                    .filter(|x| x.is_finite())
+                    .collect();
+                if !v.is_empty() {
+                    metrics.insert(
+                        m.name.clone(),
+                        json!(v.iter().sum::<f64>() / v.len() as f64),
+                    );
+                }
+            }
+            rows.push(json!({
+                "strategy": s.id,
+                "english": s.english,
+                "p": p, "lo": lo, "hi": hi, "n": n,
+                "statement": format!(
+                    "{}% confident that the agent follows strategy {} of category {} — {} ({}% CI {}–{}%, n={n})",
+                    pc(p), s.id, c.id, s.english, pc(conf), pc(lo), pc(hi)
+                ),
+                "success_given_strategy": success,
+                "metrics_given_strategy": metrics,
+            }));
+        }
+        cats.push(json!({"category": c.id, "features": c.features, "strategies": rows}));
     }
+    Ok(json!({"samples": n, "categories": cats}))
 }
 
 /// The stored document of a pre-mission assessment (what `GET …/assessments/{id}`
@@ -230,6 +395,8 @@ pub fn document(
         "seconds": out.seconds,
         "assessment": out.assessment,
         "statements": out.assessment.statements,
+        "expectations": out.expectations,
+        "strategy_outcomes": out.strategy_outcomes,
         "forecast_id": forecast_id,
         "fan_chart": fan_chart,
     })

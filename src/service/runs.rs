@@ -441,7 +441,11 @@ fn scenario_at(
 impl RunRequest {
     /// Validates the whole request into a plan (async: it may read a stored
     /// trajectory and competency model). Nothing is stored.
-    pub async fn plan(self, services: &Services) -> Result<RunPlan, ServiceError> {
+    pub async fn plan(
+        self,
+        store: &Store,
+        registry: &Arc<ModelRegistry>,
+    ) -> Result<RunPlan, ServiceError> {
         let app = super::resolve_app(&self.app).map_err(|e| match e {
             ServiceError::UnknownApp(id) => {
                 ServiceError::field("app", format!("unknown application `{id}`"))
@@ -450,15 +454,15 @@ impl RunRequest {
         })?;
         let mode = parse_mode(&self.mode)?;
         let models = strategy_models::resolve(
-            &services.store,
-            &services.models,
+            store,
+            registry,
             &self.app,
             self.competency_model.as_deref(),
             "competency_model",
         )
         .await?;
         let stored = match (&self.trajectory_id, mode) {
-            (Some(id), Mode::Replication) => match services.store.get_trajectory(id).await {
+            (Some(id), Mode::Replication) => match store.get_trajectory(id).await {
                 Ok(t) => Some(t.scenario),
                 Err(crate::store::StoreError::NotFound { .. }) => {
                     return Err(ServiceError::field(
@@ -476,9 +480,8 @@ impl RunRequest {
             }
             _ => None,
         };
-        let services = services.clone();
         crate::telemetry::spawn_blocking_with_span(move || {
-            self.plan_blocking(app, mode, models, stored, &services)
+            self.plan_blocking(app, mode, models, stored)
         })
         .await
         .map_err(|e| ServiceError::Internal(e.to_string()))?
@@ -490,7 +493,6 @@ impl RunRequest {
         mode: Mode,
         models: Resolved,
         stored: Option<Scenario>,
-        _services: &Services,
     ) -> Result<RunPlan, ServiceError> {
         let a = app.as_ref();
         check_policy(a, &self.policy)?;
@@ -1464,22 +1466,18 @@ pub async fn effective_status(
 
 /// Re-plans a stored run from its request (the same scenarios: seeded).
 pub async fn replan(
-    services: &Services,
+    store: &Store,
+    registry: &Arc<ModelRegistry>,
     run: &crate::store::RunRecord,
 ) -> Result<RunPlan, ServiceError> {
     let req: RunRequest = serde_json::from_value(run.params["request"].clone())
         .map_err(|e| ServiceError::Internal(format!("stored request of run {}: {e}", run.id)))?;
-    let mut plan = req.plan(services).await?;
+    let mut plan = req.plan(store, registry).await?;
     // Keep the model the run started with.
     if let Some(id) = run.params["competency_model"].as_str() {
-        plan.models = strategy_models::resolve(
-            &services.store,
-            &services.models,
-            &run.app,
-            Some(id),
-            "competency_model",
-        )
-        .await?;
+        plan.models =
+            strategy_models::resolve(store, registry, &run.app, Some(id), "competency_model")
+                .await?;
     }
     Ok(plan)
 }
@@ -1500,7 +1498,7 @@ pub async fn resume(services: &Services, run_id: &str) -> Result<String, Service
             "run {run_id} is {st}; only an interrupted, cancelled or failed run resumes"
         )));
     }
-    let plan = replan(services, &run).await?;
+    let plan = replan(&services.store, &services.models, &run).await?;
     services
         .store
         .update_run(run_id, status::QUEUED, None)
@@ -1581,17 +1579,17 @@ pub async fn run_document(
 
 /// The report of a stored run (recomputed from its stored items).
 pub async fn report(
-    services: &Services,
+    store: &Store,
     run_id: &str,
 ) -> Result<(crate::store::RunRecord, Report, Vec<String>), ServiceError> {
-    let run = services.store.get_run(run_id).await.map_err(|e| match e {
+    let run = store.get_run(run_id).await.map_err(|e| match e {
         crate::store::StoreError::NotFound { .. } => ServiceError::NotFound {
             what: "run",
             id: run_id.into(),
         },
         other => other.into(),
     })?;
-    let items = services.store.list_run_items(run_id).await?;
+    let items = store.list_run_items(run_id).await?;
     let report = compute_report(&item_records(&items), &[]);
     let mut notes = vec![format!(
         "strategy model: {}",
@@ -1601,4 +1599,79 @@ pub async fn report(
         notes.push("no competency model: no general statements were checked (coverage is empty); strategy predictions come from the strategy model alone".into());
     }
     Ok((run, report, notes))
+}
+
+/// What the offline (CLI) path needs: no job runner, so the jobs of a server on
+/// the same database are left alone.
+pub struct Offline<'a> {
+    /// The store.
+    pub store: &'a Store,
+    /// A hub (events reach only in-process subscribers).
+    pub hub: &'a StreamHub,
+    /// The models.
+    pub models: &'a Arc<ModelRegistry>,
+}
+
+/// Stores a planned run and executes it on the calling thread (the CLI's offline
+/// path into the configured SQLite; no job). Blocking: `rt` runs the store calls.
+/// Answers the run id and the final document.
+pub fn run_inline(
+    deps: &Offline<'_>,
+    rt: &tokio::runtime::Handle,
+    plan: RunPlan,
+    sink: &dyn RunSink,
+) -> Result<(String, Value), ServiceError> {
+    let params = json!({"request": plan.request, "strategy_source": plan.models.source,
+                        "competency_model": plan.models.competency_model, "total": plan.total()});
+    let run_id = rt.block_on(deps.store.create_run(
+        &plan.request.app,
+        &plan.request.mode,
+        status::RUNNING,
+        &params,
+    ))?;
+    let r = execute_and_finish(deps, rt, &run_id, &plan, sink);
+    r.map(|doc| (run_id, doc))
+}
+
+/// Resumes a stored run on the calling thread (CLI); see [`resume`].
+pub fn resume_inline(
+    deps: &Offline<'_>,
+    rt: &tokio::runtime::Handle,
+    run_id: &str,
+    sink: &dyn RunSink,
+) -> Result<Value, ServiceError> {
+    let run = rt
+        .block_on(deps.store.get_run(run_id))
+        .map_err(|e| match e {
+            crate::store::StoreError::NotFound { .. } => ServiceError::NotFound {
+                what: "run",
+                id: run_id.into(),
+            },
+            other => other.into(),
+        })?;
+    if run.status == status::SUCCEEDED {
+        return Err(ServiceError::Conflict(format!(
+            "run {run_id} already succeeded"
+        )));
+    }
+    let plan = rt.block_on(replan(deps.store, deps.models, &run))?;
+    rt.block_on(deps.store.update_run(run_id, status::RUNNING, None))?;
+    execute_and_finish(deps, rt, run_id, &plan, sink)
+}
+
+fn execute_and_finish(
+    deps: &Offline<'_>,
+    rt: &tokio::runtime::Handle,
+    run_id: &str,
+    plan: &RunPlan,
+    sink: &dyn RunSink,
+) -> Result<Value, ServiceError> {
+    let r = execute(deps.store, deps.hub, deps.models, rt, run_id, plan, sink);
+    let (st, result) = match &r {
+        Ok(doc) => (status::SUCCEEDED, Some(doc)),
+        Err(_) if sink.cancelled() => (status::INTERRUPTED, None),
+        Err(_) => (status::FAILED, None),
+    };
+    rt.block_on(deps.store.update_run(run_id, st, result))?;
+    r
 }

@@ -9,6 +9,7 @@
 //! never names an application. The orchestration (jobs, store, world models) is
 //! `service::runs`'.
 
+pub mod cli;
 pub mod item;
 pub mod metrics;
 pub mod report;
