@@ -685,9 +685,22 @@ impl RunRequest {
                 check_range(a, &range, "range")?;
                 let full = a.default_range().overlay(&range);
                 let params: Vec<(String, Interval)> = if range.params.is_empty() {
+                    // Every parameter the application lets one pin (a derived one —
+                    // the Pusher's `ball_x` next to `ball_dist`/`ball_angle` — cannot
+                    // be pinned alone and is left to the application's sampler).
+                    let mut probe = ChaCha8Rng::seed_from_u64(self.seed);
                     full.params
                         .iter()
                         .filter(|(_, iv)| iv.max > iv.min)
+                        .filter(|(k, iv)| {
+                            let mid = 0.5 * (iv.min + iv.max);
+                            let one = ScenarioRange {
+                                params: [((*k).clone(), Interval { min: mid, max: mid })]
+                                    .into_iter()
+                                    .collect(),
+                            };
+                            a.sample_scenario(&mut probe, &one, self.stochastic).is_ok()
+                        })
                         .map(|(k, v)| (k.clone(), *v))
                         .collect()
                 } else {
@@ -1197,6 +1210,9 @@ pub fn execute(
                     todo.push((idx, it.condition.clone(), s, p, it.made_at));
                 }
                 None => {
+                    if sink.cancelled() {
+                        return Err(ServiceError::Conflict("cancelled".into()));
+                    }
                     let p = predict(models, plan, idx, &sc)?;
                     let made_at = rt.block_on(
                         store.insert_run_prediction(

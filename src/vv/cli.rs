@@ -193,6 +193,8 @@ fn summary(run_id: &str, doc: &serde_json::Value) -> String {
 pub fn run_vv(config: Option<PathBuf>, args: VvArgs) -> anyhow::Result<()> {
     let settings = Settings::load(config.as_deref())?;
     crate::telemetry::init(&settings.log);
+    // One libtorch thread per forecast: the runs parallelise over episodes (rayon).
+    tch::set_num_threads(1);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

@@ -14,6 +14,7 @@ mod http2;
 mod jobs;
 mod live;
 mod openapi;
+mod runs;
 mod services;
 mod stream;
 mod torch;
