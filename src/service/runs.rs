@@ -1094,10 +1094,111 @@ pub fn item_records(items: &[RunItem]) -> Vec<ItemRecord> {
 }
 
 /// The statements of the run's competency model with the run's observations in
-/// their condition region. Needs the competency model's condition matching
-/// (issue 17); without it the list is empty.
-pub fn coverage_inputs(_plan: &RunPlan, _items: &[RunItem]) -> Vec<CoverageInput> {
-    Vec::new()
+/// their condition region (empty without a competency model).
+pub fn coverage_inputs(plan: &RunPlan, items: &[RunItem]) -> Vec<CoverageInput> {
+    match &plan.models.model {
+        Some(m) => coverage_from_model(m, plan.app.as_ref(), items),
+        None => Vec::new(),
+    }
+}
+
+/// The statements of a competency model checked against a run's finished slots:
+/// each statement's condition region (`CompetencyModel::matching` on the slot's
+/// scenario), then the observed measure there — the share following the
+/// statement's strategy for strategy-category statements, else the performance
+/// metric (success 0/1 or the metric), over the region's slots that follow the
+/// statement's strategy when it names one.
+pub fn coverage_from_model(
+    model: &crate::competency::model::CompetencyModel,
+    app: &dyn Application,
+    items: &[RunItem],
+) -> Vec<CoverageInput> {
+    let mut values: Vec<Vec<f64>> = vec![Vec::new(); model.statements.len()];
+    let pos: HashMap<&str, usize> = model
+        .statements
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.id.as_str(), i))
+        .collect();
+    for it in items {
+        let (Some(actual), Ok(sc)) = (
+            it.actual
+                .as_ref()
+                .and_then(|a| serde_json::from_value::<Actual>(a.clone()).ok()),
+            serde_json::from_value::<Scenario>(it.scenario.clone()),
+        ) else {
+            continue;
+        };
+        let Ok(matched) = model.matching(app, &sc) else {
+            continue;
+        };
+        for st in matched {
+            let Some(&i) = pos.get(st.id.as_str()) else {
+                continue;
+            };
+            let follows = st
+                .strategy
+                .as_ref()
+                .map(|r| actual.strategies.get(&r.category) == Some(&r.strategy));
+            if let Some(r) = &st.strategy
+                && r.share.is_some()
+            {
+                values[i].push(f64::from(u8::from(follows == Some(true))));
+                continue;
+            }
+            if follows == Some(false) {
+                continue;
+            }
+            let v = if st.performance.metric == "success" {
+                Some(f64::from(u8::from(actual.success)))
+            } else {
+                actual.metrics.get(&st.performance.metric).copied()
+            };
+            if let Some(v) = v.filter(|v| v.is_finite()) {
+                values[i].push(v);
+            }
+        }
+    }
+    model
+        .statements
+        .iter()
+        .zip(values)
+        .map(|(st, values)| {
+            let share = st
+                .strategy
+                .as_ref()
+                .and_then(|r| r.share.map(|s| (s, r.lo, r.hi)));
+            let (metric, binary, mean, lo, hi) = match share {
+                Some((s, lo, hi)) => (
+                    format!(
+                        "share of {}",
+                        st.strategy.as_ref().map_or("", |r| r.strategy.as_str())
+                    ),
+                    true,
+                    s,
+                    lo.unwrap_or(s),
+                    hi.unwrap_or(s),
+                ),
+                None => (
+                    st.performance.metric.clone(),
+                    st.performance.binary,
+                    st.performance.mean,
+                    st.performance.lo,
+                    st.performance.hi,
+                ),
+            };
+            CoverageInput {
+                id: st.id.clone(),
+                text: st.text.clone(),
+                metric,
+                binary,
+                claimed_mean: mean,
+                claimed_lo: lo,
+                claimed_hi: hi,
+                values,
+            }
+        })
+        .collect()
 }
 
 /// The metrics of a run from its stored items.
@@ -1342,7 +1443,8 @@ pub fn execute(
                     hub.publish(
                         &topic,
                         "metrics",
-                        json!({"done": done, "total": total, "metrics": report_of(plan, &list)}),
+                        json!({"done": done, "total": total,
+                               "metrics": compute_report(&item_records(&list), &[])}),
                     );
                 }
             }
@@ -1606,7 +1708,20 @@ pub async fn report(
         other => other.into(),
     })?;
     let items = store.list_run_items(run_id).await?;
-    let report = compute_report(&item_records(&items), &[]);
+    let model = match run.params["competency_model"].as_str() {
+        Some(id) => Some(super::competency_models::load(store, &run.app, Some(id)).await?),
+        None => None,
+    };
+    let app = super::resolve_app(&run.app)?;
+    let report = crate::telemetry::spawn_blocking_with_span(move || {
+        let cov = model
+            .as_ref()
+            .map(|m| coverage_from_model(m, app.as_ref(), &items))
+            .unwrap_or_default();
+        compute_report(&item_records(&items), &cov)
+    })
+    .await
+    .map_err(|e| ServiceError::Internal(e.to_string()))?;
     let mut notes = vec![format!(
         "strategy model: {}",
         run.params["strategy_source"].as_str().unwrap_or("unknown")

@@ -8,8 +8,10 @@ use std::sync::Arc;
 
 use serde_json::Value;
 
+use crate::competency::model::CompetencyModel;
+
 use super::{ModelRegistry, ServiceError};
-use crate::store::{RecordKind, Store, StoreError};
+use crate::store::Store;
 use crate::strategy::StrategyModel;
 
 /// A strategy model and the general statements of the competency model it came from.
@@ -21,6 +23,8 @@ pub struct Resolved {
     pub statements: Vec<Value>,
     /// The competency model's id, when one was used.
     pub competency_model: Option<String>,
+    /// The competency model itself, when one was used (coverage of its statements).
+    pub model: Option<Arc<CompetencyModel>>,
     /// Where the strategy model came from, in words.
     pub source: String,
 }
@@ -46,7 +50,8 @@ pub fn from_file(models: &ModelRegistry, app: &str) -> Result<Option<StrategyMod
 }
 
 /// Resolves `competency_model` (an id; `field` names it in errors) or, without one,
-/// the application's latest stored competency model, else the strategy file.
+/// the application's latest finished competency model (`service::competency_models::load`),
+/// else the strategy file.
 pub async fn resolve(
     store: &Store,
     models: &ModelRegistry,
@@ -54,49 +59,34 @@ pub async fn resolve(
     competency_model: Option<&str>,
     field: &str,
 ) -> Result<Resolved, ServiceError> {
-    let rec = match competency_model {
-        Some(id) => match store.get_record(RecordKind::Model, id).await {
-            Ok(r) => Some(r),
-            Err(StoreError::NotFound { .. }) => {
-                return Err(ServiceError::field(
-                    field,
-                    format!("no competency model `{id}`"),
-                ));
-            }
-            Err(e) => return Err(e.into()),
-        },
-        None => {
-            store
-                .latest_record(RecordKind::Model, &crate::store::RecordFilter::app(app))
-                .await?
-        }
-    };
-    if let Some(r) = rec {
-        if r.app != app {
+    let loaded = match super::competency_models::load(store, app, competency_model).await {
+        Ok(m) => Some(m),
+        Err(ServiceError::NotFound { .. }) if competency_model.is_none() => None,
+        Err(ServiceError::NotFound { id, .. }) => {
             return Err(ServiceError::field(
                 field,
-                format!("competency model `{}` is of `{}`, not `{app}`", r.id, r.app),
+                format!("no finished competency model `{id}`"),
             ));
         }
-        let strategy = match r.data.get("strategy_model") {
-            Some(v) if !v.is_null() => Some(Arc::new(
-                serde_json::from_value::<StrategyModel>(v.clone()).map_err(|e| {
-                    ServiceError::field(field, format!("its strategy_model does not parse: {e}"))
-                })?,
-            )),
-            _ => None,
-        };
-        let statements = r
-            .data
-            .get("statements")
-            .and_then(Value::as_array)
-            .cloned()
-            .unwrap_or_default();
+        Err(ServiceError::InvalidField { reason, .. }) => {
+            return Err(ServiceError::field(field, reason));
+        }
+        Err(e) => return Err(e),
+    };
+    if let Some(m) = loaded {
+        let id = m.id.clone();
+        let strategy = m.strategy_model.clone().map(Arc::new);
+        let statements = m
+            .statements
+            .iter()
+            .filter_map(|s| serde_json::to_value(s).ok())
+            .collect();
         return Ok(Resolved {
             strategy,
             statements,
-            competency_model: Some(r.id.clone()),
-            source: format!("competency model {}", r.id),
+            competency_model: Some(id.clone()),
+            model: Some(Arc::new(m)),
+            source: format!("competency model {id}"),
         });
     }
     let strategy = from_file(models, app)?.map(Arc::new);
@@ -109,6 +99,7 @@ pub async fn resolve(
         strategy,
         statements: Vec::new(),
         competency_model: None,
+        model: None,
         source,
     })
 }

@@ -546,7 +546,11 @@ async fn expectations_change_an_assessment() {
     assert_eq!(fast["expectations"]["min_speed"], 18.0);
     // The same scenario, samples and seed: only the expectation differs, and the
     // forecast flies the agent under it.
-    let mean = |v: &Value| v["assessment"]["outcomes"][1]["mean"].as_f64().expect("min_speed mean");
+    let mean = |v: &Value| {
+        v["assessment"]["outcomes"][1]["mean"]
+            .as_f64()
+            .expect("min_speed mean")
+    };
     assert_ne!(mean(&slow), mean(&fast), "{slow}\n{fast}");
     app.stop().await;
 }
