@@ -285,7 +285,7 @@ async fn replication_and_boundary_modes() {
     let id3 = start(
         &app,
         json!({"app": "pusher", "mode": "boundary", "episodes": 4, "batch": 2, "seed": 3,
-               "range": {"params": {"ball_dist": {"min": 0.2, "max": 0.5}}},
+               "range": {"params": {"ball_dist": {"min": 0.2, "max": 0.45}}},
                "assess": {"samples": 3}}),
     )
     .await;
@@ -525,31 +525,32 @@ async fn assessments_have_strategy_outcomes() {
 #[tokio::test]
 async fn expectations_change_an_assessment() {
     let app = spawn_app().await;
-    let sc = scenario("uav", 11);
+    let sc = scenario("pusher", 11);
+    // The Pusher agent biases its primitive choice towards strikes when a minimum
+    // speed is expected (none at 0): the forecast runs the agent under it.
     let ask = |min_speed: f64| {
-        json!({"scenario": sc, "outcomes": [{"metric": "success"}, {"metric": "min_speed", "threshold": 12.0}],
-               "samples": 3, "strategies": false,
-               "expectations": {"min_speed": min_speed, "weight": 4.0}})
+        json!({"scenario": sc, "outcomes": [{"metric": "success"}, {"metric": "ball_travel", "threshold": 0.3}],
+               "samples": 10, "strategies": false,
+               "expectations": {"min_speed": min_speed, "weight": 3.0}})
     };
     let slow = app
         .client
-        .post("/api/v1/apps/uav/assessments", &ask(0.0))
+        .post("/api/v1/apps/pusher/assessments", &ask(0.0))
         .await
         .assert_status(201)
         .json();
     let fast = app
         .client
-        .post("/api/v1/apps/uav/assessments", &ask(18.0))
+        .post("/api/v1/apps/pusher/assessments", &ask(2.0))
         .await
         .assert_status(201)
         .json();
-    assert_eq!(fast["expectations"]["min_speed"], 18.0);
-    // The same scenario, samples and seed: only the expectation differs, and the
-    // forecast flies the agent under it.
+    assert_eq!(fast["expectations"]["min_speed"], 2.0);
+    // The same scenario, samples and seed: only the expectation differs.
     let mean = |v: &Value| {
         v["assessment"]["outcomes"][1]["mean"]
             .as_f64()
-            .expect("min_speed mean")
+            .expect("ball_travel mean")
     };
     assert_ne!(mean(&slow), mean(&fast), "{slow}\n{fast}");
     app.stop().await;
