@@ -44,7 +44,9 @@ pub fn halton_point(index: u64, dims: usize) -> Vec<f64> {
 
 /// How interesting a finished item is to the boundary search: the absolute error
 /// of the success prediction plus half its lack of confidence (`1 − |2p − 1|`), in
-/// [0, 1.5]. High where the competency model is unsure or wrong.
+/// [0, 1]: 1 for a wrong prediction or a coin flip, `2(1 − p)` for a right one
+/// (p the probability given to what happened) — low only where the competency
+/// model was right and sure.
 pub fn interest_score(p_success: f64, success: bool) -> f64 {
     let y = if success { 1.0 } else { 0.0 };
     let p = p_success.clamp(0.0, 1.0);
@@ -101,12 +103,12 @@ impl CrossEntropySampler {
         order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
         let k = ((n as f64 * elite.clamp(0.0, 1.0)).ceil() as usize).clamp(1, n);
         let top = &order[..k];
-        for d in 0..self.mean.len() {
+        for (d, (mean, std)) in self.mean.iter_mut().zip(self.std.iter_mut()).enumerate() {
             let xs: Vec<f64> = top.iter().map(|&i| points[i][d]).collect();
             let m = xs.iter().sum::<f64>() / k as f64;
             let v = xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / k as f64;
-            self.mean[d] = alpha * m + (1.0 - alpha) * self.mean[d];
-            self.std[d] = (alpha * v.sqrt() + (1.0 - alpha) * self.std[d]).max(MIN_STD);
+            *mean = alpha * m + (1.0 - alpha) * *mean;
+            *std = (alpha * v.sqrt() + (1.0 - alpha) * *std).max(MIN_STD);
         }
     }
 }
@@ -147,14 +149,15 @@ mod tests {
         }
         assert!((s.mean[0] - 0.8).abs() < 0.1, "{s:?}");
         assert!((s.mean[1] - 0.2).abs() < 0.1, "{s:?}");
-        assert!(s.std.iter().all(|&v| v >= MIN_STD && v < 0.3), "{s:?}");
+        assert!(s.std.iter().all(|&v| (MIN_STD..0.3).contains(&v)), "{s:?}");
         assert!(s.sample(&mut rng).iter().all(|v| (0.0..=1.0).contains(v)));
     }
 
     #[test]
     fn interest_is_high_when_wrong_or_unsure() {
-        assert!(interest_score(0.95, true) < 0.2);
-        assert!(interest_score(0.95, false) > 1.0);
+        assert!((interest_score(0.95, true) - 0.1).abs() < 1e-12);
+        assert!((interest_score(0.95, false) - 1.0).abs() < 1e-12);
         assert!((interest_score(0.5, true) - 1.0).abs() < 1e-12);
+        assert!(interest_score(0.8, true) < interest_score(0.6, true));
     }
 }
