@@ -85,7 +85,8 @@ async fn create_live(
     Ok((StatusCode::CREATED, Json(body)))
 }
 
-/// A live session's status: counts, the current assessment, the end summary.
+/// A live session's status: counts, the current assessment, the end summary, and
+/// `monitor`, the resolved ET-GOA settings (trigger kind with its δ or period, samples).
 #[utoipa::path(
     get,
     path = "/apps/{app}/live/{id}",

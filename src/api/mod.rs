@@ -65,6 +65,7 @@ pub mod openapi;
 pub mod stream;
 pub mod tls;
 pub mod trajectories;
+pub mod ui;
 pub mod world_models;
 
 use std::sync::Arc;
@@ -160,6 +161,8 @@ pub fn router(state: AppState) -> Router {
         .nest("/api/v1", v1_router())
         .split_for_parts();
     let doc = openapi::finish_document(doc);
+    // The operator dashboard (`/ui/`): pages, not API, so outside the document.
+    let api = api.merge(ui::router());
     let limit = state.settings.server.body_limit_bytes;
     let timeout = Duration::from_secs(state.settings.server.request_timeout_secs);
     let x_request_id = HeaderName::from_static("x-request-id");

@@ -117,6 +117,9 @@ async fn websocket_client_follows_a_simulated_episode_to_its_end() {
         .json();
     assert_eq!(st["status"], "ended", "{st}");
     assert_eq!(st["observations"].as_u64().unwrap(), obs_t.len() as u64);
+    // The status tells the resolved settings, δ included (the dashboard draws it).
+    assert_eq!(st["monitor"]["trigger"]["delta"], 0.05, "{st}");
+    assert_eq!(st["monitor"]["samples"], 8, "{st}");
     // Ended: stopping again or feeding it is a conflict.
     app.client
         .post_empty(&format!("/api/v1/apps/pusher/live/{id}/stop"))

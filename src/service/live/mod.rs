@@ -188,6 +188,8 @@ pub struct Session {
     stop: AtomicBool,
     /// The stop came from [`LiveSessions::shutdown`] (the end reason is `shutdown`).
     shutdown: AtomicBool,
+    /// The resolved ET-GOA settings (trigger with its δ, samples …), as the status shows them.
+    monitor: Value,
 }
 
 impl Session {
@@ -206,6 +208,7 @@ impl Session {
             "assessments": s.assessments, "last_si": s.last_si,
             "compute_seconds": s.compute_seconds, "assessment": s.assessment,
             "end": s.end, "error": s.error, "calibration": s.calibration,
+            "monitor": self.monitor,
         })
     }
 
@@ -421,6 +424,7 @@ impl LiveSessions {
             tx,
             stop: AtomicBool::new(false),
             shutdown: AtomicBool::new(false),
+            monitor: serde_json::to_value(&plan.cfg).unwrap_or(Value::Null),
         });
         {
             let mut sessions = self.inner.lock();
