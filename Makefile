@@ -21,6 +21,13 @@ run: setup
 ## test: set up and run the whole test suite (release profile, shared with `make run`)
 test: setup
 	$(CARGO) test --release --locked --all-targets
+	$(MAKE) test-ui
+
+## test-ui: the dashboard's browser tests (headless Chromium via Playwright against a real server; < 1 min)
+.PHONY: test-ui
+test-ui: setup
+	$(CARGO) build --release --locked --bin alpaca
+	scripts/test-ui.sh
 
 ## ci: what .ci/run runs — the layering check, formatting, clippy with warnings as errors, then the tests
 ci: check test
