@@ -64,7 +64,7 @@ function pathOf(points, sx, sy, step) {
 export function lineChart(opts) {
   const W = opts.width || 720;
   const H = opts.height || 260;
-  const m = { l: 52, r: 16, t: 14, b: 40 };
+  const m = { l: 52, r: 20, t: 14, b: 40 };
   const all = [];
   for (const se of opts.series || []) for (const p of se.points) all.push(p);
   const [x0, x1] = opts.x.domain || [Math.min(0, ...all.map((p) => p[0])), Math.max(1, ...all.map((p) => p[0]))];
@@ -78,7 +78,7 @@ export function lineChart(opts) {
   },
   s("title", { id: id + "-t" }, opts.title || "chart"),
   s("desc", { id: id + "-d" }, opts.desc || ""));
-  svg.append(s("defs", {}, s("clipPath", { id: id + "-clip" }, s("rect", { x: m.l, y: m.t - 8, width: W - m.l - m.r, height: H - m.t - m.b + 16 }))));
+  svg.append(s("defs", {}, s("clipPath", { id: id + "-clip" }, s("rect", { x: m.l - 8, y: m.t - 8, width: W - m.l - m.r + 16, height: H - m.t - m.b + 16 }))));
   // axes and grid
   const axes = s("g", { class: "axes" });
   for (const v of ticks(y0, y1, 4)) {

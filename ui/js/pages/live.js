@@ -193,7 +193,7 @@ function goaChart(w, metric, xmax) {
   return lineChart({
     title: `GOA for ${metric} over the episode`,
     desc: `Pre-mission GOA ${pre ? num(pre.o.goa) : "unknown"}; ${pts.length - (pre ? 1 : 0)} re-assessments; ${actual ? "actual outcome " + (actual.acceptable ? "acceptable" : "not acceptable") : "outcome not known yet"}.`,
-    x: { label: "step t", domain: [0, xmax] }, y: { label: "GOA", domain: [-1, 1] },
+    width: 1100, height: 230, x: { label: "step t", domain: [0, xmax] }, y: { label: "GOA", domain: [-1, 1] },
     series, bands, marks,
     vlines: w.triggers.map((tr) => ({ x: tr.t, label: `re-assessed at t=${tr.t} (${tr.dim_name || "?"})` })), vlineLegend: "re-assessment (trigger)",
   });
@@ -203,7 +203,7 @@ function siChart(w, xmax) {
   const hl = w.delta !== null ? [{ y: w.delta, label: `δ = ${w.delta}` }] : [];
   return lineChart({
     title: "Surprise Index per step", desc: `${w.si.length} steps observed, ${w.triggers.length} triggers (SI ≤ δ).`,
-    x: { label: "step t", domain: [0, xmax] }, y: { label: "Surprise Index", domain: [0, 1] },
+    width: 1100, height: 230, x: { label: "step t", domain: [0, xmax] }, y: { label: "Surprise Index", domain: [0, 1] },
     series: [{ label: "Surprise Index", points: w.si.map((p) => [p.t, p.si]), cls: "s1" }],
     hlines: hl,
     marks: w.triggers.map((tr) => ({ x: tr.t, y: tr.si, shape: "triangle", cls: "s4", label: `trigger at t=${tr.t}: SI ${num(tr.si, 3)}, dimension ${tr.dim_name || "?"}`, legend: "trigger (SI ≤ δ), labelled by dimension" })),
@@ -230,11 +230,12 @@ function renderWatch(el, w) {
         w.joinedAt ? ["joined at", `t=${w.joinedAt} (earlier steps were not seen)`] : null,
         w.lagged ? ["lagged", `${w.lagged} events skipped`] : null,
       ])),
-    h("div", { class: "grid2" },
+    // One column, one shared step axis: the GOA of each outcome above the Surprise Index (Figure 14).
+    h("div", { class: "live-charts" },
       metrics.map((m) => h("section", { class: "card goa-chart", dataset: { metric: m } }, h("h2", {}, `GOA — ${m}`), goaChart(w, m, xmax))),
       h("section", { class: "card si-chart" }, h("h2", {}, "Surprise Index"), siChart(w, xmax))),
     h("div", { class: "grid2" },
-      section("Triggers and re-assessments", table([
+      section("Triggers and re-assessments", h("div", { class: "scroll" }, table([
         { label: "t", cell: (tr) => String(tr.t) },
         { label: "SI", cell: (tr) => num(tr.si, 3) },
         { label: "dimension", cell: (tr) => tr.dim_name || "–" },
@@ -242,7 +243,7 @@ function renderWatch(el, w) {
           const a = w.assessments.find((x) => x.t === tr.t);
           return a ? a.outcomes.map((o) => `${o.metric} ${num(o.goa)} (${o.label})`).join("; ") : "–";
         } },
-      ], w.triggers, { empty: "No trigger yet: the forecast still explains what is observed.", caption: "SI ≤ δ events" })),
+      ], w.triggers, { empty: "No trigger yet: the forecast still explains what is observed.", caption: "SI ≤ δ events" }))),
       section("Current assessment", current ? [
         h("p", {}, `At t=${current.t} (${current.reason}):`),
         h("ul", { class: "statements" }, current.outcomes.map((o) => h("li", {}, goaBadge(o.label), ` ${o.metric}: GOA ${num(o.goa)}`,
