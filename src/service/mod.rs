@@ -11,8 +11,12 @@
 //!   their events through an [`live::EventSink`];
 //! - [`world_models`]: train an application's world models and install them;
 //! - [`conditions`]: the conditions analysis of stored trajectories;
+//! - [`competency_models`]: general competency models (build, store, page,
+//!   export/import, load for assessments);
 //! - [`trajectories`]: bring your own agent — upload trajectories checked against
 //!   the application's spec, list stored ones a page at a time;
+//! - [`runs`]: V&V runs of the harness (plan, predict-before-simulate, resume, report);
+//! - [`strategy_models`]: the strategy model (and statements) predictions use;
 //! - [`models`]: the one [`ModelRegistry`] (models directory from the settings, the
 //!   loaded world models, the ET-GOA calibration, versioned installs).
 //!
@@ -22,11 +26,14 @@
 //! it and never `api` or a `cli` module.
 
 pub mod assess;
+pub mod competency_models;
 pub mod conditions;
 pub mod episodes;
 pub mod forecast;
 pub mod live;
 pub mod models;
+pub mod runs;
+pub mod strategy_models;
 pub mod trajectories;
 pub mod world_models;
 

@@ -8,10 +8,14 @@
 //!   scenario and outcome are JSON columns.
 //! - `runs.rs` — V&V runs: [`Store::create_run`], [`Store::get_run`],
 //!   [`Store::update_run`], [`Store::list_runs`].
+//! - `run_items.rs` — one row per trajectory slot of a V&V run ([`RunItem`]: the
+//!   prediction stored before the episode, then the actual outcome).
 //! - `records.rs` — generic JSON documents for competency models, statements and
 //!   assessments ([`RecordKind`], [`NewRecord`], [`JsonRecord`], [`RecordFilter`]:
 //!   [`Store::insert_record`], [`Store::update_record`], [`Store::get_record`],
 //!   [`Store::list_records`], [`Store::delete_record`]).
+//! - `competency.rs` — atomic visibility of competency models:
+//!   [`Store::publish_competency_model`], [`Store::discard_competency_model`].
 //! - `jobs.rs` — background job rows ([`JobRecord`]), used by [`crate::jobs`].
 //!
 //! Connection: WAL journal, foreign keys on, a busy timeout, the database file and
@@ -20,8 +24,10 @@
 //! and portable SQL so a Postgres backend can follow. Missing rows are
 //! [`StoreError::NotFound`], which the API turns into a 404.
 
+mod competency;
 mod jobs;
 mod records;
+mod run_items;
 mod runs;
 mod trajectories;
 
@@ -35,6 +41,7 @@ use sqlx::sqlite::{
 
 pub use jobs::{JobRecord, JobStatus};
 pub use records::{JsonRecord, NewRecord, RecordFilter, RecordKind};
+pub use run_items::RunItem;
 pub use runs::RunRecord;
 pub use trajectories::{TrajectoryCursor, TrajectoryFilter, TrajectorySummary};
 
