@@ -197,6 +197,17 @@ def main():
         print(f"server {api.base}, seeded {len(seeded['pusher'])} pusher + {len(seeded['uav'])} uav episodes", flush=True)
         has_comp = api.get("/api/v1/apps/pusher/competency-models")[0] != 404
         has_runs = api.get("/api/v1/runs")[0] != 404
+        first_run = None
+        if has_runs:
+            st, r = api.post("/api/v1/runs", {"app": "pusher", "mode": "condition", "conditions": ["small_ball"],
+                                              "episodes": 4, "seed": 5, "assess": {"samples": 8}})
+            assert st == 202, (st, r)
+            first_run = r["id"]
+            deadline = time.monotonic() + 60
+            while api.get(f"/api/v1/runs/{first_run}")[1]["status"] in ("queued", "running"):
+                assert time.monotonic() < deadline, "the seeded run did not finish in 60 s"
+                time.sleep(0.3)
+            assert api.get(f"/api/v1/runs/{first_run}")[1]["status"] == "succeeded"
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
             ctx = browser.new_context(ignore_https_errors=True, viewport={"width": 1280, "height": 800})
@@ -259,7 +270,8 @@ def main():
                 goto("#/trajectories?app=pusher")
                 page.wait_for_selector("#traj-list table")
                 n = page.locator("a.traj-link").count()
-                assert n == len(seeded["pusher"]), f"{n} rows for {len(seeded['pusher'])} pusher episodes"
+                stored = len(api.get("/api/v1/trajectories?app=pusher&limit=25")[1]["items"])
+                assert n == stored >= len(seeded["pusher"]), f"{n} rows for {stored} stored pusher trajectories"
                 shot("02-trajectories.png")
                 page.locator("a.traj-link").first.click()
                 page.wait_for_selector("#traj-image")
@@ -395,13 +407,36 @@ def main():
                     shot("12-runs-none.png")
                     clean("runs page without a runs route")
                     return
-                page.wait_for_selector("#no-runs, a.run-link")
+                page.wait_for_selector("a.run-link")
+                assert page.locator("a.run-link").count() == 1
                 shot("12-runs.png")
-                if page.locator("a.run-link").count():
-                    page.locator("a.run-link").first.click()
-                    page.wait_for_selector("#run-report")
-                    shot("13-run.png")
-                clean("runs page")
+                # a run started now: its page follows it to the end over the stream
+                st, r = api.post("/api/v1/runs", {"app": "pusher", "mode": "condition", "conditions": ["small_ball", "large_ball"],
+                                                  "episodes": 6, "seed": 9, "assess": {"samples": 8}, "metrics_every": 2})
+                assert st == 202, (st, r)
+                goto(f"#/runs/{r['id']}")
+                page.wait_for_selector("#run-status")
+                seen = set()
+                deadline = time.monotonic() + 60
+                while time.monotonic() < deadline:
+                    seen.add(page.inner_text("#run-status"))
+                    if "succeeded" in seen:
+                        break
+                    page.wait_for_timeout(200)
+                assert "succeeded" in seen, f"statuses seen: {seen}"
+                print(f"  run statuses seen on its page: {sorted(seen)}", flush=True)
+                page.wait_for_selector("text=12 of 12 finished")
+                page.wait_for_selector("#run-report svg.chart")
+                wait_js("document.querySelector('#run-report dd') && document.querySelector('#run-report dd').textContent === '12'")
+                assert page.locator("#run-trajectories tbody tr").count() == 12
+                shot("13-run.png")
+                # the first run's report, then its trajectories → one trajectory
+                goto(f"#/runs/{first_run}")
+                page.wait_for_selector("#run-report svg.chart")
+                assert "fidelity (1 − Brier)" in page.inner_text("#run-report")
+                page.locator("#run-trajectories a[href^='#/trajectories/']").first.click()
+                page.wait_for_selector("#traj-image")
+                clean("runs pages")
 
             def narrow():
                 page.set_viewport_size({"width": 390, "height": 844})

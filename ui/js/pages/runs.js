@@ -28,7 +28,7 @@ async function list(root) {
     { label: "app", cell: (r) => r.app || "–" },
     { label: "mode", cell: (r) => r.mode || (r.request && r.request.mode) || "–" },
     { label: "status", cell: (r) => h("span", { class: "badge" }, r.status || "–") },
-    { label: "progress", cell: (r) => (r.progress !== undefined && r.progress !== null ? pct(r.progress) : r.done !== undefined ? `${r.done}/${r.total ?? "?"}` : "–") },
+    { label: "trajectories", cell: (r) => (r.done !== undefined ? `${r.done} of ${r.total ?? "?"}` : "–") },
     { label: "created", cell: (r) => r.created_at || "–" },
   ], runs, { caption: "Runs, newest first" }));
 }
@@ -104,24 +104,28 @@ async function run(root, id, ctx) {
   if (r === null) return noRuns(root, `Run ${short(id)} was not found (or this server has no runs route).`);
   const progress = h("div", { id: "run-progress" });
   const reportBox = h("div", { id: "run-report" });
-  const trajBox = h("div", {});
+  const trajBox = h("div", { id: "run-trajectories" });
   let done = 0;
   const showProgress = (st) => fill(progress, dl([
     ["status", h("span", { class: "badge", id: "run-status" }, st.status || "–")],
-    ["progress", st.progress !== undefined && st.progress !== null ? h("span", {}, h("progress", { class: "progress", max: 1, value: st.progress }), " ", pct(st.progress)) : "–"],
-    ["trajectories finished (seen here)", String(done)],
+    ["trajectories", st.total ? h("span", {}, h("progress", { class: "progress", max: st.total, value: st.done || 0, "aria-label": "trajectories finished" }), ` ${st.done || 0} of ${st.total} finished`) : `${st.done ?? "–"} finished`],
+    ["predicted before simulating", String(st.predicted ?? "–")],
+    done ? ["finished while watching", String(done)] : null,
   ]));
   fill(root, h("h1", {}, "V&V run ", h("code", {}, short(id))),
     h("p", {}, h("a", { href: "#/runs" }, "← all runs"), " · ", h("a", { href: `/api/v1/runs/${encodeURIComponent(id)}/report.html` }, "report as a page")),
-    section("Run", dl([["id", h("code", {}, r.id || id)], ["app", r.app || "–"], ["mode", r.mode || (r.request && r.request.mode) || "–"], ["created", r.created_at || "–"]]), progress),
+    section("Run", dl([["id", h("code", {}, r.id || id)], ["app", r.app || "–"], ["mode", r.mode || "–"], ["created", r.created_at || "–"],
+      r.params && r.params.competency_model ? ["competency model", h("a", { href: `#/competency/${r.app}/${encodeURIComponent(r.params.competency_model)}` }, short(r.params.competency_model))] : null,
+      r.params && r.params.strategy_source ? ["strategy model", String(r.params.strategy_source)] : null]), progress),
     section("Report", reportBox), section("Trajectories", trajBox));
   showProgress(r);
   const loadReport = async () => {
     const rep0 = await getOrNull(`/api/v1/runs/${encodeURIComponent(id)}/report`);
     if (!rep0) return fill(reportBox, h("p", { class: "muted" }, "No report yet."));
-    const rep = rep0.report || rep0;
+    const rep = rep0.metrics || rep0.report || rep0;
     fill(reportBox,
       dl([["trajectories", String(rep.n ?? "–")], ["success", prop(rep.success)]]),
+      (rep0.notes || []).length ? h("ul", { class: "muted" }, rep0.notes.map((n) => h("li", {}, n))) : null,
       h("h3", {}, "Correctness"), correctness(rep),
       h("h3", {}, "Fidelity"), fidelity(rep),
       h("h3", {}, "Reliability (expectations on / off)"), reliability(rep),
@@ -133,11 +137,18 @@ async function run(root, id, ctx) {
     let timer = null;
     await stream.subscribe(`runs/${id}`, (m) => {
       if (m.kind === "trajectory") done++;
-      if (m.kind === "progress" && m.data) r.progress = m.data.progress ?? m.data.fraction ?? r.progress;
+      if (m.kind === "metrics" && m.data) { r.done = m.data.done ?? r.done; r.total = m.data.total ?? r.total; }
       if (m.kind === "status" && m.data && m.data.status) r.status = m.data.status;
       showProgress(r);
+      const refresh = async () => {
+        const doc = await getOrNull(`/api/v1/runs/${encodeURIComponent(id)}`);
+        if (doc) Object.assign(r, doc);
+        showProgress(r);
+        await Promise.all([loadReport(), runTrajectories(id).then((x) => fill(trajBox, x))]);
+      };
       clearTimeout(timer);
-      timer = setTimeout(() => { loadReport().catch(() => {}); runTrajectories(id).then((x) => fill(trajBox, x)).catch(() => {}); }, 1500);
+      // The final status: refresh at once; otherwise at most every 1.5 s.
+      timer = setTimeout(() => refresh().catch((e) => ctx.notice(describe(e), "error")), m.kind === "status" && !["queued", "running"].includes(r.status) ? 0 : 1500);
     });
     return () => { clearTimeout(timer); stream.close(); };
   }
