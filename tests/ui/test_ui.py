@@ -208,6 +208,20 @@ def main():
                 assert time.monotonic() < deadline, "the seeded run did not finish in 60 s"
                 time.sleep(0.3)
             assert api.get(f"/api/v1/runs/{first_run}")[1]["status"] == "succeeded"
+        if has_comp:
+            # A small competency model of what is stored (no strategy search, to stay fast).
+            st, r = api.post("/api/v1/apps/pusher/competency-models", {
+                "strategies": False, "min_n": 4, "min_leaf": 4, "max_depth": 2, "limit": 200})
+            assert st == 202, (st, r)
+            job = r.get("job_id") or r.get("id")
+            deadline = time.monotonic() + 90
+            while True:
+                j = api.get(f"/api/v1/jobs/{job}")[1]
+                if j["status"] not in ("queued", "running"):
+                    break
+                assert time.monotonic() < deadline, "the competency model build did not finish in 90 s"
+                time.sleep(0.5)
+            assert j["status"] == "succeeded", j
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
             ctx = browser.new_context(ignore_https_errors=True, viewport={"width": 1280, "height": 800})
@@ -389,14 +403,21 @@ def main():
                     return
                 page.wait_for_selector("a.statement-link")
                 shot("10-competency.png")
+                # filters narrow the list
+                total = page.locator("a.statement-link").count()
+                page.fill("#cf-min-n", "100000")
+                page.wait_for_selector("#statement-groups .empty")
+                page.fill("#cf-min-n", "0")
+                assert page.locator("a.statement-link").count() == total
+                # statement → tree path → an example trajectory of its leaf
                 page.locator("a.statement-link").first.click()
                 page.wait_for_selector(".tree-svg")
                 assert page.locator(".tree-node.on-path").count() >= 1
                 page.wait_for_selector("#examples, #no-examples")
                 shot("11-competency-statement.png")
-                if page.locator("a.example-link").count():
-                    page.locator("a.example-link").first.click()
-                    page.wait_for_selector("#traj-image")
+                assert page.locator("a.example-link").count() >= 1, page.inner_text("#no-examples")
+                page.locator("a.example-link").first.click()
+                page.wait_for_selector("#traj-image")
                 clean("competency drill-down")
 
             def runs():

@@ -55,9 +55,8 @@ async function competency(app) {
   const items = Array.isArray(list) ? list : list.items || [];
   if (!items.length) return h("p", { class: "muted no-competency" }, "No competency model yet.");
   const m = items[0];
-  return h("p", {}, "Latest competency model ", h("a", { href: `#/competency/${app}/${encodeURIComponent(m.id)}` }, short(m.id)),
+  return h("p", { class: "latest-competency" }, "Latest competency model ", h("a", { href: `#/competency/${app}/${encodeURIComponent(m.id)}` }, short(m.id)),
     m.statements !== undefined ? ` — ${Array.isArray(m.statements) ? m.statements.length : m.statements} statements` : "",
-    m.n_statements !== undefined ? ` — ${m.n_statements} statements` : "",
     m.created_at ? ` (${m.created_at})` : "");
 }
 

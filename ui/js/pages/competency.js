@@ -90,10 +90,14 @@ async function model(root, app, id) {
   const m = await getOrNull(`/api/v1/apps/${app}/competency-models/${encodeURIComponent(id)}`);
   if (m === null) return noModel(root, app, `Model ${short(id)} was not found.`);
   const stmts = await statementsOf(app, id, m);
+  // The summary lists the strategies (category, id, English, count); a full document has the strategy model.
+  const strategies = m.strategies || [];
   const categories = (m.strategy_model && (m.strategy_model.categories || [])) || [];
   const catName = (c) => {
+    const ss = strategies.filter((x) => x.category === c);
+    if (ss.length) return `${c} (${ss.map((x) => `${x.id}: ${x.english}`).join("; ")})`;
     const k = categories.find((x) => x.id === c);
-    return k ? `${c}${k.name ? " — " + k.name : k.features && k.features.length ? " (features: " + k.features.join(", ") + ")" : ""}` : c;
+    return k && k.features && k.features.length ? `${c} (features: ${k.features.join(", ")})` : c;
   };
   const list = h("div", { id: "statement-groups" });
   const draw = (pred) => {
@@ -125,7 +129,8 @@ async function model(root, app, id) {
       ["world model", m.world_model ? `${m.world_model.version} (${m.world_model.variant})` : "none (real data only)"],
       ["data", m.data ? `${m.data.real} real + ${m.data.imagined} imagined trajectories` : "–"],
       ["statements", String(stmts.length)],
-      ["trees", String((m.trees || []).length)],
+      ["trees", (m.trees || []).length ? h("ul", { class: "pill-list" }, m.trees.map((t) => h("li", {}, t.svg_url ? h("a", { href: t.svg_url }, t.id) : t.id, ` (n=${t.n})`))) : "0"],
+      m.world_model_served === false ? ["warning", h("span", { class: "badge bad" }, "✗ its world model version is no longer served")] : null,
       m.settings && m.settings.rule ? ["stated leaves", m.settings.rule] : null,
     ])),
     section("Filter statements", f.el), list);
@@ -236,7 +241,14 @@ async function statement(root, app, id, sid) {
   const stmts = await statementsOf(app, id, m);
   const st = stmts.find((x) => x.id === sid);
   if (!st) throw new Error(`statement ${sid} is not in model ${short(id)}`);
-  const tree = (m.trees || []).find((t) => t.id === st.tree);
+  // The summary's trees carry only an SVG link; the path is drawn from the full
+  // document (…/export), which holds every node.
+  let tree = (m.trees || []).find((t) => t.id === st.tree);
+  const svgUrl = tree && tree.svg_url;
+  if (!(tree && tree.tree)) {
+    const doc = await getOrNull(`/api/v1/apps/${app}/competency-models/${encodeURIComponent(id)}/export`);
+    tree = doc && (doc.trees || []).find((t) => t.id === st.tree);
+  }
   const exBox = h("div", {}, h("p", {}, "Looking for example trajectories…"));
   fill(root, h("h1", {}, "Competency statement"),
     h("p", {}, h("a", { href: `#/competency/${app}/${encodeURIComponent(id)}` }, "← all statements")),
@@ -249,7 +261,8 @@ async function statement(root, app, id, sid) {
         ["support", `n = ${st.n}, ${pct(st.imagined_share)} imagined`],
         ["tree / leaf", `${st.tree} / node ${st.leaf}`],
       ])),
-    section("Tree path", tree && tree.tree ? treePath(tree.tree, st.leaf) : h("p", { class: "muted" }, `The model has no tree ${st.tree}.`)),
+    section("Tree path", tree && tree.tree ? treePath(tree.tree, st.leaf) : h("p", { class: "muted" }, `The model has no tree ${st.tree}.`),
+      svgUrl ? h("p", {}, h("a", { href: svgUrl, id: "tree-svg-link" }, "the whole tree as the server draws it (SVG)")) : null),
     section("Example trajectories", exBox),
     h("p", {}, h("a", { href: `#/assess/${app}` }, "Assess a scenario against this model's application")));
   fill(exBox, await examples(app, id, st).catch((e) => h("p", { class: "error" }, describe(e))));
