@@ -50,6 +50,8 @@ TOKEN = "ui-test-token-0123456789"
 MAY_BE_MISSING = [
     re.compile(r"/api/v1/apps/[^/]+/competency-models(\?|$)"),
     re.compile(r"/api/v1/runs(\?|$)"),
+    # Probed for a leaf's example trajectories; without it the page picks them itself.
+    re.compile(r"/api/v1/apps/[^/]+/competency-models/[^/]+/statements/[^/]+/trajectories(\?|$)"),
 ]
 CTX = ssl.create_default_context()
 CTX.check_hostname = False
