@@ -73,6 +73,8 @@ pub enum PwmCmd {
     Eval(pwm::cli::PwmEvalArgs),
     /// Diagnose a world model: batch-policy fidelity, outcome evaluation, compounding error.
     Diagnose(pwm::cli::PwmDiagnoseArgs),
+    /// Fit and store the post-hoc calibration map of `p_success` on held-out real episodes.
+    Calibrate(pwm::cli::PwmCalibrateArgs),
 }
 
 /// `alpaca bench …`
@@ -105,6 +107,7 @@ pub fn main() -> anyhow::Result<()> {
         Command::Pwm(PwmCmd::Train(a)) => pwm::cli::run_pwm_train(a),
         Command::Pwm(PwmCmd::Eval(a)) => pwm::cli::run_pwm_eval(a),
         Command::Pwm(PwmCmd::Diagnose(a)) => pwm::cli::run_pwm_diagnose(a),
+        Command::Pwm(PwmCmd::Calibrate(a)) => pwm::cli::run_pwm_calibrate(a),
         Command::Forecast(a) => pwm::cli::run_forecast(a),
         Command::Logic(a) => logic::cli::run_logic(a),
         Command::Conditions(a) => conditions::cli::run_conditions(a),

@@ -94,6 +94,7 @@ pub fn bench_model() -> (WorldModel, Spec) {
         },
         training: TrainSummary::default(),
         created_unix: 0,
+        calibration: Vec::new(),
     };
     (WorldModel { meta, nets }, spec)
 }

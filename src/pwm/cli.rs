@@ -212,12 +212,20 @@ pub struct PwmEvalArgs {
     /// Forecast samples per scenario.
     #[arg(long, default_value_t = 100)]
     pub samples: usize,
-    /// Real rollouts per scenario.
-    #[arg(long, default_value_t = 50)]
-    pub rollouts: usize,
+    /// Real rollouts per scenario (default: 1 deterministic — the simulator is
+    /// then deterministic —, 30 stochastic).
+    #[arg(long)]
+    pub rollouts: Option<usize>,
     /// Seed of scenario sampling.
     #[arg(long, default_value_t = 2024)]
     pub seed: u64,
+    /// Model kinds to forecast and score, comma separated.
+    #[arg(long, default_value = "vae,baseline,ensemble")]
+    pub kinds: String,
+    /// Print the full report: every model's reliability diagram, raw and
+    /// calibrated (default: the VAE's raw diagram only).
+    #[arg(long)]
+    pub report: bool,
     /// Directory of trained artefacts.
     #[arg(long, default_value = "models")]
     pub models: PathBuf,
@@ -245,11 +253,12 @@ pub fn run_pwm_eval(a: PwmEvalArgs) -> anyhow::Result<()> {
     let cfg = EvalConfig {
         scenarios: a.scenarios,
         samples: a.samples,
-        rollouts: a.rollouts,
+        rollouts: a.rollouts.unwrap_or(if a.stochastic { 30 } else { 1 }),
         stochastic: a.stochastic,
         seed: a.seed,
         bins: 10,
         policy: a.policy.clone(),
+        kinds: parse_kinds(&a.kinds)?,
         event: a
             .event
             .as_deref()
@@ -264,59 +273,255 @@ pub fn run_pwm_eval(a: PwmEvalArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&r)?);
         return Ok(());
     }
+    print_eval_report(&r, a.report)
+}
+
+fn parse_kinds(s: &str) -> anyhow::Result<Vec<ModelKind>> {
+    let kinds = s
+        .split(',')
+        .map(|k| {
+            k.trim()
+                .parse::<ModelKind>()
+                .map_err(|e| anyhow::anyhow!("invalid --kinds: {e}"))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    if kinds.is_empty() {
+        bail!("--kinds must name at least one model kind");
+    }
+    Ok(kinds)
+}
+
+fn kind_label(k: ModelKind) -> String {
+    serde_json::to_value(k)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_else(|| "?".into())
+}
+
+fn print_reliability(title: &str, bins: &[super::ReliabilityBin]) {
+    println!("\nreliability ({title}): bin  count  mean_forecast  mean_observed");
+    for b in bins {
+        let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
+        println!(
+            "  [{:.1},{:.1}{} {:>5}  {:>13}  {:>13}",
+            b.lo,
+            b.hi,
+            if b.hi >= 1.0 { "]" } else { ")" },
+            b.count,
+            f(b.mean_forecast),
+            f(b.mean_observed)
+        );
+    }
+}
+
+/// Prints an evaluation: one row per model (raw, and calibrated where the model
+/// carries a map) with Brier, base-rate Brier, AUC, mean forecast vs actual rate
+/// and the calibration / irreducible split; the reliability diagrams; a JSON line.
+fn print_eval_report(r: &super::CalibrationReport, full: bool) -> anyhow::Result<()> {
     println!(
-        "Brier score of P({}), app `{}` ({}), {} scenarios × {} real rollouts, {} forecast samples",
+        "Brier score of P({}), app `{}` ({}), {} fresh scenarios (seed {}) × {} real rollouts, {} forecast samples",
         r.event,
         r.app,
-        if a.stochastic {
+        if r.stochastic {
             "stochastic"
         } else {
             "deterministic"
         },
         r.scenarios,
+        r.seed,
         r.rollouts,
         r.samples
     );
     println!("model {}", r.model_version);
-    println!("{:<10} {:>8} {:>12}", "model", "brier", "calibration");
+    println!(
+        "actual rate r = {:.3}; base-rate Brier r(1-r) = {:.4}; irreducible mean f(1-f) = {:.4}",
+        r.actual_rate, r.base_rate_brier, r.irreducible
+    );
+    println!(
+        "{:<22} {:>8} {:>10} {:>7} {:>8} {:>8} {:>12} {:>12}",
+        "model", "brier", "base-rate", "auc", "mean p", "rate", "calibration", "irreducible"
+    );
+    let auc = |a: Option<f64>| a.map_or("-".to_string(), |v| format!("{v:.3}"));
+    let mut json_models = serde_json::Map::new();
     for m in &r.models {
+        let label = kind_label(m.kind);
         println!(
-            "{:<10} {:>8.4} {:>12.4}",
-            serde_json::to_value(m.kind)?.as_str().unwrap_or("?"),
+            "{:<22} {:>8.4} {:>10.4} {:>7} {:>8.3} {:>8.3} {:>12.4} {:>12.4}",
+            format!("{label} (raw)"),
             m.brier,
-            m.calibration
+            r.base_rate_brier,
+            auc(m.auc),
+            m.mean_forecast,
+            r.actual_rate,
+            m.calibration,
+            r.irreducible
         );
-    }
-    println!("irreducible part (mean f(1-f)): {:.4}", r.irreducible);
-    for m in &r.models {
-        println!(
-            "\nreliability ({}): bin  count  mean_forecast  mean_observed",
-            serde_json::to_value(m.kind)?.as_str().unwrap_or("?")
-        );
-        for b in &m.reliability {
-            let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
+        let mut jm = serde_json::json!({
+            "brier": m.brier, "auc": m.auc, "mean_p": m.mean_forecast, "calibration": m.calibration,
+        });
+        if let Some(c) = &m.calibrated {
             println!(
-                "  [{:.1},{:.1}{} {:>5}  {:>13}  {:>13}",
-                b.lo,
-                b.hi,
-                if b.hi >= 1.0 { "]" } else { ")" },
-                b.count,
-                f(b.mean_forecast),
-                f(b.mean_observed)
+                "{:<22} {:>8.4} {:>10.4} {:>7} {:>8.3} {:>8.3} {:>12.4} {:>12.4}",
+                format!("{label} (calibrated)"),
+                c.brier,
+                r.base_rate_brier,
+                auc(c.auc),
+                c.mean_forecast,
+                r.actual_rate,
+                c.calibration,
+                r.irreducible
             );
+            jm["calibrated"] = serde_json::json!({
+                "brier": c.brier, "auc": c.auc, "mean_p": c.mean_forecast, "calibration": c.calibration,
+            });
+        }
+        json_models.insert(label, jm);
+    }
+    for m in &r.models {
+        let label = kind_label(m.kind);
+        if !full && m.kind != ModelKind::Vae {
+            continue;
+        }
+        print_reliability(&format!("{label}, raw"), &m.reliability);
+        if full && let Some(c) = &m.calibrated {
+            print_reliability(&format!("{label}, calibrated"), &c.reliability);
         }
     }
     println!(
         "{}",
         serde_json::json!({
             "app": r.app,
-            "brier_vae": r.models[0].brier,
-            "brier_baseline": r.models[1].brier,
-            "brier_ensemble": r.models[2].brier,
+            "stochastic": r.stochastic,
+            "seed": r.seed,
             "scenarios": r.scenarios,
             "rollouts": r.rollouts,
+            "model_version": r.model_version,
+            "actual_rate": r.actual_rate,
+            "base_rate_brier": r.base_rate_brier,
+            "irreducible": r.irreducible,
+            "models": json_models,
         })
     );
+    Ok(())
+}
+
+/// Arguments of `alpaca pwm calibrate`.
+#[derive(Debug, clap::Args)]
+pub struct PwmCalibrateArgs {
+    /// Application id.
+    #[arg(long)]
+    pub app: String,
+    /// Fit the map of the stochastic simulator variant (else the deterministic one).
+    #[arg(long)]
+    pub stochastic: bool,
+    /// Fresh scenarios the map is fitted on.
+    #[arg(long, default_value_t = 200)]
+    pub scenarios: usize,
+    /// Held-out scenarios (seed `--check-seed`) the map is checked on.
+    #[arg(long, default_value_t = 100)]
+    pub check_scenarios: usize,
+    /// Real rollouts per scenario (default: 1 deterministic, 30 stochastic).
+    #[arg(long)]
+    pub rollouts: Option<usize>,
+    /// Forecast samples per scenario.
+    #[arg(long, default_value_t = 100)]
+    pub samples: usize,
+    /// Model kinds to fit maps for, comma separated (`vae`, `baseline`, `ensemble`).
+    #[arg(long, default_value = "vae")]
+    pub kinds: String,
+    /// Seed of the fit scenarios.
+    #[arg(long, default_value_t = 190_001)]
+    pub seed: u64,
+    /// Seed of the held-out check scenarios (must differ from `--seed`).
+    #[arg(long, default_value_t = 190_002)]
+    pub check_seed: u64,
+    /// Directory of trained artefacts; the map is written into the served model's
+    /// metadata (`<dir>/<app>/pwm[-stochastic].json`, the file the forecasts load).
+    #[arg(long, default_value = "models")]
+    pub models: PathBuf,
+    /// libtorch threads.
+    #[arg(long, default_value_t = 1)]
+    pub threads: i32,
+}
+
+/// Runs `alpaca pwm calibrate`: fits the isotonic maps of `p_success` (one per
+/// model kind) on real agent episodes, checks them on held-out ones, and stores
+/// them in the served model's metadata (replacing that variant's earlier maps).
+pub fn run_pwm_calibrate(a: PwmCalibrateArgs) -> anyhow::Result<()> {
+    tch::set_num_threads(a.threads.max(1));
+    tch::set_num_interop_threads(1);
+    if a.scenarios < 10 || a.check_scenarios == 0 {
+        bail!("--scenarios must be at least 10 and --check-scenarios at least 1");
+    }
+    let app = crate::app::get(&a.app)?;
+    let dir = a.models.join(&a.app);
+    // The file `Forecaster::load_default` serves for this variant.
+    let name = [artefact_name(a.stochastic), artefact_name(!a.stochastic)]
+        .into_iter()
+        .find(|n| super::artefact_paths(&dir, n).1.exists())
+        .with_context(|| format!("no world model in {}", dir.display()))?;
+    let mut fc = Forecaster::load(app, &dir, name)?;
+    let rollouts = a.rollouts.unwrap_or(if a.stochastic { 30 } else { 1 });
+    let base = EvalConfig {
+        scenarios: a.scenarios,
+        samples: a.samples,
+        rollouts,
+        stochastic: a.stochastic,
+        seed: a.seed,
+        kinds: parse_kinds(&a.kinds)?,
+        ..EvalConfig::default()
+    };
+    let check = EvalConfig {
+        scenarios: a.check_scenarios,
+        seed: a.check_seed,
+        ..base.clone()
+    };
+    let pb = progress_bar((a.scenarios + a.check_scenarios) as u64, "pwm calibrate");
+    let maps = super::fit_calibration(&fc, &base, &check, &mut |phase, i, _| {
+        let off = if phase == "check" { a.scenarios } else { 0 };
+        pb.set_position((off + i) as u64);
+    })?;
+    pb.finish_and_clear();
+    let (_, json_path) = super::artefact_paths(&dir, name);
+    let text = std::fs::read_to_string(&json_path)
+        .with_context(|| format!("reading {}", json_path.display()))?;
+    let mut meta: super::ModelMeta =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", json_path.display()))?;
+    meta.calibration
+        .retain(|m| m.stochastic != a.stochastic || !maps.iter().any(|n| n.kind == m.kind));
+    meta.calibration.extend(maps.iter().cloned());
+    let tmp = json_path.with_extension("calibrating");
+    std::fs::write(&tmp, serde_json::to_string_pretty(&meta)?)
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &json_path)
+        .with_context(|| format!("writing {}", json_path.display()))?;
+    // Keep the version directory's copy (if any) in step.
+    let (_, vjson) = super::artefact_paths(&dir.join("versions").join(&meta.version), name);
+    if vjson.exists() {
+        std::fs::write(&vjson, serde_json::to_string_pretty(&meta)?)
+            .with_context(|| format!("writing {}", vjson.display()))?;
+    }
+    fc = Forecaster::load(crate::app::get(&a.app)?, &dir, name)?;
+    for m in &maps {
+        println!(
+            "{}",
+            serde_json::json!({
+                "app": a.app,
+                "stochastic": a.stochastic,
+                "kind": m.kind,
+                "model_version": m.model_version,
+                "artefact": json_path.display().to_string(),
+                "knots": m.x.len(),
+                "fit_scenarios": m.fit_scenarios,
+                "fit_seed": m.fit_seed,
+                "check_scenarios": m.check_scenarios,
+                "check_seed": m.check_seed,
+                "check_brier_raw": m.check_brier_raw,
+                "check_brier_calibrated": m.check_brier_calibrated,
+                "applied": fc.calibration_for(m.kind, a.stochastic).is_some(),
+            })
+        );
+    }
     Ok(())
 }
 

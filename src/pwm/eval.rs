@@ -8,7 +8,7 @@
 //! splits into a calibration part `(p − f)²` (`f` = the scenario's empirical success
 //! frequency) plus the irreducible `f(1 − f)`; both are reported.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::PwmError;
 use super::forecast::{ForecastOptions, Forecaster, ModelKind};
@@ -35,6 +35,8 @@ pub struct EvalConfig {
     /// The agent, in the real rollouts and in the forecasts' loop (`agent` = the
     /// application's trained agent).
     pub policy: String,
+    /// Model kinds forecast and scored (default: `vae`, `baseline`, `ensemble`).
+    pub kinds: Vec<ModelKind>,
 }
 
 impl Default for EvalConfig {
@@ -48,12 +50,13 @@ impl Default for EvalConfig {
             bins: 10,
             event: None,
             policy: "agent".into(),
+            kinds: vec![ModelKind::Vae, ModelKind::Baseline, ModelKind::Ensemble],
         }
     }
 }
 
 /// One bin of a reliability table.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ReliabilityBin {
     /// Lower edge of the forecast-probability bin.
     pub lo: f64,
@@ -67,6 +70,23 @@ pub struct ReliabilityBin {
     pub mean_observed: Option<f64>,
 }
 
+/// Scores of one set of forecast probabilities (raw or calibrated).
+#[derive(Clone, Debug, Serialize)]
+pub struct Scores {
+    /// Brier score against individual rollouts (lower is better); equals
+    /// `calibration` + the report's `irreducible`.
+    pub brier: f64,
+    /// Calibration part: mean over scenarios of `(p − f)²`.
+    pub calibration: f64,
+    /// Area under the ROC curve of `p` against the rollouts' outcomes (0.5 = no
+    /// information; `None` when all outcomes are equal).
+    pub auc: Option<f64>,
+    /// Mean forecast probability (compare with the report's `actual_rate`).
+    pub mean_forecast: f64,
+    /// Reliability table.
+    pub reliability: Vec<ReliabilityBin>,
+}
+
 /// Scores of one model.
 #[derive(Clone, Debug, Serialize)]
 pub struct ModelScore {
@@ -76,8 +96,15 @@ pub struct ModelScore {
     pub brier: f64,
     /// Calibration part: mean `(p − f)²`.
     pub calibration: f64,
+    /// AUC of the raw forecasts.
+    pub auc: Option<f64>,
+    /// Mean raw forecast probability.
+    pub mean_forecast: f64,
     /// Reliability table.
     pub reliability: Vec<ReliabilityBin>,
+    /// The same scores after the model's stored calibration map
+    /// ([`super::CalibrationMap`]), when it has one for this kind and variant.
+    pub calibrated: Option<Scores>,
 }
 
 /// Per-scenario record.
@@ -85,8 +112,14 @@ pub struct ModelScore {
 pub struct ScenarioScore {
     /// Empirical success frequency over the real rollouts.
     pub observed: f64,
-    /// Forecast probability of each model, in `ModelScore` order.
+    /// Successful real rollouts.
+    pub successes: usize,
+    /// Real rollouts.
+    pub rollouts: usize,
+    /// Forecast probability of each model, in `ModelScore` order (raw).
     pub forecast: Vec<f64>,
+    /// Calibrated forecast of each model (`None`: no map for that model).
+    pub calibrated: Vec<Option<f64>>,
 }
 
 /// Result of [`evaluate_calibration`].
@@ -94,6 +127,8 @@ pub struct ScenarioScore {
 pub struct CalibrationReport {
     /// Application id.
     pub app: String,
+    /// Simulator variant.
+    pub stochastic: bool,
     /// The event scored (`success` or a threshold).
     pub event: String,
     /// World-model version.
@@ -104,7 +139,13 @@ pub struct CalibrationReport {
     pub rollouts: usize,
     /// Forecast samples per scenario.
     pub samples: usize,
-    /// Irreducible part of the Brier score: mean `f(1 − f)`.
+    /// Seed of the scenarios.
+    pub seed: u64,
+    /// Fraction of all real rollouts with the event (`r`).
+    pub actual_rate: f64,
+    /// Brier score of always forecasting the actual rate, `r(1 − r)` (climatology).
+    pub base_rate_brier: f64,
+    /// Irreducible (refinement) part of the Brier score: mean `f(1 − f)`.
     pub irreducible: f64,
     /// Scores per model (`vae`, `baseline`, `ensemble`).
     pub models: Vec<ModelScore>,
@@ -112,7 +153,8 @@ pub struct CalibrationReport {
     pub per_scenario: Vec<ScenarioScore>,
 }
 
-fn reliability(pairs: &[(f64, f64)], bins: usize) -> Vec<ReliabilityBin> {
+/// Reliability table of `(forecast, observed)` pairs in `bins` equal bins.
+pub fn reliability(pairs: &[(f64, f64)], bins: usize) -> Vec<ReliabilityBin> {
     let bins = bins.max(1);
     (0..bins)
         .map(|b| {
@@ -137,6 +179,62 @@ fn reliability(pairs: &[(f64, f64)], bins: usize) -> Vec<ReliabilityBin> {
         .collect()
 }
 
+/// AUC of scores `p[i]` with `pos[i]` positive and `neg[i]` negative outcomes
+/// each (ties count one half); `None` without both classes.
+pub fn weighted_auc(p: &[f64], pos: &[f64], neg: &[f64]) -> Option<f64> {
+    let (tp, tn) = (pos.iter().sum::<f64>(), neg.iter().sum::<f64>());
+    if tp <= 0.0 || tn <= 0.0 {
+        return None;
+    }
+    let mut acc = 0.0;
+    for i in 0..p.len() {
+        if pos[i] <= 0.0 {
+            continue;
+        }
+        for j in 0..p.len() {
+            if neg[j] <= 0.0 {
+                continue;
+            }
+            let w = pos[i] * neg[j];
+            if p[i] > p[j] {
+                acc += w;
+            } else if p[i] == p[j] {
+                acc += 0.5 * w;
+            }
+        }
+    }
+    Some(acc / (tp * tn))
+}
+
+/// Scores of forecasts `ps` (one per scenario of `per`).
+pub fn score(ps: &[f64], per: &[ScenarioScore], bins: usize) -> Scores {
+    let n = per.len().max(1) as f64;
+    let irreducible = per
+        .iter()
+        .map(|s| s.observed * (1.0 - s.observed))
+        .sum::<f64>()
+        / n;
+    let calibration = ps
+        .iter()
+        .zip(per)
+        .map(|(p, s)| (p - s.observed).powi(2))
+        .sum::<f64>()
+        / n;
+    let pos: Vec<f64> = per.iter().map(|s| s.successes as f64).collect();
+    let neg: Vec<f64> = per
+        .iter()
+        .map(|s| (s.rollouts - s.successes) as f64)
+        .collect();
+    let pairs: Vec<(f64, f64)> = ps.iter().zip(per).map(|(p, s)| (*p, s.observed)).collect();
+    Scores {
+        brier: calibration + irreducible,
+        calibration,
+        auc: weighted_auc(ps, &pos, &neg),
+        mean_forecast: ps.iter().sum::<f64>() / n,
+        reliability: reliability(&pairs, bins),
+    }
+}
+
 /// Runs the calibration evaluation with `fc`'s application and models.
 pub fn evaluate_calibration(
     fc: &Forecaster,
@@ -147,9 +245,14 @@ pub fn evaluate_calibration(
     let app = fc.app().clone();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed);
     let range = app.default_range();
-    let kinds = [ModelKind::Vae, ModelKind::Baseline, ModelKind::Ensemble];
+    let kinds = cfg.kinds.clone();
+    if kinds.is_empty() {
+        return Err(PwmError::Invalid(
+            "kinds".into(),
+            "must not be empty".into(),
+        ));
+    }
     let mut per = Vec::with_capacity(cfg.scenarios);
-    let mut brier = [0.0f64; 3];
     for i in 0..cfg.scenarios {
         let sc = app
             .sample_scenario(&mut rng, &range, cfg.stochastic)
@@ -178,7 +281,8 @@ pub fn evaluate_calibration(
         let n_ok = outs.iter().filter(|&&o| o).count() as f64;
         let f = n_ok / outs.len().max(1) as f64;
         let mut ps = Vec::with_capacity(kinds.len());
-        for (k, kind) in kinds.iter().enumerate() {
+        let mut cal = Vec::with_capacity(kinds.len());
+        for kind in &kinds {
             let opts = ForecastOptions {
                 samples: cfg.samples,
                 horizon: None,
@@ -194,20 +298,22 @@ pub fn evaluate_calibration(
                     fcst.outcomes.iter().filter(|o| th.holds(o)).count() as f64
                         / fcst.outcomes.len().max(1) as f64
                 }
-                None => fcst.p_success,
+                None => fcst.p_success_raw,
             };
-            // mean over rollouts of (p − o)²
-            let b = outs
-                .iter()
-                .map(|&o| (p - if o { 1.0 } else { 0.0 }).powi(2))
-                .sum::<f64>()
-                / outs.len().max(1) as f64;
-            brier[k] += b;
             ps.push(p);
+            cal.push(
+                match (&cfg.event, fc.calibration_for(*kind, cfg.stochastic)) {
+                    (None, Some(m)) => Some(m.apply(p)),
+                    _ => None,
+                },
+            );
         }
         per.push(ScenarioScore {
             observed: f,
+            successes: n_ok as usize,
+            rollouts: outs.len(),
             forecast: ps,
+            calibrated: cal,
         });
         progress(i + 1, cfg.scenarios);
     }
@@ -217,21 +323,29 @@ pub fn evaluate_calibration(
         .map(|s| s.observed * (1.0 - s.observed))
         .sum::<f64>()
         / n;
+    let total: usize = per.iter().map(|s| s.rollouts).sum();
+    let actual_rate = per.iter().map(|s| s.successes).sum::<usize>() as f64 / total.max(1) as f64;
     let models = kinds
         .iter()
         .enumerate()
         .map(|(k, kind)| {
-            let pairs: Vec<(f64, f64)> = per.iter().map(|s| (s.forecast[k], s.observed)).collect();
+            let ps: Vec<f64> = per.iter().map(|s| s.forecast[k]).collect();
+            let raw = score(&ps, &per, cfg.bins);
+            let cps: Option<Vec<f64>> = per.iter().map(|s| s.calibrated[k]).collect();
             ModelScore {
                 kind: *kind,
-                brier: brier[k] / n,
-                calibration: pairs.iter().map(|(p, f)| (p - f).powi(2)).sum::<f64>() / n,
-                reliability: reliability(&pairs, cfg.bins),
+                brier: raw.brier,
+                calibration: raw.calibration,
+                auc: raw.auc,
+                mean_forecast: raw.mean_forecast,
+                reliability: raw.reliability,
+                calibrated: cps.map(|c| score(&c, &per, cfg.bins)),
             }
         })
         .collect();
     Ok(CalibrationReport {
         app: app.spec().app.clone(),
+        stochastic: cfg.stochastic,
         event: cfg
             .event
             .as_ref()
@@ -240,6 +354,9 @@ pub fn evaluate_calibration(
         scenarios: cfg.scenarios,
         rollouts: cfg.rollouts,
         samples: cfg.samples,
+        seed: cfg.seed,
+        actual_rate,
+        base_rate_brier: actual_rate * (1.0 - actual_rate),
         irreducible,
         models,
         per_scenario: per,

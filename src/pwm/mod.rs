@@ -40,6 +40,7 @@
 //! (`models/<app>/pwm[-stochastic].{safetensors,json}`).
 
 pub(crate) mod bench;
+mod calib;
 pub mod cli;
 mod data;
 mod diag;
@@ -50,9 +51,13 @@ mod model;
 mod nn;
 mod train;
 
+pub use calib::{CalibrationMap, fit_calibration, fit_isotonic, interpolate};
 pub use data::Normalizer;
 pub use diag::{DiagConfig, DiagReport, LeadError, diagnose};
-pub use eval::{CalibrationReport, EvalConfig, ReliabilityBin, evaluate_calibration};
+pub use eval::{
+    CalibrationReport, EvalConfig, ModelScore, ReliabilityBin, Scores, evaluate_calibration,
+    weighted_auc,
+};
 pub use forecast::{
     AgentPool, CmpOp, Forecast, ForecastLimits, ForecastOptions, Forecaster, HistoryRef,
     MetricSummary, ModelKind, Precision, StepSummary, Threshold, cpu_has_bf16,

@@ -99,6 +99,10 @@ pub struct ModelMeta {
     pub training: TrainSummary,
     /// Creation time (Unix seconds).
     pub created_unix: u64,
+    /// Post-hoc calibration maps of `p_success` (`alpaca pwm calibrate`), one per
+    /// model kind and simulator variant; empty: forecasts are reported raw.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub calibration: Vec<super::calib::CalibrationMap>,
 }
 
 /// Deep ensemble of `M` GRU world models (stacked weights).

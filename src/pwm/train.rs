@@ -698,6 +698,7 @@ pub fn train_with(
         norm,
         training: summary,
         created_unix,
+        calibration: Vec::new(),
     };
     Ok(WorldModel { meta, nets })
 }

@@ -129,6 +129,19 @@ impl Forecaster {
         &self.model.meta
     }
 
+    /// The calibration map of `kind` for the simulator variant `stochastic`, if
+    /// the model carries one fitted for its own version.
+    pub fn calibration_for(
+        &self,
+        kind: super::options::ModelKind,
+        stochastic: bool,
+    ) -> Option<&crate::pwm::CalibrationMap> {
+        let meta = &self.model.meta;
+        meta.calibration.iter().find(|m| {
+            m.kind == kind && m.stochastic == stochastic && m.model_version == meta.version
+        })
+    }
+
     /// The application.
     pub fn app(&self) -> &Arc<dyn Application> {
         &self.app
@@ -321,8 +334,11 @@ impl Forecaster {
                 self.app.evaluate(scenario, &states, &tasks)
             })
             .collect();
-        let (p_success, probabilities, metrics) =
+        let (p_success_raw, probabilities, metrics) =
             outcome_statistics(self.app.as_ref(), &outcomes, &opts.thresholds);
+        let map = self.calibration_for(opts.kind, scenario.stochastic);
+        let p_success = map.map_or(p_success_raw, |m| m.apply(p_success_raw));
+        let calibration = map.map(|m| format!("{} ({} fit scenarios)", m.method, m.fit_scenarios));
         Ok(Forecast {
             app: self.app.spec().app.clone(),
             model_version: self.model.meta.version.clone(),
@@ -336,6 +352,8 @@ impl Forecaster {
             outcomes,
             summary,
             p_success,
+            p_success_raw,
+            calibration,
             probabilities,
             metrics,
         })

@@ -81,8 +81,14 @@ pub struct Forecast {
     pub outcomes: Vec<Outcome>,
     /// Per-step statistics and the aleatoric/epistemic split.
     pub summary: StepSummary,
-    /// Probability of success.
+    /// Probability of success: the calibrated one when the model carries a
+    /// calibration map for this kind and simulator variant
+    /// ([`crate::pwm::CalibrationMap`]), else the raw sample frequency.
     pub p_success: f64,
+    /// The raw probability of success (fraction of samples that succeed).
+    pub p_success_raw: f64,
+    /// The calibration map applied to `p_success` (`None`: raw).
+    pub calibration: Option<String>,
     /// Probabilities of binary metrics and of the requested thresholds (by label).
     pub probabilities: BTreeMap<String, f64>,
     /// Distribution of each outcome metric.
@@ -209,6 +215,8 @@ impl Forecast {
             "start_step": self.start_step,
             "horizon": self.horizon,
             "p_success": self.p_success,
+            "p_success_raw": self.p_success_raw,
+            "calibration": self.calibration,
             "probabilities": self.probabilities,
             "metrics": self.metrics,
             "summary": self.summary,
