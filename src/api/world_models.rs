@@ -90,14 +90,18 @@ async fn start_training(
 
 /// The world models the server serves for an application: the metadata
 /// (version, spec, architecture, training record) of the default stochastic and
-/// deterministic artefacts, `null` where none exists.
+/// deterministic artefacts, `null` where none exists. A model's `calibration`
+/// (when `alpaca pwm calibrate` fitted one) lists its post-hoc isotonic maps of
+/// `p_success`, one per model kind and simulator variant, each with the 10-bin
+/// reliability diagram (count, mean forecast, mean observed) of the raw and of
+/// the calibrated forecasts on held-out real episodes.
 #[utoipa::path(
     get,
     path = "/apps/{app}/world-models",
     tag = "world-models",
     params(("app" = String, Path, description = "Application id")),
     responses(
-        (status = 200, description = "`{\"stochastic\": meta|null, \"deterministic\": meta|null}`", body = Object),
+        (status = 200, description = "`{\"stochastic\": meta|null, \"deterministic\": meta|null}`; `meta.calibration`: the calibration maps with their held-out reliability diagrams", body = Object),
         (status = 404, description = "Unknown application", body = crate::api::error::ErrorBody)
     ),
     security(("bearer" = []))

@@ -214,4 +214,40 @@ mod tests {
         assert_eq!(y.len(), 1);
         assert!((y[0] - 0.7).abs() < 1e-12);
     }
+
+    #[test]
+    fn auc_and_brier_split_of_the_eval_scores() {
+        use super::super::eval::{ScenarioScore, score, weighted_auc};
+        // Perfect ranking → 1, reversed → 0, constant → 0.5.
+        let pos = [0.0, 1.0, 1.0];
+        let neg = [1.0, 0.0, 0.0];
+        assert_eq!(weighted_auc(&[0.1, 0.5, 0.9], &pos, &neg), Some(1.0));
+        assert_eq!(weighted_auc(&[0.9, 0.5, 0.1], &pos, &neg), Some(0.0));
+        assert_eq!(weighted_auc(&[0.3, 0.3, 0.3], &pos, &neg), Some(0.5));
+        assert_eq!(weighted_auc(&[0.3, 0.3], &[1.0, 1.0], &[0.0, 0.0]), None);
+        // Brier against individual rollouts = (p − f)² + f(1 − f), per scenario.
+        let per = vec![
+            ScenarioScore {
+                observed: 0.75,
+                successes: 3,
+                rollouts: 4,
+                forecast: vec![0.5],
+                calibrated: vec![None],
+            },
+            ScenarioScore {
+                observed: 0.0,
+                successes: 0,
+                rollouts: 4,
+                forecast: vec![0.2],
+                calibrated: vec![None],
+            },
+        ];
+        let s = score(&[0.5, 0.2], &per, 10);
+        let direct = ((3.0 * 0.25 + 0.25) / 4.0 + 0.04) / 2.0;
+        assert!((s.brier - direct).abs() < 1e-12, "{} vs {direct}", s.brier);
+        assert!((s.calibration - (0.0625 + 0.04) / 2.0).abs() < 1e-12);
+        assert!((s.mean_forecast - 0.35).abs() < 1e-12);
+        assert_eq!(s.auc, Some(1.0));
+        assert_eq!(s.reliability.iter().map(|b| b.count).sum::<usize>(), 2);
+    }
 }
