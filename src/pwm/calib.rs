@@ -247,7 +247,13 @@ mod tests {
         assert!((s.brier - direct).abs() < 1e-12, "{} vs {direct}", s.brier);
         assert!((s.calibration - (0.0625 + 0.04) / 2.0).abs() < 1e-12);
         assert!((s.mean_forecast - 0.35).abs() < 1e-12);
-        assert_eq!(s.auc, Some(1.0));
+        // Positives: 3 at p = 0.5; negatives: 1 at 0.5 (a tie, ½ each) and 4 at 0.2:
+        // (3·1·½ + 3·4) / (3·5) = 0.9.
+        assert!(
+            s.auc.is_some_and(|a| (a - 0.9).abs() < 1e-12),
+            "{:?}",
+            s.auc
+        );
         assert_eq!(s.reliability.iter().map(|b| b.count).sum::<usize>(), 2);
     }
 }
