@@ -1,6 +1,9 @@
 #!/usr/bin/env python3
 """Offline study of the Pusher distillation on the labelled states that
-`alpaca train-agent --app pusher` writes with ALPACA_PUSHER_DUMP_DIR=DIR.
+the Pusher trainer writes when its typed `TrainConfig::dump_dir` is set
+(`alpaca::app::pusher::train::train_with`; the former ALPACA_PUSHER_DUMP_DIR
+variable is gone). Since the committed-option agent, the rows are its decision
+states only.
 
 Fits the policy network on rounds 0..E-1 and scores its picks on round E (the
 states the policy of that round visited, before it was fitted to them: the
@@ -11,8 +14,7 @@ regret. Options vary the inputs' standardisation, width, depth, regularisation,
 data size and ensemble size, to see what limits the network.
 
 Needs a full PyTorch (e.g. the .venv-bench that scripts/bench_forecast.sh makes):
-  ALPACA_PUSHER_DUMP_DIR=/tmp/dump alpaca train-agent --app pusher --iterations 7 \\
-      --out /tmp/policy.json
+  (a Rust caller of train_with with TrainConfig { dump_dir: Some("/tmp/dump"), .. })
   .venv-bench/bin/python scripts/pusher_offline_fit.py --dir /tmp/dump --eval 5 --std
 """
 import argparse
@@ -30,7 +32,7 @@ ACCEPTABLE, NEAR_OPTIMAL = 0.15, 0.02
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('--dir', required=True, help='ALPACA_PUSHER_DUMP_DIR of a training run')
+    p.add_argument('--dir', required=True, help='TrainConfig::dump_dir of a training run')
     p.add_argument('--features', type=int, default=140, help='features per row (N_FEATURES)')
     p.add_argument('--eval', type=int, default=-1, help='round scored (default: the last)')
     p.add_argument('--within', action='store_true',

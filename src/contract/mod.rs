@@ -182,6 +182,12 @@ pub trait Agent: Send {
 /// world-model forecasting: `states` is `[N, |state|]`, `tasks` is `[N, |task|]`, the
 /// result `[N, |action|]` (all float32, on the tensors' device).
 pub trait BatchPolicy: Send {
+    /// Called once before each rollout of `n` samples: `history` holds the observed
+    /// states before the rollout's first state (possibly none), `task` the task. A
+    /// stateful policy clears its per-sample state here (and may rebuild it from the
+    /// history); row `i` of every following [`BatchPolicy::act_batch`] is sample `i`.
+    /// Default: nothing (a memoryless policy).
+    fn begin(&self, _n: usize, _history: &[Vec<f32>], _task: &[f32]) {}
     /// Actions for the whole batch.
     fn act_batch(&self, states: &tch::Tensor, tasks: &tch::Tensor) -> tch::Tensor;
 }

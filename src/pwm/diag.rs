@@ -97,6 +97,10 @@ pub struct DiagReport {
 struct BatchAgent(Box<dyn BatchPolicy>);
 
 impl Agent for BatchAgent {
+    fn reset(&mut self, _scenario: &Scenario, obs: &Observation) {
+        self.0.begin(1, &[], &obs.task);
+    }
+
     fn act(&mut self, obs: &Observation, _e: &Expectations) -> Vec<f32> {
         let s = Tensor::from_slice(&obs.state).view([1, -1]);
         let k = Tensor::from_slice(&obs.task).view([1, -1]);
@@ -181,12 +185,16 @@ pub fn diagnose(
                 continue;
             }
             let rows = t.actions.len();
-            let s: Vec<f32> = t.states[..rows].iter().flatten().copied().collect();
-            let k: Vec<f32> = t.tasks[..rows].iter().flatten().copied().collect();
-            let st = Tensor::from_slice(&s).view([rows as i64, -1]);
-            let kt = Tensor::from_slice(&k).view([rows as i64, -1]);
-            let a = bp.act_batch(&st, &kt).to_kind(Kind::Float).contiguous();
-            let a: Vec<f32> = Vec::try_from(&a.view([-1])).unwrap_or_default();
+            // One sample fed the episode's states in order (a stateful policy
+            // carries its memory from step to step, as in a forecast).
+            bp.begin(1, &[], t.tasks.first().map(Vec::as_slice).unwrap_or(&[]));
+            let mut a: Vec<f32> = Vec::with_capacity(rows * a_dim);
+            for r in 0..rows {
+                let st = Tensor::from_slice(&t.states[r]).view([1, -1]);
+                let kt = Tensor::from_slice(&t.tasks[r]).view([1, -1]);
+                let ar = bp.act_batch(&st, &kt).to_kind(Kind::Float).contiguous();
+                a.extend(Vec::<f32>::try_from(&ar.view([-1])).unwrap_or_default());
+            }
             for (r, real) in t.actions.iter().enumerate() {
                 let real = clamp_action(spec, real);
                 for d in 0..a_dim {

@@ -7,6 +7,7 @@
 
 mod conditions;
 mod logic;
+mod pusher;
 mod pwm;
 
 use std::path::{Path, PathBuf};

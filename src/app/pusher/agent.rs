@@ -24,6 +24,19 @@
 //! to torques that needs no simulator or rollouts; the per-step forward is plain
 //! Rust over flat row-major weights on stack buffers (no heap allocation).
 //!
+//! **Commitment.** The agent keeps one piece of state, an [`OptionState`]
+//! ([`super::options`]): the network is only consulted at *decision points* —
+//! when the primitive it picked last has ended by the [`Commitment`] rule stored
+//! with the weights (held for at most `hold` steps; ended early when the hand
+//! touches or lets go of the ball, or the ball's velocity jumps) — and the held
+//! primitive's control law runs in between ([`MlpWeights::act_committed`]). The
+//! training (`train.rs`) labels exactly those decision states. [`MlpAgent`] (one
+//! episode) and [`TchPolicy`] (a batch of forecast samples, one [`OptionState`]
+//! per row, rebuilt from the observed history by [`BatchPolicy::begin`]) run the
+//! same step, so they give identical actions on the same states (tested).
+//! The shipped weights' rule is "decide every step" (the memoryless policy they
+//! were trained as); a committed rule did not beat it yet (`train.rs`).
+//!
 //! **Status (measured, release build, shared 2-core machine):** `alpaca simulate
 //! --app pusher --policy agent --episodes 1000 --seed 2026 --summary --no-output`
 //! gives **70.1%** success (timeout 25.6%, out of reach 4.3%; contact patterns push
@@ -35,9 +48,12 @@
 //! expert gets from exact rollouts. `scripts/bench_pusher.sh 100`: 8.8 ms
 //! per 200-step agent episode on one core (random actions 3.5 ms,
 //! 4.35× the PyBullet baseline in the same run). Weights are JSON
-//! (`models/pusher/policy.json`, 256 × 256 hidden units), written by
+//! (`models/pusher/policy.json`, 256 × 256 hidden units; an optional
+//! `commitment` rule, absent = decide every step), written by
 //! `alpaca train-agent --app pusher`.
-//! [`expectation_bias`] is the hook for [`Expectations`] (`min_speed`).
+//! [`expectation_bias`] is the hook for [`Expectations`] (`min_speed`): logit
+//! offsets added at each decision point ([`MlpWeights::choose_with_bias`], the one
+//! place where an option is chosen).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -47,6 +63,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::geometry::TORQUE_MAX;
+use super::options::{Commitment, OptionState};
 use super::*;
 use crate::app::{Agent, BatchPolicy, Expectations, Observation};
 use crate::traj::Scenario;
@@ -391,6 +408,10 @@ pub struct MlpWeights {
     pub inputs: usize,
     /// Dense layers; ReLU between them; the last gives one logit per controller primitive.
     pub layers: Vec<Layer>,
+    /// When a chosen primitive is given up ([`Commitment`]; absent in old files:
+    /// decide every step).
+    #[serde(default)]
+    pub commitment: Commitment,
     /// Free-form training record (iterations, data size, losses, command).
     #[serde(default)]
     pub meta: serde_json::Value,
@@ -444,12 +465,9 @@ impl FlatLayer {
 pub const DEFAULT_POLICY_PATH: &str = "models/pusher/policy.json";
 
 impl MlpWeights {
-    /// Where the default weights are looked up: `$ALPACA_PUSHER_POLICY`, else
-    /// `models/pusher/policy.json` under the current directory, else under the crate root.
+    /// Where the default weights are looked up: `models/pusher/policy.json` under
+    /// the current directory, else under the crate root.
     pub fn default_path() -> PathBuf {
-        if let Ok(p) = std::env::var("ALPACA_PUSHER_POLICY") {
-            return PathBuf::from(p);
-        }
         let local = PathBuf::from(DEFAULT_POLICY_PATH);
         if local.exists() {
             return local;
@@ -478,6 +496,7 @@ impl MlpWeights {
     }
 
     fn check(&self) -> Result<(), String> {
+        self.commitment.check()?;
         if self.inputs != N_FEATURES {
             return Err(format!(
                 "expects {} inputs, the policy computes {N_FEATURES}",
@@ -511,6 +530,7 @@ impl MlpWeights {
         MlpWeights {
             inputs,
             layers,
+            commitment: Commitment::default(),
             meta,
             flat: std::sync::OnceLock::new(),
         }
@@ -574,7 +594,46 @@ impl MlpWeights {
         argmax(&self.logits(f))
     }
 
-    /// Torques for one state and task: the chosen primitive's control law
+    /// The decision point: the primitive the network picks for one state and task
+    /// with `bias` added to its logits (the hook for [`Expectations`], see
+    /// [`expectation_bias`]; a strategy preference would add its offsets here too).
+    pub fn choose_with_bias(
+        &self,
+        state: &[f32],
+        task: &[f32],
+        bias: &[f32; N_PRIMITIVES],
+    ) -> usize {
+        let mut z = self.primitive_logits(state, task);
+        for (z, b) in z.iter_mut().zip(bias) {
+            *z += b;
+        }
+        argmax(&z).min(super::expert::CANDIDATES.len() - 1)
+    }
+
+    /// One step of the committed agent: updates the option memory `st` with `state`,
+    /// chooses a primitive (with `bias`) only at a decision point of
+    /// [`MlpWeights::commitment`], and applies the held primitive's control law
+    /// (no heap allocation). What [`MlpAgent`] and [`TchPolicy`] both run.
+    pub fn act_committed(
+        &self,
+        st: &mut OptionState,
+        state: &[f32],
+        task: &[f32],
+        bias: &[f32; N_PRIMITIVES],
+    ) -> [f32; 2] {
+        let k = st.step(&self.commitment, state, || {
+            self.choose_with_bias(state, task, bias)
+        });
+        let target = [
+            task.first().copied().unwrap_or(0.0),
+            task.get(1).copied().unwrap_or(0.0),
+        ];
+        let c = &super::expert::CANDIDATES[k.min(super::expert::CANDIDATES.len() - 1)];
+        super::expert::control(state, target, c)
+    }
+
+    /// Torques for one state and task of the *memoryless* policy (a decision at
+    /// this step, whatever the commitment): the chosen primitive's control law
     /// (no heap allocation).
     pub fn act(&self, state: &[f32], task: &[f32]) -> [f32; 2] {
         self.act_with_bias(state, task, &[0.0; N_PRIMITIVES])
@@ -638,23 +697,43 @@ pub fn argmax(v: &[f32]) -> usize {
     best
 }
 
-/// The trained MLP as a per-step [`Agent`] (deterministic, pure Rust, no heap
-/// allocation inside the forward).
+/// The trained MLP as a per-step [`Agent`] that commits to its picks
+/// ([`MlpWeights::act_committed`]; state: one [`OptionState`], cleared on
+/// `reset` and at step 0). Deterministic, pure Rust, no heap allocation inside the
+/// step but the returned `Vec`.
 pub struct MlpAgent {
     w: Arc<MlpWeights>,
+    state: OptionState,
 }
 
 impl MlpAgent {
     /// An agent over shared weights.
     pub fn new(w: Arc<MlpWeights>) -> Self {
-        MlpAgent { w }
+        MlpAgent {
+            w,
+            state: OptionState::default(),
+        }
+    }
+
+    /// The option memory (which primitive is held, for how long).
+    pub fn option_state(&self) -> &OptionState {
+        &self.state
     }
 }
 
 impl Agent for MlpAgent {
+    fn reset(&mut self, _scenario: &Scenario, _obs: &Observation) {
+        self.state = OptionState::default();
+    }
+
     fn act(&mut self, obs: &Observation, expect: &Expectations) -> Vec<f32> {
+        if obs.t == 0 {
+            self.state = OptionState::default();
+        }
         let bias = expectation_bias(expect);
-        self.w.act_with_bias(&obs.state, &obs.task, &bias).to_vec()
+        self.w
+            .act_committed(&mut self.state, &obs.state, &obs.task, &bias)
+            .to_vec()
     }
 }
 
@@ -688,9 +767,17 @@ pub fn features_tensor(states: &tch::Tensor, tasks: &tch::Tensor) -> tch::Tensor
         .to_device(dev)
 }
 
-/// The MLP on tensors: `act_batch([N,12], [N,2]) -> [N,2]` on the inputs' device.
+/// The agent on batches, for world-model forecasting: `act_batch([N,12], [N,2]) ->
+/// [N,2]` on the inputs' device, with one [`OptionState`] per sample (row `i` of
+/// every call is sample `i`; [`BatchPolicy::begin`] clears them and replays the
+/// observed history). Each row runs exactly the per-step agent's
+/// [`MlpWeights::act_committed`], so a sample fed the states of an episode gives
+/// that episode's actions. [`TchPolicy::logits`] runs the same network with
+/// libtorch matmuls on tensors (for batched analyses).
 pub struct TchPolicy {
     layers: Vec<(tch::Tensor, tch::Tensor)>,
+    w: Arc<MlpWeights>,
+    samples: std::sync::Mutex<Vec<OptionState>>,
 }
 
 impl TchPolicy {
@@ -709,7 +796,11 @@ impl TchPolicy {
                 )
             })
             .collect();
-        TchPolicy { layers }
+        TchPolicy {
+            layers,
+            w: Arc::new(w.clone()),
+            samples: std::sync::Mutex::new(Vec::new()),
+        }
     }
 }
 
@@ -733,54 +824,61 @@ impl TchPolicy {
 }
 
 impl BatchPolicy for TchPolicy {
+    fn begin(&self, n: usize, history: &[Vec<f32>], task: &[f32]) {
+        // Every sample starts from the same observed history: rebuild the option
+        // memory the agent would have after it, once, and copy it to all samples.
+        let mut st = OptionState::default();
+        for s in history.iter().filter(|s| s.len() >= STATE_DIM) {
+            self.w.act_committed(&mut st, s, task, &[0.0; N_PRIMITIVES]);
+        }
+        let mut g = match self.samples.lock() {
+            Ok(g) => g,
+            Err(p) => p.into_inner(),
+        };
+        g.clear();
+        g.resize(n, st);
+    }
+
     fn act_batch(&self, states: &tch::Tensor, tasks: &tch::Tensor) -> tch::Tensor {
         tch::no_grad(|| {
             let dev = states.device();
-            let x = self.logits(&features_tensor(
-                &states.to_kind(tch::Kind::Float),
-                &tasks.to_kind(tch::Kind::Float),
-            ));
-            // Output head on the CPU, exactly as the per-step agent: the arg-max
-            // primitive's control law.
-            let n = x.size().first().copied().unwrap_or(0);
-            let k = x.size().get(1).copied().unwrap_or(0) as usize;
-            let raw =
-                Vec::<f32>::try_from(x.to_device(tch::Device::Cpu).contiguous().flatten(0, -1))
-                    .unwrap_or_default();
-            let sv = Vec::<f32>::try_from(
-                states
-                    .to_device(tch::Device::Cpu)
-                    .to_kind(tch::Kind::Float)
-                    .contiguous()
-                    .flatten(0, -1),
-            )
-            .unwrap_or_default();
-            let tv = Vec::<f32>::try_from(
-                tasks
-                    .to_device(tch::Device::Cpu)
-                    .to_kind(tch::Kind::Float)
-                    .contiguous()
-                    .flatten(0, -1),
-            )
-            .unwrap_or_default();
-            let mut out = Vec::with_capacity(2 * n as usize);
-            for i in 0..n as usize {
+            let n = states.size().first().copied().unwrap_or(0).max(0) as usize;
+            let cpu = |t: &tch::Tensor| {
+                Vec::<f32>::try_from(
+                    t.to_device(tch::Device::Cpu)
+                        .to_kind(tch::Kind::Float)
+                        .contiguous()
+                        .flatten(0, -1),
+                )
+                .unwrap_or_default()
+            };
+            let (sv, tv) = (cpu(states), cpu(tasks));
+            let mut g = match self.samples.lock() {
+                Ok(g) => g,
+                Err(p) => p.into_inner(),
+            };
+            if g.len() != n {
+                // A batch of another size without `begin`: fresh samples.
+                g.clear();
+                g.resize(n, OptionState::default());
+            }
+            let mut out = Vec::with_capacity(2 * n);
+            for (i, st) in g.iter_mut().enumerate() {
                 match (
                     sv.get(i * STATE_DIM..(i + 1) * STATE_DIM),
                     tv.get(2 * i..2 * i + 2),
-                    raw.get(k * i..k * (i + 1)),
                 ) {
-                    (Some(st), Some(tk), Some(o)) => {
-                        let j = argmax(o).min(super::expert::CANDIDATES.len() - 1);
-                        let k = Symmetry::canonical_for(st).primitive(j);
-                        let c =
-                            &super::expert::CANDIDATES[k.min(super::expert::CANDIDATES.len() - 1)];
-                        out.extend_from_slice(&super::expert::control(st, [tk[0], tk[1]], c))
+                    // The same committed step as the per-step agent (pure-Rust
+                    // forward at decision points only: identical actions).
+                    (Some(s), Some(k)) => {
+                        out.extend_from_slice(&self.w.act_committed(st, s, k, &[0.0; N_PRIMITIVES]))
                     }
                     _ => out.extend_from_slice(&[0.0, 0.0]),
                 }
             }
-            tch::Tensor::from_slice(&out).reshape([n, 2]).to_device(dev)
+            tch::Tensor::from_slice(&out)
+                .reshape([n as i64, 2])
+                .to_device(dev)
         })
     }
 }

@@ -18,12 +18,13 @@ pub mod agent;
 pub mod expert;
 pub mod features;
 pub mod geometry;
+pub mod options;
 mod render;
 pub mod scenario;
 mod scene;
 mod sim;
 pub mod status;
-mod train;
+pub mod train;
 
 use std::sync::Arc;
 
@@ -195,7 +196,7 @@ impl Default for Pusher {
 
 impl Pusher {
     /// The application with its default agent weights (loaded lazily from
-    /// `models/pusher/policy.json`, or `$ALPACA_PUSHER_POLICY`).
+    /// `models/pusher/policy.json`).
     pub fn new() -> Self {
         Pusher {
             spec: spec(),

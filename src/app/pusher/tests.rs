@@ -4,6 +4,8 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use std::sync::Arc;
+
 use super::*;
 use crate::app::{EpisodeRequest, Expectations, run_episode};
 use crate::traj::Phase;
@@ -329,27 +331,154 @@ fn shipped_agent_loads_and_runs_deterministically() {
     }
 }
 
-#[test]
-fn batch_policy_matches_the_per_step_agent() {
-    let app = Pusher::new();
-    let w = app.weights().unwrap();
-    let bp = app.batch_policy().expect("the MLP is a batch policy");
-    let s = sample(4, 15, false);
-    let obs: Vec<Observation> = s
-        .iter()
-        .map(|s| app.initial_observation(s).unwrap())
-        .collect();
-    let states: Vec<f32> = obs.iter().flat_map(|o| o.state.clone()).collect();
-    let tasks: Vec<f32> = obs.iter().flat_map(|o| o.task.clone()).collect();
-    let st = tch::Tensor::from_slice(&states).reshape([4, STATE_DIM as i64]);
-    let tk = tch::Tensor::from_slice(&tasks).reshape([4, 2]);
-    let out = bp.act_batch(&st, &tk);
-    assert_eq!(out.size(), vec![4, 2]);
-    let got: Vec<f32> = Vec::<f32>::try_from(out.flatten(0, -1)).unwrap();
-    for (i, o) in obs.iter().enumerate() {
-        let want = w.act(&o.state, &o.task);
-        assert!((got[2 * i] - want[0]).abs() < 1e-4 && (got[2 * i + 1] - want[1]).abs() < 1e-4);
+/// One episode of the committed agent over weights `w`: its states, actions, task.
+struct Ep {
+    states: Vec<Vec<f32>>,
+    actions: Vec<Vec<f32>>,
+    task: Vec<f32>,
+}
+
+fn episode_with(w: &Arc<MlpWeights>, sc: &Scenario) -> Ep {
+    let mut sim = PusherSim::new();
+    let mut obs = sim.reset(sc).unwrap();
+    let mut agent = MlpAgent::new(w.clone());
+    agent.reset(sc, &obs);
+    let mut ep = Ep {
+        states: vec![obs.state.clone()],
+        actions: Vec::new(),
+        task: obs.task.clone(),
+    };
+    loop {
+        let a = agent.act(&obs, &Expectations::default());
+        let r = sim.step(&a);
+        ep.actions.push(a);
+        ep.states.push(r.obs.state.clone());
+        obs = r.obs;
+        if r.done.is_some() {
+            return ep;
+        }
     }
+}
+
+/// A copy of the shipped weights with the experiments' commitment rule.
+fn committed_weights() -> Arc<MlpWeights> {
+    let mut w = (*Pusher::new().weights().unwrap()).clone();
+    w.commitment = train::COMMITTED;
+    Arc::new(w)
+}
+
+/// Feeds `bp` the states of `episodes` in lock-step (row `i` = episode `i`, a
+/// finished episode repeats its last state) after `begin` with the first episode's
+/// first `skip` states as history; returns each row's actions from step `skip` on.
+fn batch_actions(bp: &dyn BatchPolicy, episodes: &[&Ep], skip: usize) -> Vec<Vec<Vec<f32>>> {
+    let n = episodes.len();
+    bp.begin(n, &episodes[0].states[..skip], &episodes[0].task);
+    let len = episodes.iter().map(|e| e.actions.len()).max().unwrap();
+    let mut out = vec![Vec::new(); n];
+    for t in skip..len {
+        let states: Vec<f32> = episodes
+            .iter()
+            .flat_map(|e| e.states[t.min(e.states.len() - 1)].clone())
+            .collect();
+        let tasks: Vec<f32> = episodes.iter().flat_map(|e| e.task.clone()).collect();
+        let st = tch::Tensor::from_slice(&states).reshape([n as i64, STATE_DIM as i64]);
+        let tk = tch::Tensor::from_slice(&tasks).reshape([n as i64, 2]);
+        let a = Vec::<f32>::try_from(bp.act_batch(&st, &tk).flatten(0, -1)).unwrap();
+        for (i, e) in episodes.iter().enumerate() {
+            if t < e.actions.len() {
+                out[i].push(a[2 * i..2 * i + 2].to_vec());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn batch_policy_carries_each_samples_option_like_the_per_step_agent() {
+    // Agent episodes fed row by row to the batched policy: every row must give
+    // exactly the actions the per-step agent took — for the shipped weights and for
+    // a committed copy (options held over several steps).
+    let scenarios = sample(3, 15, false);
+    let app = Pusher::new();
+    let shipped = app.weights().unwrap();
+    let committed = committed_weights();
+    for (w, bp) in [
+        (
+            shipped,
+            app.batch_policy().expect("the agent is a batch policy"),
+        ),
+        (
+            committed.clone(),
+            Box::new(TchPolicy::new(&committed)) as Box<dyn BatchPolicy>,
+        ),
+    ] {
+        let eps: Vec<Ep> = scenarios.iter().map(|s| episode_with(&w, s)).collect();
+        let refs: Vec<&Ep> = eps.iter().collect();
+        let got = batch_actions(bp.as_ref(), &refs, 0);
+        for (e, g) in eps.iter().zip(&got) {
+            assert!(e.actions.len() > 10);
+            assert_eq!(&e.actions, g);
+        }
+        // A forecast from step k: `begin` rebuilds the option memory from the
+        // history, so the batched agent goes on exactly as the episode did.
+        let k = eps[0].actions.len() / 2;
+        let got = batch_actions(bp.as_ref(), &[&eps[0]], k);
+        assert_eq!(&eps[0].actions[k..], &got[0][..]);
+    }
+    // The memory matters for the committed agent: started afresh at step k (a
+    // decision at once) it does not always repeat the episode's actions.
+    let mut repeats = Vec::new();
+    for sc in &scenarios {
+        let e = episode_with(&committed, sc);
+        for k in (1..e.actions.len()).step_by(3) {
+            let mut st = options::OptionState::default();
+            repeats.push(e.states[k..].iter().zip(&e.actions[k..]).all(|(s, a)| {
+                committed
+                    .act_committed(&mut st, s, &e.task, &[0.0; agent::N_PRIMITIVES])
+                    .to_vec()
+                    == *a
+            }));
+        }
+    }
+    assert!(repeats.iter().any(|r| !r), "memory never mattered");
+}
+
+#[test]
+fn the_committed_agent_decides_only_at_its_decision_points() {
+    // The shipped weights carry the shipped rule (decide every step).
+    assert_eq!(
+        Pusher::new().weights().unwrap().commitment,
+        train::SHIPPED_COMMITMENT
+    );
+    let w = committed_weights();
+    let sc = sample(1, 21, false).remove(0);
+    let mut sim = PusherSim::new();
+    let mut obs = sim.reset(&sc).unwrap();
+    let mut agent = MlpAgent::new(w.clone());
+    agent.reset(&sc, &obs);
+    let (mut decisions, mut steps, mut longest, mut held) = (0, 0, 0, 0);
+    loop {
+        let a = agent.act(&obs, &Expectations::default());
+        let st = *agent.option_state();
+        assert!(st.option.is_some());
+        if st.timer == 1 {
+            decisions += 1;
+            held = 0;
+        }
+        held += 1;
+        longest = longest.max(held);
+        steps += 1;
+        let r = sim.step(&a);
+        obs = r.obs;
+        if r.done.is_some() {
+            break;
+        }
+    }
+    assert!(
+        decisions >= 2 && decisions < steps,
+        "{decisions} decisions in {steps} steps"
+    );
+    assert!(longest <= usize::from(w.commitment.hold));
 }
 
 #[test]

@@ -1,32 +1,57 @@
 //! `alpaca train-agent --app pusher`: distils the MPC expert ([`super::expert`])
 //! into the MLP policy ([`super::agent::MlpWeights`]) by DAgger with cost-sensitive
-//! labels.
+//! labels, at the *decision points* of the agent's commitment rule
+//! ([`super::options::Commitment`], stored with the weights).
 //!
-//! Round 0 rolls the expert out on fresh scenarios and records, at every visited state,
-//! the policy features and the MPC rollout cost of *every* controller primitive (not
-//! only the expert's pick). Each later round rolls out a β-mixture of the expert and
-//! the current MLP (β halves every round, 0 in the last), relabels every visited state
-//! with the costs planned from that exact simulator state, aggregates the data and
-//! continues training. The loss is the expected regret under the network's softmax
-//! (cost of a primitive minus the best, over τ = 0.03) plus 0.2 × the cross-entropy to
-//! the soft targets `softmax(−(cost − min cost)/τ)`: near-equal primitives share the
-//! probability, states where a wrong pick is costly weigh most. After each round the
-//! MLP is scored on 300 held-out scenarios; the best round's weights are written (JSON,
-//! after every round that improves on the best, so an interrupted run leaves its best
-//! policy so far) with the training record in `meta` (per round: imitation regret /
-//! near-optimal share / agreement on the *new* states before fitting them, and on the
-//! training set). Labels and features are in the policy's canonical frame
-//! ([`super::agent::Symmetry`]: each state's costs are permuted like its mirrored
-//! primitives). Rollouts and relabelling run on rayon (`--threads`) with the pure-Rust
-//! MLP; only the gradient steps use libtorch (one thread). Defaults (10 rounds × 300
-//! episodes, 60 epochs, 256 hidden units) are what produced the shipped
-//! `models/pusher/policy.json`: `alpaca train-agent --app pusher --threads 2` (seed 0)
-//! took 1556 s on the shared 2-core machine, 270 k labelled states; held-out success
-//! per round 49, 47, 58, 64, 64, 66, 68, 70, 72, 70% (round 8 is shipped). Each round's
-//! record also has the share of *acceptable* picks (regret ≤ 0.15: the expert picking
-//! at random among those still succeeds in 97.5%): about 97% on the training set but
-//! 77–84% on the states a round visits before it is fitted to them — that gap is what
-//! keeps the agent below the expert.
+//! Round 0 rolls out the expert picking an option at each decision point (and
+//! holding it in between) on fresh scenarios and records, at every decision
+//! point, the policy features and the MPC rollout cost of *every* controller
+//! primitive (not only the expert's pick). Each later round rolls out a β-mixture
+//! (at each decision the expert's pick with probability β, else the current MLP's;
+//! β halves every round, 0 in the last), relabels every decision state with the
+//! costs planned from that exact simulator state, aggregates the data and
+//! continues training. With the shipped rule ([`SHIPPED_COMMITMENT`]: decide every
+//! step) every visited state is a decision point, and this is exactly the earlier
+//! memoryless distillation. The loss is the expected regret under the network's
+//! softmax (cost of a primitive minus the best, over τ = 0.03) plus 0.2 × the
+//! cross-entropy to the soft targets `softmax(−(cost − min cost)/τ)`: near-equal
+//! primitives share the probability, states where a wrong pick is costly weigh
+//! most. After each round the MLP (with its commitment) is scored on 300 held-out
+//! scenarios; the best round's weights are written (JSON, after every round that
+//! improves on the best, so an interrupted run leaves its best policy so far) with
+//! the training record in `meta`. Labels and features are in the policy's
+//! canonical frame ([`super::agent::Symmetry`]). Rollouts and relabelling run on
+//! rayon (`--threads`; the result does not depend on the thread count) with the
+//! pure-Rust MLP; only the gradient steps use libtorch (one thread). The settings
+//! that were `$ALPACA_PUSHER_*` environment variables are the typed
+//! [`TrainConfig`] (hidden width, cross-entropy weight, commitment rule, held-out
+//! size, where to dump each round's labelled states); `alpaca train-agent` uses
+//! its defaults. Defaults (10 rounds × 300 episodes, 60 epochs, 256 hidden units,
+//! decide every step) are what produced the shipped `models/pusher/policy.json`:
+//! `alpaca train-agent --app pusher --threads 2` (seed 0) took 1556 s on the
+//! shared 2-core machine, 270 k labelled states; held-out success per round 49,
+//! 47, 58, 64, 64, 66, 68, 70, 72, 70% (round 8 is shipped). (That run predates the
+//! commitment code; with the shipped rule the code path is the same step for step.)
+//!
+//! **Committed options (issue 20; measured, not shipped).** The MPC expert
+//! picking only at decision points of a commitment rule stays strong —
+//! `cargo run --release --example pusher_options -- expert 100 2026 RULE`: hold 4
+//! steps 93%; 8 steps 88%, ending also on release 92%, and on a 0.3 m/s velocity
+//! jump 95%, and on touch 97% (about 11 decisions per episode); 12 steps with
+//! release 93%, with release and jump 94%; 20 steps with release 79%; 10 steps with
+//! jump 96%. But the distilled network does not gain from it: the shipped
+//! (memoryless) weights held by a rule (`pusher_options -- agent
+//! models/pusher/policy.json 300 2026 RULE`) give 73.7% deciding every step, 69.0 /
+//! 66.0 / 61.0% holding 2 / 3 / 4 steps, 70.0% / 66.7% with 3 / 6 steps and all
+//! three events; and DAgger at decision points (`pusher_options -- train OUT 5 600
+//! 30 hold=8,release=1,touch=1,impact=0.3`) scored 52.7, 59.0, 58.3, 61.7% held out
+//! in rounds 0–3 (6.5 k, 9.3 k, 10.9 k, 10.5 k new labels; stopped), about where
+//! the memoryless run was after as many rounds with three times the labels; with
+//! 4-step holds (500 episodes a round) 52.0, 51.3% in rounds 0–1 (stopped when the
+//! shared machine's load reached 19). So a committed agent is supported end to end
+//! (the rule travels in the weights; [`super::agent::TchPolicy`] carries each
+//! forecast sample's option) but the shipped rule stays "decide every step" until
+//! a committed network is trained that beats the memoryless one.
 //!
 //! Findings (recorded so they are not re-tried blindly): the expert's horizon is
 //! what mattered most. With 10-step (0.5 s) rollouts the expert reached 77–85% and
@@ -51,9 +76,9 @@
 //! the expert's 4%).
 //!
 //! Where the gap is (fifth stop; `examples/pusher_diag.rs`, and
-//! `scripts/pusher_offline_fit.py` on the states `$ALPACA_PUSHER_DUMP_DIR` makes
-//! `alpaca train-agent --app pusher --iterations 7` write — its rounds 0–5 reproduce
-//! the shipped run's record exactly). (1) The agent's failures are mostly recoverable
+//! `scripts/pusher_offline_fit.py` on the states a 7-round run wrote with what is
+//! now [`TrainConfig::dump_dir`] — its rounds 0–5 reproduce the shipped run's
+//! record exactly). (1) The agent's failures are mostly recoverable
 //! states it mishandles, not traps: `pusher_diag rescue 300 4242` — the agent alone
 //! succeeds in 203/300 episodes; the expert taking over at step 40, 80 or 120 succeeds
 //! in 271, 247, 243 (75, 48, 41 of the agent's 97 failures turned round). Traced
@@ -85,13 +110,13 @@
 //! Labels under the policy's own continuation (AggreVaTe-style; the rescue figures
 //! above say the agent's trouble is how it goes on, so score each primitive by a
 //! rollout that holds it for 5 steps and then follows the previous round's MLP for
-//! the other 15): `ALPACA_PUSHER_LEAD_STEPS=5 alpaca train-agent --app pusher
-//! --threads 2` gave held-out success 49, 64, 64, 61, 62, 64, 62, 63% in rounds 0–7
+//! the other 15; experiment code since removed, it was `$ALPACA_PUSHER_LEAD_STEPS=5`)
+//! gave held-out success 49, 64, 64, 61, 62, 64, 62, 63% in rounds 0–7
 //! (stopped; ≈ 170 s of labelling per round against ≈ 60 s) against the shipped
 //! run's 49, 47, 58, 64, 64, 66, 68, 70%: much faster at first, a lower plateau.
-//! So the default stays 0 (hold each primitive for the whole horizon).
+//! So the labels hold each primitive for the whole horizon.
 //!
-//! Setting `$ALPACA_PUSHER_DUMP_DIR` writes each round's labelled states to
+//! Setting [`TrainConfig::dump_dir`] writes each round's labelled states to
 //! `DIR/round{k}.bin` (see `dump_round`) for such offline studies.
 
 use std::path::PathBuf;
@@ -105,18 +130,10 @@ use serde_json::json;
 use tch::nn::{self, Module, OptimizerConfig};
 
 use super::agent::{Layer, MlpWeights, N_FEATURES, N_PRIMITIVES, Symmetry, features};
-use super::expert::{CANDIDATES, Planner, control, rollout_cost};
+use super::expert::{CANDIDATES, Planner, control};
+use super::options::{Commitment, OptionState};
 use super::*;
 use crate::app::{Simulator, TrainOptions};
-
-/// Hidden width (experiment knob: `$ALPACA_PUSHER_HIDDEN`, default 256).
-fn hidden() -> i64 {
-    std::env::var("ALPACA_PUSHER_HIDDEN")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .filter(|h| (8..=512).contains(h))
-        .unwrap_or(256)
-}
 
 /// Rollout costs above this are clipped in the labels (all equally bad).
 const COST_CLIP: f32 = 2.0;
@@ -125,9 +142,57 @@ const TAU: f32 = 0.03;
 /// A choice whose rollout cost is within this of the best counts as near-optimal.
 const NEAR_OPTIMAL: f32 = 0.02;
 
+/// The commitment the shipped agent is trained with (see [`super::options`]).
+pub const SHIPPED_COMMITMENT: Commitment = Commitment {
+    hold: 1,
+    end_on_release: false,
+    end_on_touch: false,
+    impact_speed: 0.0,
+};
+
+/// The commitment rule of the experiments with a committed agent (see the module
+/// docs): hold a pick for at most 4 steps, end it when the hand touches or lets go
+/// of the ball or the ball's velocity jumps by 0.3 m/s.
+pub const COMMITTED: Commitment = Commitment {
+    hold: 4,
+    end_on_release: true,
+    end_on_touch: true,
+    impact_speed: 0.3,
+};
+
+/// Typed training settings beyond [`TrainOptions`] (the former `$ALPACA_PUSHER_*`
+/// experiment knobs); [`TrainConfig::default`] is what `alpaca train-agent --app
+/// pusher` uses.
+#[derive(Clone, Debug)]
+pub struct TrainConfig {
+    /// Width of the two hidden layers.
+    pub hidden: i64,
+    /// Weight of the cross-entropy term next to the expected regret.
+    pub ce_weight: f64,
+    /// When the agent's options end (written into the weights).
+    pub commitment: Commitment,
+    /// Held-out scenarios scored after every round (at most ten per training episode).
+    pub held_out: usize,
+    /// Where each round's labelled states are written (`round{k}.bin`, see
+    /// [`dump_round`]), for offline studies; `None` = nowhere.
+    pub dump_dir: Option<PathBuf>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            hidden: 256,
+            ce_weight: 0.2,
+            commitment: SHIPPED_COMMITMENT,
+            held_out: 300,
+            dump_dir: None,
+        }
+    }
+}
+
 /// One labelled sample: policy features, every primitive's rollout cost (clipped),
 /// and the index the expert chose.
-type Sample = ([f32; N_FEATURES], [f32; N_PRIMITIVES], i64);
+pub type Sample = ([f32; N_FEATURES], [f32; N_PRIMITIVES], i64);
 
 /// Soft target of one sample: the softmax of minus the rollout costs over [`TAU`]
 /// (near-equal primitives share the probability; a clearly better one takes it).
@@ -149,30 +214,6 @@ fn soft_target(costs: &[f32; N_PRIMITIVES]) -> [f32; N_PRIMITIVES] {
 fn regrets(costs: &[f32; N_PRIMITIVES]) -> [f32; N_PRIMITIVES] {
     let m = costs.iter().copied().fold(f32::INFINITY, f32::min);
     costs.map(|c| c - m)
-}
-
-/// Default of [`lead_steps`] (0: the labels hold each primitive for the whole
-/// horizon, as the expert plans).
-const DEFAULT_LEAD_STEPS: usize = 0;
-
-/// Steps each primitive is held in a label's rollout before the current MLP takes
-/// over, from round 1 on (experiment knob: `$ALPACA_PUSHER_LEAD_STEPS`, default
-/// [`DEFAULT_LEAD_STEPS`]; `None` = hold the primitive for the whole horizon).
-fn lead_steps() -> Option<usize> {
-    let m = std::env::var("ALPACA_PUSHER_LEAD_STEPS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(DEFAULT_LEAD_STEPS);
-    (m > 0).then_some(m)
-}
-
-/// Weight of the cross-entropy term next to the expected regret (experiment knob:
-/// `$ALPACA_PUSHER_CE_WEIGHT`, default 0.2).
-fn ce_weight() -> f64 {
-    std::env::var("ALPACA_PUSHER_CE_WEIGHT")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(0.2)
 }
 
 /// A choice whose rollout cost is within this of the best is *acceptable*: the
@@ -197,79 +238,79 @@ fn imitation(w: &MlpWeights, data: &[Sample]) -> (f64, f64, f64, f64) {
     (regret / n, near as f64 / n, agree as f64 / n, ok as f64 / n)
 }
 
-/// Rolls one episode out, labelling every visited state with the expert's action.
-/// `policy`: `None` = expert only; `Some((w, beta))` = take the expert's action with
-/// probability β, else the MLP's. With `lead = Some(m)` and a policy, each
-/// primitive's label cost is that of a rollout holding it for `m` steps and then
-/// following the MLP (the policy's own continuation) for the rest of the horizon.
-fn rollout(
+/// Who picks the option at a decision point of a training rollout.
+#[derive(Clone, Copy)]
+pub enum Picker<'a> {
+    /// The MPC expert (its plan from the simulator state).
+    Expert,
+    /// The expert with probability β, else the MLP.
+    Mixture(&'a MlpWeights, f32),
+}
+
+/// Rolls one episode out with the committed agent (options ending by `rule`),
+/// the options picked by `picker`; at every decision point (only there) labels the
+/// state with every primitive's rollout cost from that exact simulator state
+/// (the expert holds each for its horizon). Returns the samples, whether the
+/// episode succeeded and its number of control steps.
+pub fn rollout(
     scenario: &Scenario,
-    policy: Option<(&MlpWeights, f32)>,
+    picker: Picker<'_>,
+    rule: &Commitment,
     seed: u64,
-    lead: Option<usize>,
-) -> (Vec<Sample>, bool) {
+) -> (Vec<Sample>, bool, usize) {
     let mut sim = PusherSim::new();
     let mut planner = Planner::default();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut out = Vec::with_capacity(HORIZON);
+    let mut out = Vec::new();
     let Ok(obs) = sim.reset(scenario) else {
-        return (out, false);
+        return (out, false, 0);
     };
     let task = obs.task;
+    let target = [task[0], task[1]];
     let mut ev = Vec::new();
     let mut costs = Vec::new();
-    let mut scratch = PusherSim::new();
-    loop {
+    let mut st = OptionState::default();
+    for t in 0.. {
         let s = *sim.state();
-        let k = planner.plan_costs(&sim, &mut costs);
-        let expert = control(&s, [task[0], task[1]], &CANDIDATES[k]);
-        if let (Some(m), Some((w, _))) = (lead, policy) {
-            // Costs under the agent's own continuation: primitive j for the first
-            // m steps, then the current MLP for the rest of the horizon.
-            let target = [task[0], task[1]];
-            for (j, cj) in costs.iter_mut().enumerate() {
-                *cj = rollout_cost(&mut scratch, &sim, planner.horizon, &mut ev, |h, st| {
-                    if h < m {
-                        control(st, target, &CANDIDATES[j])
-                    } else {
-                        w.act(st, &task)
-                    }
-                });
+        let choice = st.due(rule, &s).then(|| {
+            let k = planner.plan_costs(&sim, &mut costs);
+            // Labels in the network's canonical frame (see `Symmetry`).
+            let sym = Symmetry::canonical_for(&s);
+            let mut label = [0.0f32; N_PRIMITIVES];
+            for (j, l) in label.iter_mut().enumerate() {
+                *l = costs
+                    .get(sym.primitive(j))
+                    .copied()
+                    .unwrap_or(COST_CLIP)
+                    .clamp(-1.0, COST_CLIP);
             }
-        }
-        // Labels in the network's canonical frame (see `Symmetry`).
-        let sym = Symmetry::canonical_for(&s);
-        let mut label = [0.0f32; N_PRIMITIVES];
-        for (j, l) in label.iter_mut().enumerate() {
-            *l = costs
-                .get(sym.primitive(j))
-                .copied()
-                .unwrap_or(COST_CLIP)
-                .clamp(-1.0, COST_CLIP);
-        }
-        out.push((features(&s, &task), label, sym.primitive(k) as i64));
-        let a = match policy {
-            Some((w, beta)) if rng.random::<f32>() >= beta => w.act(&s, &task),
-            _ => expert,
-        };
+            out.push((features(&s, &task), label, sym.primitive(k) as i64));
+            match picker {
+                Picker::Mixture(w, beta) if rng.random::<f32>() >= beta => w.choose(&s, &task),
+                _ => k,
+            }
+        });
+        let k = st.hold(choice);
+        let a = control(&s, target, &CANDIDATES[k]);
         ev.clear();
-        let (_, done) = sim.step_into(&a, &mut ev);
-        if let Some(o) = done {
-            return (out, o.success);
+        if let (_, Some(o)) = sim.step_into(&a, &mut ev) {
+            return (out, o.success, t + 1);
         }
     }
+    (out, false, HORIZON)
 }
 
-/// Success rate of the MLP on scenarios (pure-Rust forward, rayon).
-fn score(w: &MlpWeights, scenarios: &[Scenario]) -> f64 {
+/// Success rate of the committed MLP agent on scenarios (pure-Rust forward, rayon).
+pub fn score(w: &MlpWeights, scenarios: &[Scenario]) -> f64 {
     let ok: usize = scenarios
         .par_iter()
         .map(|s| {
             let mut sim = PusherSim::new();
             let Ok(obs) = sim.reset(s) else { return 0 };
             let mut ev = Vec::new();
+            let mut st = OptionState::default();
             loop {
-                let a = w.act(sim.state(), &obs.task);
+                let a = w.act_committed(&mut st, sim.state(), &obs.task, &[0.0; N_PRIMITIVES]);
                 ev.clear();
                 if let (_, Some(o)) = sim.step_into(&a, &mut ev) {
                     return o.success as usize;
@@ -280,31 +321,26 @@ fn score(w: &MlpWeights, scenarios: &[Scenario]) -> f64 {
     ok as f64 / scenarios.len().max(1) as f64
 }
 
-fn net(root: &nn::Path) -> nn::Sequential {
+fn net(root: &nn::Path, hidden: i64) -> nn::Sequential {
     nn::seq()
         .add(nn::linear(
             root / "l0",
             N_FEATURES as i64,
-            hidden(),
+            hidden,
             Default::default(),
         ))
         .add_fn(|x| x.relu())
-        .add(nn::linear(
-            root / "l1",
-            hidden(),
-            hidden(),
-            Default::default(),
-        ))
+        .add(nn::linear(root / "l1", hidden, hidden, Default::default()))
         .add_fn(|x| x.relu())
         .add(nn::linear(
             root / "l2",
-            hidden(),
+            hidden,
             CANDIDATES.len() as i64,
             Default::default(),
         ))
 }
 
-fn export(vs: &nn::VarStore, meta: serde_json::Value) -> Result<MlpWeights, AppError> {
+fn export(vs: &nn::VarStore, rule: Commitment) -> Result<MlpWeights, AppError> {
     let vars = vs.variables();
     let mut layers = Vec::new();
     for i in 0..3 {
@@ -325,32 +361,25 @@ fn export(vs: &nn::VarStore, meta: serde_json::Value) -> Result<MlpWeights, AppE
             b: bias,
         });
     }
-    Ok(MlpWeights::new(N_FEATURES, layers, meta))
+    let mut w = MlpWeights::new(N_FEATURES, layers, json!({}));
+    w.commitment = rule;
+    Ok(w)
 }
 
-fn sample_n(n: usize, seed: u64) -> Result<Vec<Scenario>, AppError> {
+/// `n` scenarios of the default range from `seed`.
+pub fn sample_n(n: usize, seed: u64) -> Result<Vec<Scenario>, AppError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n)
         .map(|_| scenario::sample(&mut rng, &ScenarioRange::default(), false))
         .collect()
 }
 
-/// Where each round's newly labelled states are written, if anywhere
-/// (`$ALPACA_PUSHER_DUMP_DIR`, created if missing): for offline studies of the
-/// distillation, e.g. `scripts/pusher_offline_fit.py`.
-fn dump_dir() -> Result<Option<PathBuf>, AppError> {
-    let Some(dir) = std::env::var_os("ALPACA_PUSHER_DUMP_DIR").map(PathBuf::from) else {
-        return Ok(None);
-    };
-    std::fs::create_dir_all(&dir)
-        .map_err(|e| AppError::Internal(format!("{}: {e}", dir.display())))?;
-    Ok(Some(dir))
-}
-
 /// Writes `round{it}.bin`: one row per labelled state, little-endian float32:
 /// the [`N_FEATURES`] features, the [`N_PRIMITIVES`] clipped rollout costs and the
 /// expert's pick (all in the canonical frame of [`Symmetry`]).
 fn dump_round(dir: &std::path::Path, it: usize, samples: &[Sample]) -> Result<(), AppError> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| AppError::Internal(format!("{}: {e}", dir.display())))?;
     let mut buf = Vec::with_capacity(samples.len() * (N_FEATURES + N_PRIMITIVES + 1) * 4);
     for (f, c, k) in samples {
         for x in f.iter().chain(c).copied().chain([*k as f32]) {
@@ -361,30 +390,38 @@ fn dump_round(dir: &std::path::Path, it: usize, samples: &[Sample]) -> Result<()
     std::fs::write(&path, buf).map_err(|e| AppError::Internal(format!("{}: {e}", path.display())))
 }
 
-/// Runs the training; see the module docs. Returns the training record.
+/// Default DAgger rounds.
+pub const DEFAULT_ITERATIONS: usize = 10;
+/// Default episodes per round.
+pub const DEFAULT_EPISODES: usize = 300;
+/// Default gradient epochs per round.
+pub const DEFAULT_EPOCHS: usize = 60;
+
+/// Runs the training with [`TrainConfig::default`]; see the module docs. Returns
+/// the training record.
 pub fn train(opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
-    train_with(opts, lead_steps())
+    train_with(opts, &TrainConfig::default())
 }
 
-/// [`train`] with the labels' lead steps given (see [`rollout`]).
-fn train_with(opts: &TrainOptions, lead: Option<usize>) -> Result<serde_json::Value, AppError> {
-    let iterations = if opts.iterations == 0 {
-        10
-    } else {
-        opts.iterations
-    };
-    let episodes = if opts.episodes == 0 {
-        300
-    } else {
-        opts.episodes
-    };
-    let epochs = if opts.epochs == 0 { 60 } else { opts.epochs };
+/// [`train`] with explicit [`TrainConfig`] settings.
+pub fn train_with(opts: &TrainOptions, cfg: &TrainConfig) -> Result<serde_json::Value, AppError> {
+    let or = |v: usize, d: usize| if v == 0 { d } else { v };
+    let iterations = or(opts.iterations, DEFAULT_ITERATIONS);
+    let episodes = or(opts.episodes, DEFAULT_EPISODES);
+    let epochs = or(opts.epochs, DEFAULT_EPOCHS);
     if N_PRIMITIVES != CANDIDATES.len() {
         return Err(AppError::Internal(format!(
             "{N_PRIMITIVES} outputs for {} primitives",
             CANDIDATES.len()
         )));
     }
+    cfg.commitment
+        .check()
+        .map_err(|m| AppError::field("commitment", m))?;
+    if !(8..=super::agent::MAX_WIDTH as i64).contains(&cfg.hidden) {
+        return Err(AppError::field("hidden", "must be in 8..=512"));
+    }
+    let rule = cfg.commitment;
     let out = opts
         .out
         .clone()
@@ -396,11 +433,9 @@ fn train_with(opts: &TrainOptions, lead: Option<usize>) -> Result<serde_json::Va
     tch::set_num_threads(1);
     tch::manual_seed(opts.seed as i64);
     let t0 = Instant::now();
-    let dump = dump_dir()?;
-    // 300 held-out scenarios (fewer for tiny runs: ten per training episode).
-    let held_out = sample_n(300.min(10 * episodes), opts.seed ^ 0xdead_beef)?;
+    let held_out = sample_n(cfg.held_out.min(10 * episodes), opts.seed ^ 0xdead_beef)?;
     let vs = nn::VarStore::new(tch::Device::Cpu);
-    let model = net(&vs.root());
+    let model = net(&vs.root(), cfg.hidden);
     let mut opt = nn::Adam::default()
         .build(&vs, 1e-3)
         .map_err(|e| AppError::Internal(e.to_string()))?;
@@ -411,17 +446,19 @@ fn train_with(opts: &TrainOptions, lead: Option<usize>) -> Result<serde_json::Va
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let n_held = held_out.len();
     let record = |held: f64, rounds: &[serde_json::Value]| {
-        training_record(
-            opts,
-            iterations,
-            episodes,
-            epochs,
-            held,
-            n_held,
-            rounds,
-            t0.elapsed().as_secs_f64(),
-            lead,
-        )
+        json!({
+            "command": format!("alpaca train-agent --app pusher --seed {} --iterations {iterations} --episodes {episodes} --epochs {epochs}", opts.seed),
+            "method": "DAgger at the decision points of a committed-option agent: the MLP picks one of the MPC expert's controller primitives, the agent holds it until the commitment rule ends it; labels are every primitive's rollout cost from the exact simulator state (expected regret under the softmax + ce_weight x cross-entropy to softmax(-(cost - min cost)/tau)); arg-max at run time",
+            "commitment": rule,
+            "tau": TAU,
+            "hidden": [cfg.hidden, cfg.hidden],
+            "ce_weight": cfg.ce_weight,
+            "features": N_FEATURES,
+            "best_held_out_success": held,
+            "held_out_scenarios": n_held,
+            "rounds": rounds,
+            "seconds": t0.elapsed().as_secs_f64().round(),
+        })
     };
     for it in 0..iterations {
         let scenarios = sample_n(episodes, opts.seed.wrapping_add(1000 * (it as u64 + 1)))?;
@@ -433,38 +470,34 @@ fn train_with(opts: &TrainOptions, lead: Option<usize>) -> Result<serde_json::Va
         let w = current.clone();
         let seeds: Vec<u64> = (0..scenarios.len()).map(|_| rng.random()).collect();
         let t_roll = Instant::now();
-        let results: Vec<(Vec<Sample>, bool)> = pool.install(|| {
+        let results: Vec<(Vec<Sample>, bool, usize)> = pool.install(|| {
             scenarios
                 .par_iter()
                 .zip(&seeds)
                 .map(|(s, &seed)| {
-                    rollout(
-                        s,
-                        if it == 0 {
-                            None
-                        } else {
-                            w.as_deref().map(|w| (w, beta))
-                        },
-                        seed,
-                        lead,
-                    )
+                    let picker = match (it, w.as_deref()) {
+                        (0, _) | (_, None) => Picker::Expert,
+                        (_, Some(w)) => Picker::Mixture(w, beta),
+                    };
+                    rollout(s, picker, &rule, seed)
                 })
                 .collect()
         });
         let rollout_success =
             results.iter().filter(|r| r.1).count() as f64 / results.len().max(1) as f64;
+        let steps: usize = results.iter().map(|r| r.2).sum();
         let fresh: Vec<Sample> = results.into_iter().flat_map(|r| r.0).collect();
         let new = fresh.len();
-        // Imitation quality of the current network on the states it (with the
-        // expert) just visited, before it trains on them: an honest held-out figure.
+        // Imitation quality of the current network on the decision states it (with
+        // the expert) just visited, before it trains on them: an honest held-out figure.
         let before = current.as_deref().map(|w| imitation(w, &fresh));
-        if let Some(dir) = &dump {
+        if let Some(dir) = &cfg.dump_dir {
             dump_round(dir, it, &fresh)?;
         }
         data.extend(fresh);
         let roll_s = t_roll.elapsed().as_secs_f64();
 
-        // Gradient steps on the aggregate: cross-entropy against the soft targets.
+        // Gradient steps on the aggregate.
         let t_fit = Instant::now();
         let n = data.len() as i64;
         let x: Vec<f32> = data.iter().flat_map(|d| d.0).collect();
@@ -473,7 +506,6 @@ fn train_with(opts: &TrainOptions, lead: Option<usize>) -> Result<serde_json::Va
         let ys = tch::Tensor::from_slice(&y).reshape([n, N_PRIMITIVES as i64]);
         let r: Vec<f32> = data.iter().flat_map(|d| regrets(&d.1)).collect();
         let rs = tch::Tensor::from_slice(&r).reshape([n, N_PRIMITIVES as i64]);
-        let ce_w = ce_weight();
         let mut last_loss = 0.0;
         for epoch in 0..epochs {
             // Step the learning rate down over the last third of each round.
@@ -497,7 +529,7 @@ fn train_with(opts: &TrainOptions, lead: Option<usize>) -> Result<serde_json::Va
                 let ce = -(ys.index_select(0, &idx) * logp)
                     .sum_dim_intlist(1, false, tch::Kind::Float)
                     .mean(tch::Kind::Float);
-                let loss = expected_regret + ce * ce_w;
+                let loss = expected_regret + ce * cfg.ce_weight;
                 opt.backward_step(&loss);
                 total += loss.double_value(&[]);
                 batches += 1;
@@ -505,12 +537,13 @@ fn train_with(opts: &TrainOptions, lead: Option<usize>) -> Result<serde_json::Va
             last_loss = total / batches.max(1) as f64;
         }
         let fit_s = t_fit.elapsed().as_secs_f64();
-        let weights = export(&vs, json!({}))?;
+        let weights = export(&vs, rule)?;
         let train_fit = imitation(&weights, &data);
         let held = pool.install(|| score(&weights, &held_out));
         let round = json!({
             "round": it, "beta": beta, "episodes": scenarios.len(), "new_samples": new,
-            "samples": data.len(), "rollout_success": rollout_success, "loss": last_loss,
+            "steps": steps, "samples": data.len(), "rollout_success": rollout_success,
+            "loss": last_loss,
             "new_states_before_fit": before.map(|(r, near, agree, ok)| json!({
                 "regret": r, "near_optimal": near, "agreement_with_expert": agree,
                 "acceptable": ok })),
@@ -548,33 +581,6 @@ fn write_policy(out: &std::path::Path, weights: &MlpWeights) -> Result<(), AppEr
     std::fs::write(out, text).map_err(|e| AppError::Internal(format!("{}: {e}", out.display())))
 }
 
-#[allow(clippy::too_many_arguments)]
-fn training_record(
-    opts: &TrainOptions,
-    iterations: usize,
-    episodes: usize,
-    epochs: usize,
-    held: f64,
-    held_out: usize,
-    rounds: &[serde_json::Value],
-    seconds: f64,
-    lead: Option<usize>,
-) -> serde_json::Value {
-    json!({
-        "command": format!("alpaca train-agent --app pusher --seed {} --iterations {iterations} --episodes {episodes} --epochs {epochs}", opts.seed),
-        "lead_steps": lead,
-        "method": "distillation of a cloned-simulator MPC expert: cross-entropy against soft targets softmax(-(cost - min cost)/tau) over the primitives' rollout costs, DAgger relabelling, arg-max at run time",
-        "tau": TAU,
-        "hidden": [hidden(), hidden()],
-        "ce_weight": ce_weight(),
-        "features": N_FEATURES,
-        "best_held_out_success": held,
-        "held_out_scenarios": held_out,
-        "rounds": rounds,
-        "seconds": seconds.round(),
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -592,15 +598,25 @@ mod tests {
             threads: 2,
             batch_policy_only: false,
         };
-        let r = train_with(&opts, Some(5)).unwrap();
+        let cfg = TrainConfig {
+            hidden: 16,
+            commitment: COMMITTED,
+            dump_dir: Some(dir.join("dump")),
+            ..Default::default()
+        };
+        let r = train_with(&opts, &cfg).unwrap();
         let w = MlpWeights::load(&out).unwrap();
+        assert_eq!(w.commitment, COMMITTED);
         let rounds = w.meta["rounds"].as_array().unwrap();
         assert_eq!(rounds.len(), 2);
-        // Round 1 relabels the states its β-mixture visits (expert and MLP).
-        assert!(rounds[1]["new_samples"].as_u64().unwrap() > 0);
+        // Round 1 relabels the decision states its β-mixture visits (expert and MLP):
+        // fewer labels than control steps (decisions only).
+        let new = rounds[1]["new_samples"].as_u64().unwrap();
+        assert!(new > 0 && new < rounds[1]["steps"].as_u64().unwrap());
         assert!(rounds[1]["new_states_before_fit"]["acceptable"].is_number());
         assert_eq!(w.meta["held_out_scenarios"], 20);
-        assert_eq!(r["record"]["lead_steps"], 5);
+        assert_eq!(r["record"]["commitment"]["hold"], COMMITTED.hold);
+        assert!(dir.join("dump").join("round1.bin").exists());
         let s = sample_n(1, 9).unwrap();
         let mut sim = PusherSim::new();
         let obs = sim.reset(&s[0]).unwrap();
@@ -612,7 +628,6 @@ mod tests {
     #[test]
     fn dumped_rounds_are_rows_of_features_costs_and_pick() {
         let dir = std::env::temp_dir().join(format!("alpaca-dump-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
         let mut f = [0.0f32; N_FEATURES];
         f[0] = 1.5;
         f[N_FEATURES - 1] = -2.0;

@@ -294,6 +294,8 @@ impl Rollouter {
         let states = Tensor::empty([horizon as i64 + 1, nn, s_dim], fl);
         let actions = Tensor::empty([horizon as i64, nn, a_dim], fl);
         states.get(0).copy_(&Tensor::from_slice(s0).view([1, -1]));
+        // A stateful agent rebuilds its memory from the observed history.
+        policy.begin(nn as usize, &start.states[..k], start.task);
         for t in 0..horizon {
             let ti = t as i64;
             let s = states.get(ti).view([m, g, s_dim]);
