@@ -30,8 +30,14 @@
 //! decide every step) are what produced the shipped `models/pusher/policy.json`:
 //! `alpaca train-agent --app pusher --threads 2` (seed 0) took 1556 s on the
 //! shared 2-core machine, 270 k labelled states; held-out success per round 49,
-//! 47, 58, 64, 64, 66, 68, 70, 72, 70% (round 8 is shipped). (That run predates the
-//! commitment code; with the shipped rule the code path is the same step for step.)
+//! 47, 58, 64, 64, 66, 68, 70, 72, 70% (round 8 is shipped). That run predates the
+//! commitment code. With the shipped rule the data are reproduced exactly
+//! (`alpaca train-agent --app pusher --iterations 1 --threads 1` on 2026-12-18:
+//! round 0 has the record's 12,083 labels and 97.33% expert rollouts) but the
+//! fit is not: held-out 42.7% (loss 1.797) against the record's 48.7% (1.782), so
+//! the shipped weights are not re-created bit for bit on today's machine (cause
+//! not found; the gradient code is unchanged) and a full rerun (≈ 26 min on a quiet
+//! 2-core machine) was not done.
 //!
 //! **Committed options (issue 20; measured, not shipped).** The MPC expert
 //! picking only at decision points of a commitment rule stays strong —
