@@ -113,6 +113,14 @@ impl Distance {
     /// The distance between symbol sequences, `table[a * symbols + b]` being
     /// the step cost between symbols `a` and `b`.
     pub fn between(&self, a: &[u32], b: &[u32], table: &[f32], symbols: usize) -> f64 {
+        if let Distance::Dtw { penalty } = *self
+            && !a.is_empty()
+            && !b.is_empty()
+        {
+            // the pairwise pass of clustering: a branch-free DP over the cost
+            // table's rows (the same recurrence and result as `exact`)
+            return dtw_symbols(a, b, table, symbols, penalty) / a.len().max(b.len()) as f64;
+        }
         let cost = |i: usize, j: usize| table[a[i] as usize * symbols + b[j] as usize] as f64;
         self.exact(a.len(), b.len(), cost)
     }
@@ -129,6 +137,31 @@ impl Distance {
         let cost = |i: usize, j: usize| table[a[i] as usize * symbols + b[j] as usize] as f64;
         self.bounded(a.len(), b.len(), &cost, cutoff)
     }
+}
+
+/// DTW between non-empty symbol sequences without a cut-off: row 0 and column 0
+/// are peeled off so the inner loop has no branches; each row reads one row of
+/// the step-cost table.
+fn dtw_symbols(a: &[u32], b: &[u32], table: &[f32], symbols: usize, lambda: f64) -> f64 {
+    let m = b.len();
+    let row_of = |s: u32| &table[s as usize * symbols..(s as usize + 1) * symbols];
+    let mut prev = vec![0.0f64; m];
+    let mut cur = vec![0.0f64; m];
+    let row = row_of(a[0]);
+    cur[0] = f64::from(row[b[0] as usize]);
+    for j in 1..m {
+        cur[j] = cur[j - 1] + lambda + f64::from(row[b[j] as usize]);
+    }
+    for &ai in &a[1..] {
+        std::mem::swap(&mut prev, &mut cur);
+        let row = row_of(ai);
+        cur[0] = prev[0] + lambda + f64::from(row[b[0] as usize]);
+        for j in 1..m {
+            let best = prev[j - 1].min(prev[j] + lambda).min(cur[j - 1] + lambda);
+            cur[j] = best + f64::from(row[b[j] as usize]);
+        }
+    }
+    cur[m - 1]
 }
 
 fn dtw(n: usize, m: usize, cost: &impl Fn(usize, usize) -> f64, lambda: f64, cutoff: f64) -> f64 {
@@ -289,6 +322,25 @@ mod tests {
         let w = d.between(&[0, 1, 2], &[0, 0, 1, 1, 2], &t, 4);
         assert!((w - 0.2).abs() < 1e-12, "{w}");
         assert_eq!(d.between(&[1, 1, 1], &[1, 1, 1], &t, 4), 0.0);
+    }
+
+    #[test]
+    fn the_fast_symbol_dtw_equals_the_generic_recurrence_on_random_sequences() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let t = table(6);
+        let d = Distance::Dtw { penalty: 0.3 };
+        for _ in 0..200 {
+            let n = rng.random_range(1..30);
+            let m = rng.random_range(1..30);
+            let a: Vec<u32> = (0..n).map(|_| rng.random_range(0..6)).collect();
+            let b: Vec<u32> = (0..m).map(|_| rng.random_range(0..6)).collect();
+            let cost = |i: usize, j: usize| t[a[i] as usize * 6 + b[j] as usize] as f64;
+            let generic = d.exact(n, m, cost);
+            let fast = d.between(&a, &b, &t, 6);
+            assert!((generic - fast).abs() < 1e-12, "{generic} vs {fast}");
+            assert!((fast - dtw_naive(&a, &b, &t, 6, 0.3)).abs() < 1e-12);
+        }
     }
 
     #[test]
