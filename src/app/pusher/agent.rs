@@ -862,20 +862,25 @@ impl BatchPolicy for TchPolicy {
                 g.clear();
                 g.resize(n, OptionState::default());
             }
-            let mut out = Vec::with_capacity(2 * n);
-            for (i, st) in g.iter_mut().enumerate() {
-                match (
-                    sv.get(i * STATE_DIM..(i + 1) * STATE_DIM),
-                    tv.get(2 * i..2 * i + 2),
-                ) {
-                    // The same committed step as the per-step agent (pure-Rust
-                    // forward at decision points only: identical actions).
-                    (Some(s), Some(k)) => {
-                        out.extend_from_slice(&self.w.act_committed(st, s, k, &[0.0; N_PRIMITIVES]))
+            // Samples are independent: the per-sample steps run on the rayon pool
+            // (each sample's result does not depend on the thread count).
+            use rayon::prelude::*;
+            let mut out = vec![0.0f32; 2 * n];
+            let w = &self.w;
+            g.par_iter_mut()
+                .zip(out.par_chunks_mut(2))
+                .enumerate()
+                .with_min_len(16)
+                .for_each(|(i, (st, o))| {
+                    if let (Some(s), Some(k)) = (
+                        sv.get(i * STATE_DIM..(i + 1) * STATE_DIM),
+                        tv.get(2 * i..2 * i + 2),
+                    ) {
+                        // The same committed step as the per-step agent (pure-Rust
+                        // forward at decision points only: identical actions).
+                        o.copy_from_slice(&w.act_committed(st, s, k, &[0.0; N_PRIMITIVES]));
                     }
-                    _ => out.extend_from_slice(&[0.0, 0.0]),
-                }
-            }
+                });
             tch::Tensor::from_slice(&out)
                 .reshape([n as i64, 2])
                 .to_device(dev)
