@@ -100,16 +100,13 @@ pub struct SymmetryResult {
     pub symmetric: bool,
 }
 
+/// The 95% Wilson interval (the conditions trees' one), `[0, 1]` with no data.
 fn wilson(p: f64, n: usize) -> [f64; 2] {
     if n == 0 {
         return [0.0, 1.0];
     }
-    let z = 1.959_964f64;
-    let n = n as f64;
-    let d = 1.0 + z * z / n;
-    let c = (p + z * z / (2.0 * n)) / d;
-    let h = z * ((p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt()) / d;
-    [(c - h).max(0.0), (c + h).min(1.0)]
+    let (lo, hi) = crate::conditions::wilson(p, n);
+    [lo, hi]
 }
 
 /// A window's input vector: `window` states (periodic dimensions as sin, cos),

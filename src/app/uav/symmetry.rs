@@ -8,6 +8,7 @@
 //! the scenario is kept as it is.
 
 use super::idx::*;
+use super::pilot::wrap;
 use super::{STATE_DIM, TASK_DIM};
 use crate::contract::{AppError, SymmetryCandidate, Trajectory};
 
@@ -36,12 +37,6 @@ pub fn candidates() -> Vec<SymmetryCandidate> {
         .iter()
         .map(|(n, d)| SymmetryCandidate::new(n, d))
         .collect()
-}
-
-fn wrap(a: f32) -> f32 {
-    use std::f32::consts::{PI, TAU};
-    let r = (a + PI).rem_euclid(TAU) - PI;
-    if r <= -PI { r + TAU } else { r }
 }
 
 /// `t` under the candidate `name`; `u` in [0, 1) sets the amount.
