@@ -2,7 +2,7 @@
 
 use rayon::prelude::*;
 
-use super::{AppError, Application, Expectations, Trajectory};
+use super::{AppError, Application, Disturbance, Expectations, Trajectory};
 use crate::traj::Scenario;
 
 /// What to run: a scenario, a policy name and the operator's expectations.
@@ -18,6 +18,26 @@ pub struct EpisodeRequest {
 
 /// Runs one episode to its end and records everything.
 pub fn run_episode(app: &dyn Application, req: &EpisodeRequest) -> Result<Trajectory, AppError> {
+    run_inner(app, req, None)
+}
+
+/// Runs one episode with a disturbance injected after the agent's action at step
+/// `at` is chosen and before it is simulated, so state `at + 1` is the first one it
+/// affects (an episode that ends before `at` is never disturbed).
+pub fn run_episode_disturbed(
+    app: &dyn Application,
+    req: &EpisodeRequest,
+    at: usize,
+    disturbance: &Disturbance,
+) -> Result<Trajectory, AppError> {
+    run_inner(app, req, Some((at, disturbance)))
+}
+
+fn run_inner(
+    app: &dyn Application,
+    req: &EpisodeRequest,
+    disturb: Option<(usize, &Disturbance)>,
+) -> Result<Trajectory, AppError> {
     app.validate_scenario(&req.scenario)?;
     let mut sim = app.simulator();
     let mut agent = app.agent(&req.policy)?;
@@ -31,8 +51,13 @@ pub fn run_episode(app: &dyn Application, req: &EpisodeRequest) -> Result<Trajec
     let mut events = Vec::new();
     states.push(obs.state.clone());
     tasks.push(obs.task.clone());
-    for _ in 0..horizon {
+    for t in 0..horizon {
         let action = agent.act(&obs, &req.expectations);
+        if let Some((at, d)) = disturb
+            && at == t
+        {
+            sim.disturb(d)?;
+        }
         let step = sim.step(&action);
         actions.push(action);
         rewards.push(step.reward);

@@ -22,12 +22,13 @@ pub mod uav;
 
 use std::sync::{Arc, OnceLock};
 
-pub use episode::{EpisodeRequest, run_episode, run_episodes_parallel};
+pub use episode::{EpisodeRequest, run_episode, run_episode_disturbed, run_episodes_parallel};
 
 pub use crate::contract::{
-    Agent, AppError, Application, BatchPolicy, Dim, Element, Event, Expectations, Geom, Interval,
-    NamedCondition, Observable, Observation, Outcome, OutcomeMetric, Phase, Scenario,
-    ScenarioRange, Scene, Simulator, Spec, StepResult, StrategyScore, TrainOptions, Trajectory,
+    Agent, AppError, Application, BatchPolicy, Dim, Disturbance, Element, Event, Expectations,
+    Geom, Interval, NamedCondition, Observable, Observation, Outcome, OutcomeMetric, Phase,
+    Scenario, ScenarioRange, Scene, Simulator, Spec, StepResult, StrategyScore, TrainOptions,
+    Trajectory,
 };
 
 /// The process-wide registry: the listed applications sorted by id, then the

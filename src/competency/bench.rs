@@ -41,6 +41,8 @@ pub struct Replay {
     pub seconds: f64,
     /// Steps observed.
     pub steps: usize,
+    /// Observation steps at which a re-assessment happened.
+    pub trigger_steps: Vec<usize>,
 }
 
 /// Replays one episode under a trigger rule.
@@ -63,13 +65,17 @@ pub fn replay<F: Forecaster>(
         first_task,
     )?;
     let mut scores = vec![m.assessment().scores()];
+    let mut trigger_steps = Vec::new();
     for t in 1..ep.states.len() {
-        m.observe(ObservedStep {
+        let report = m.observe(ObservedStep {
             t,
             state: ep.states[t].clone(),
             task: ep.tasks.get(t).cloned(),
             action: Some(ep.actions.get(t - 1).cloned().unwrap_or_default()),
         })?;
+        if report.triggered {
+            trigger_steps.push(t);
+        }
         scores.push(m.assessment().scores());
     }
     Ok(Replay {
@@ -77,6 +83,7 @@ pub fn replay<F: Forecaster>(
         reassessments: m.assessments() - 1,
         seconds: t0.elapsed().as_secs_f64(),
         steps: ep.states.len() - 1,
+        trigger_steps,
     })
 }
 
@@ -309,6 +316,107 @@ pub fn calibrate_model_error<F: Forecaster>(
     Ok(out)
 }
 
+/// A disturbed episode and its undisturbed twin (same scenario, seeds and agent):
+/// the disturbance was injected before step `at` was simulated, so state `at + 1` is
+/// the first one it changed.
+#[derive(Clone, Debug)]
+pub struct DisturbedEpisode {
+    /// The episode with the disturbance.
+    pub disturbed: RecordedEpisode,
+    /// The same episode without it.
+    pub twin: RecordedEpisode,
+    /// Step of the disturbance.
+    pub at: usize,
+}
+
+/// Detection of injected disturbances under ET-GOA, one row per δ.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DetectionRow {
+    /// Application id.
+    pub app: String,
+    /// δ.
+    pub delta: f64,
+    /// Disturbed episodes replayed.
+    pub episodes: usize,
+    /// Detection window: a trigger at an observation in `at + 1 ..= at + within` counts.
+    pub within: usize,
+    /// Disturbed episodes with a trigger in the window.
+    pub detected: usize,
+    /// `detected / episodes`.
+    pub detection_rate: f64,
+    /// Undisturbed twins with a trigger in the same window (what chance alone gives).
+    pub twin_detected: usize,
+    /// `twin_detected / episodes`.
+    pub twin_rate: f64,
+    /// Mean steps from the disturbance to the first trigger in the window (detected ones).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_delay: Option<f64>,
+    /// Steps of the undisturbed twins.
+    pub twin_steps: usize,
+    /// Re-assessments in the undisturbed twins.
+    pub twin_reassessments: usize,
+}
+
+/// Replays disturbed episodes and their undisturbed twins under ET-GOA for each δ
+/// and counts how often a re-assessment follows the disturbance within `within`
+/// steps, against the same window of the twin. `make(seed)` builds a forecaster;
+/// a disturbed episode and its twin get the same seed.
+pub fn detection<F: Forecaster>(
+    setup: SweepSetup<'_>,
+    disturbed: &[DisturbedEpisode],
+    within: usize,
+    mut make: impl FnMut(u64) -> Result<F, CompetencyError>,
+) -> Result<Vec<DetectionRow>, CompetencyError> {
+    let mut rows = Vec::new();
+    for (k, &delta) in setup.deltas.iter().enumerate() {
+        let cfg = MonitorConfig {
+            trigger: Trigger::Surprise { delta },
+            ..setup.base.clone()
+        };
+        let mut row = DetectionRow {
+            app: setup.app.into(),
+            delta,
+            episodes: disturbed.len(),
+            within,
+            detected: 0,
+            detection_rate: 0.0,
+            twin_detected: 0,
+            twin_rate: 0.0,
+            mean_delay: None,
+            twin_steps: 0,
+            twin_reassessments: 0,
+        };
+        let mut delays = Vec::new();
+        for (i, ep) in disturbed.iter().enumerate() {
+            let seed = 7_000 * i as u64 + 31 * k as u64 + 5;
+            let window = |r: &Replay| {
+                r.trigger_steps
+                    .iter()
+                    .find(|&&t| t > ep.at && t <= ep.at + within)
+                    .map(|&t| t - ep.at)
+            };
+            let d = replay(make(seed)?, setup.spec, setup.requests, &cfg, &ep.disturbed)?;
+            let tw = replay(make(seed)?, setup.spec, setup.requests, &cfg, &ep.twin)?;
+            if let Some(delay) = window(&d) {
+                row.detected += 1;
+                delays.push(delay as f64);
+            }
+            if window(&tw).is_some() {
+                row.twin_detected += 1;
+            }
+            row.twin_steps += tw.steps;
+            row.twin_reassessments += tw.reassessments;
+        }
+        let n = disturbed.len().max(1) as f64;
+        row.detection_rate = row.detected as f64 / n;
+        row.twin_rate = row.twin_detected as f64 / n;
+        row.mean_delay =
+            (!delays.is_empty()).then(|| delays.iter().sum::<f64>() / delays.len() as f64);
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
 fn mean_mse(a: &[Replay], b: &[Replay]) -> f64 {
     let (mut sum, mut n) = (0.0, 0usize);
     for (x, y) in a.iter().zip(b) {
@@ -373,6 +481,71 @@ mod tests {
             "{et:?}"
         );
         assert!(et.mse < 0.05, "{et:?}");
+    }
+
+    #[test]
+    fn detection_finds_pushes_within_three_steps_and_not_in_the_twins() {
+        let sys = Drift::default();
+        let requests = resolve_requests(
+            &[OutcomeRequest {
+                metric: "success".into(),
+                thresholds: vec![],
+                threshold: None,
+                form: Default::default(),
+            }],
+            &sys.metrics(),
+        )
+        .unwrap();
+        let rec = |states: Vec<Vec<f32>>| RecordedEpisode {
+            tasks: vec![vec![]; states.len()],
+            actions: vec![vec![]; states.len() - 1],
+            states,
+        };
+        // The push lands in state `at + 1` (the drift system pushes state `pt`).
+        let eps: Vec<DisturbedEpisode> = (0..6u64)
+            .map(|i| {
+                let at = 15 + 2 * i as usize;
+                DisturbedEpisode {
+                    disturbed: rec(sys.simulate(Some((at + 1, -6.0)), Some(i + 100))),
+                    twin: rec(sys.simulate(None, Some(i + 100))),
+                    at,
+                }
+            })
+            .collect();
+        let base = MonitorConfig {
+            samples: 200,
+            ..MonitorConfig::default()
+        };
+        let spec = sys.spec();
+        let setup = SweepSetup {
+            app: "synthetic",
+            spec: &spec,
+            requests: &requests,
+            base: &base,
+            episodes: &[],
+            deltas: &[0.01],
+            period: 1,
+        };
+        let rows = detection(setup, &eps, 3, |s| Ok(DriftForecaster::new(sys.clone(), s))).unwrap();
+        assert_eq!(rows.len(), 1);
+        let r = &rows[0];
+        assert_eq!((r.episodes, r.detected), (6, 6), "{r:?}");
+        assert_eq!(r.mean_delay, Some(1.0), "{r:?}");
+        assert!(r.twin_detected <= 1, "{r:?}");
+        assert!(r.twin_reassessments * 5 < r.twin_steps, "{r:?}");
+        // A window that ends before the push lands detects nothing.
+        let shifted: Vec<DisturbedEpisode> = eps
+            .iter()
+            .map(|e| DisturbedEpisode {
+                at: e.at - 4,
+                ..e.clone()
+            })
+            .collect();
+        let rows = detection(setup, &shifted, 3, |s| {
+            Ok(DriftForecaster::new(sys.clone(), s))
+        })
+        .unwrap();
+        assert!(rows[0].detected <= 1, "{:?}", rows[0]);
     }
 
     #[test]

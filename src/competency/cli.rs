@@ -7,7 +7,10 @@ use std::sync::Arc;
 
 use anyhow::{Context, bail};
 
-use super::bench::{RecordedEpisode, SweepRow, SweepSetup, calibrate_model_error, sweep};
+use super::bench::{
+    DetectionRow, DisturbedEpisode, RecordedEpisode, SweepRow, SweepSetup, calibrate_model_error,
+    detection, sweep,
+};
 use super::forecasters::PwmForecaster;
 use super::synthetic::{Drift, DriftForecaster};
 use super::{
@@ -351,6 +354,24 @@ pub struct BenchEtgoaArgs {
     /// Use a stored calibration (`{app}` replaced) instead of calibrating.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
+    /// Also replay each episode with a disturbance injected at a random step in the
+    /// first half (a push of the Pusher's ball, a gust on the UAV, in a random
+    /// horizontal direction) and report how often ET-GOA re-assesses within
+    /// `--detect-within` steps, against the same window of the undisturbed twin.
+    #[arg(long)]
+    pub disturb: bool,
+    /// Size of the disturbance's velocity change in m/s (default: 1.0 for the Pusher's
+    /// ball — a third of its velocity range —, 8.0 for the UAV — a strong gust).
+    #[arg(long)]
+    pub disturb_speed: Option<f32>,
+    /// Detection window in steps after the disturbance.
+    #[arg(long, default_value_t = 3)]
+    pub detect_within: usize,
+    /// With `--disturb`: skip the δ sweep against periodic GOA (its two periodic
+    /// replays are the expensive part) and print only the detection table, whose
+    /// undisturbed twins give the trigger share.
+    #[arg(long)]
+    pub detection_only: bool,
 }
 
 fn print_rows(rows: &[SweepRow]) -> anyhow::Result<()> {
@@ -413,12 +434,70 @@ pub fn run_bench_etgoa(args: BenchEtgoaArgs) -> anyhow::Result<()> {
         ..MonitorConfig::default()
     };
     base.validate()?;
+    if args
+        .disturb_speed
+        .is_some_and(|v| !(v.is_finite() && v > 0.0))
+    {
+        bail!("--disturb-speed must be a positive number of m/s");
+    }
+    if args.disturb && args.detect_within == 0 {
+        bail!("--detect-within must be at least 1");
+    }
+    if args.detection_only && !(args.disturb || args.disturb_speed.is_some()) {
+        bail!("--detection-only needs --disturb (or --disturb-speed)");
+    }
     for app in &args.apps {
-        let rows = match app.as_str() {
-            "synthetic" => bench_synthetic(&args, &requests, &base)?,
+        let (rows, detect) = match app.as_str() {
+            "synthetic" => (bench_synthetic(&args, &requests, &base)?, Vec::new()),
             other => bench_app(other, &args, &requests, &base)?,
         };
         print_rows(&rows)?;
+        print_detection(&rows, &detect)?;
+    }
+    Ok(())
+}
+
+/// Prints the disturbance-detection rows (JSON lines on stdout, a table on stderr)
+/// beside the undisturbed trigger share of the sweep row with the same δ.
+fn print_detection(rows: &[SweepRow], detect: &[DetectionRow]) -> anyhow::Result<()> {
+    if detect.is_empty() {
+        return Ok(());
+    }
+    let mut out = std::io::stdout().lock();
+    for d in detect {
+        writeln!(out, "{}", serde_json::to_string(d)?)?;
+    }
+    let mut err = std::io::stderr().lock();
+    writeln!(
+        err,
+        "{:<10} {:>6} {:>9} {:>10} {:>9} {:>9} {:>9} {:>10}",
+        "app", "delta", "trig/step", "twin-trig", "disturbed", "detected", "twin", "mean-delay"
+    )?;
+    for d in detect {
+        let share = rows
+            .iter()
+            .find(|r| r.delta == Some(d.delta))
+            .map_or("-".to_string(), |r| {
+                format!(
+                    "{:.1}%",
+                    100.0 * r.reassessments as f64 / r.steps.max(1) as f64
+                )
+            });
+        let twin_share = 100.0 * d.twin_reassessments as f64 / d.twin_steps.max(1) as f64;
+        writeln!(
+            err,
+            "{:<10} {:>6} {:>9} {:>9.1}% {:>9} {:>8.1}% {:>8.1}% {:>10}",
+            d.app,
+            d.delta,
+            share,
+            twin_share,
+            d.episodes,
+            100.0 * d.detection_rate,
+            100.0 * d.twin_rate,
+            d.mean_delay
+                .map(|v| format!("{v:.2}"))
+                .unwrap_or_else(|| "-".into())
+        )?;
     }
     Ok(())
 }
@@ -430,7 +509,7 @@ fn bench_app(
     args: &BenchEtgoaArgs,
     requests: &[OutcomeRequest],
     base: &MonitorConfig,
-) -> anyhow::Result<Vec<SweepRow>> {
+) -> anyhow::Result<(Vec<SweepRow>, Vec<DetectionRow>)> {
     tch::set_num_threads(1);
     let app = crate::app::get(id)?;
     let spec = app.spec().clone();
@@ -548,7 +627,12 @@ fn bench_app(
         cfg.surprise.model_error = cal.model_error;
     }
     // One sweep per episode (each has its own scenario), merged into one row per δ.
-    for (i, (scenario, ep)) in episodes.iter().enumerate() {
+    let sweep_episodes = if args.detection_only {
+        &[][..]
+    } else {
+        &episodes[..]
+    };
+    for (i, (scenario, ep)) in sweep_episodes.iter().enumerate() {
         let setup = SweepSetup {
             app: id,
             spec: &spec,
@@ -568,7 +652,89 @@ fn bench_app(
         })?;
         merge_rows(&mut rows, part);
     }
-    Ok(rows)
+    let mut detect: Vec<DetectionRow> = Vec::new();
+    if args.disturb || args.disturb_speed.is_some() {
+        let speed = args
+            .disturb_speed
+            .unwrap_or(if id == "uav" { 8.0 } else { 1.0 });
+        let dims = if id == "uav" { 3 } else { 2 };
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.seed ^ 0xD157);
+        for (i, (scenario, twin)) in episodes.iter().enumerate() {
+            let len = twin.actions.len();
+            if len < 8 {
+                continue;
+            }
+            let at = rng.random_range(len / 4..=len / 2);
+            let theta = rng.random_range(0.0..std::f32::consts::TAU);
+            let mut delta_v = vec![speed * theta.cos(), speed * theta.sin()];
+            delta_v.resize(dims, 0.0);
+            let t = crate::app::run_episode_disturbed(
+                app.as_ref(),
+                &EpisodeRequest {
+                    scenario: scenario.clone(),
+                    policy: args.policy.clone(),
+                    expectations: Expectations::default(),
+                },
+                at,
+                &crate::app::Disturbance { delta_v },
+            )?;
+            let ep = DisturbedEpisode {
+                disturbed: RecordedEpisode {
+                    states: t.states,
+                    tasks: t.tasks,
+                    actions: t.actions,
+                },
+                twin: twin.clone(),
+                at,
+            };
+            let setup = SweepSetup {
+                app: id,
+                spec: &spec,
+                requests: &resolved,
+                base: &cfg,
+                episodes: &[],
+                deltas: &args.deltas,
+                period: args.period,
+            };
+            let part = detection(
+                setup,
+                std::slice::from_ref(&ep),
+                args.detect_within,
+                |seed| {
+                    Ok(PwmForecaster::new(
+                        model.clone(),
+                        scenario.clone(),
+                        kind,
+                        seed ^ (i as u64) << 32,
+                    ))
+                },
+            )?;
+            merge_detection(&mut detect, part);
+        }
+    }
+    Ok((rows, detect))
+}
+
+/// Adds per-episode detection rows into running totals.
+fn merge_detection(total: &mut Vec<DetectionRow>, part: Vec<DetectionRow>) {
+    if total.is_empty() {
+        *total = part;
+        return;
+    }
+    for (t, p) in total.iter_mut().zip(part) {
+        let delays = t.mean_delay.map_or(0.0, |m| m * t.detected as f64)
+            + p.mean_delay.map_or(0.0, |m| m * p.detected as f64);
+        t.episodes += p.episodes;
+        t.detected += p.detected;
+        t.twin_detected += p.twin_detected;
+        t.twin_steps += p.twin_steps;
+        t.twin_reassessments += p.twin_reassessments;
+        let n = t.episodes.max(1) as f64;
+        t.detection_rate = t.detected as f64 / n;
+        t.twin_rate = t.twin_detected as f64 / n;
+        t.mean_delay = (t.detected > 0).then(|| delays / t.detected as f64);
+    }
 }
 
 /// Adds per-episode sweep rows into running totals (MSEs weighted by steps).

@@ -170,6 +170,38 @@ pub trait Simulator: Send {
     fn reset(&mut self, scenario: &Scenario) -> Result<Observation, AppError>;
     /// Applies one action (clamped to the action bounds) for one control period.
     fn step(&mut self, action: &[f32]) -> StepResult;
+    /// Injects an external disturbance into the running episode, felt from the next
+    /// [`Simulator::step`] on (ET-GOA's detection tests: a push of the Pusher's ball,
+    /// a gust that changes the UAV's velocity). Default: not supported.
+    fn disturb(&mut self, _d: &Disturbance) -> Result<(), AppError> {
+        Err(AppError::InvalidField {
+            field: "disturbance".into(),
+            message: "this simulator does not take disturbances".into(),
+        })
+    }
+}
+
+/// An external disturbance: a sudden velocity change of the application's
+/// disturbable body (the Pusher's ball; the UAV's airframe, as a gust would give it).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Disturbance {
+    /// Velocity change in world axes (m/s): `[dvx, dvy]` for the Pusher's ball,
+    /// `[dvx, dvy, dvz]` for the UAV.
+    pub delta_v: Vec<f32>,
+}
+
+impl Disturbance {
+    /// The velocity change as `n` finite components, or a field error.
+    pub fn components(&self, n: usize) -> Result<&[f32], AppError> {
+        if self.delta_v.len() != n || self.delta_v.iter().any(|v| !v.is_finite()) {
+            return Err(AppError::InvalidField {
+                field: "disturbance.delta_v".into(),
+                message: format!("needs {n} finite components, got {:?}", self.delta_v),
+            });
+        }
+        Ok(&self.delta_v)
+    }
 }
 
 /// A policy acting on observations.

@@ -522,4 +522,19 @@ impl Simulator for PusherSim {
             done,
         }
     }
+
+    /// Adds `delta_v` (2 components, m/s) to the ball's velocity.
+    fn disturb(&mut self, d: &crate::contract::Disturbance) -> Result<(), AppError> {
+        let dv = d.components(2)?;
+        let Some(h) = self.h else {
+            return Err(AppError::InvalidField {
+                field: "disturbance".into(),
+                message: "the simulator has not been reset".into(),
+            });
+        };
+        let ball = &mut self.world.bodies[h.ball];
+        let v = ball.linvel();
+        ball.set_linvel(Vector::new(v.x + dv[0], v.y + dv[1]), true);
+        Ok(())
+    }
 }

@@ -411,4 +411,23 @@ impl Simulator for UavSimulator {
             done,
         }
     }
+
+    /// Adds `delta_v` (3 components, m/s, world axes) to the airframe's velocity —
+    /// the effect of a sudden gust. Ignored once the episode has ended.
+    fn disturb(&mut self, d: &crate::contract::Disturbance) -> Result<(), AppError> {
+        let dv = d.components(3)?;
+        if self.mission.is_none() {
+            return Err(AppError::InvalidField {
+                field: "disturbance".into(),
+                message: "the simulator has not been reset".into(),
+            });
+        }
+        if self.done.is_some() {
+            return Ok(());
+        }
+        let b = &mut self.world.bodies[self.body];
+        let v = b.linvel();
+        b.set_linvel(v + Vec3::new(dv[0], dv[1], dv[2]), true);
+        Ok(())
+    }
 }
