@@ -341,7 +341,8 @@ pub struct BenchEtgoaArgs {
     #[arg(long, value_enum, default_value = "none")]
     pub correction: CorrectionKind,
     /// First calibrate the world model's extra forecast error on this many held-out
-    /// episodes (other scenarios than the swept ones); 0 = no inflation.
+    /// episodes (other scenarios than the swept ones); 0 = use the stored calibration
+    /// when there is one (see `--no-calibration`).
     #[arg(long, default_value_t = 0)]
     pub calibration_episodes: usize,
     /// Calibration forecasts start at every k-th step.
@@ -354,6 +355,11 @@ pub struct BenchEtgoaArgs {
     /// Use a stored calibration (`{app}` replaced) instead of calibrating.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
+    /// Do not inflate the SI with the application's stored calibration
+    /// (`<models>/<app>/etgoa-calibration.json`, which live sessions load and this
+    /// benchmark uses by default when it matches the served world model).
+    #[arg(long, conflicts_with_all = ["calibration", "calibration_episodes"])]
+    pub no_calibration: bool,
     /// Also replay each episode with a disturbance injected at a random step in the
     /// first half (a push of the Pusher's ball, a gust on the UAV, in a random
     /// horizontal direction) and report how often ET-GOA re-assesses within
@@ -625,6 +631,27 @@ fn bench_app(
                 .with_context(|| format!("writing {}", out.display()))?;
         }
         cfg.surprise.model_error = cal.model_error;
+    } else if !args.no_calibration {
+        // What a live session does: the application's stored calibration when it was
+        // measured on the model being served.
+        let path = Calibration::default_path(&args.models, id);
+        if path.exists() {
+            let cal = Calibration::read(&path)?;
+            let version = model.lock().meta().version.clone();
+            if cal.app == id && cal.model_version == version {
+                eprintln!(
+                    "# {id}: using the stored calibration {} (--no-calibration for the published, uninflated SI)",
+                    path.display()
+                );
+                cfg.surprise.model_error = cal.model_error;
+            } else {
+                eprintln!(
+                    "# {id}: {} was measured on `{}`, not the served `{version}`: not used",
+                    path.display(),
+                    cal.model_version
+                );
+            }
+        }
     }
     // One sweep per episode (each has its own scenario), merged into one row per δ.
     let sweep_episodes = if args.detection_only {
