@@ -28,9 +28,11 @@
 //!
 //! Handlers only: the sessions themselves (their threads, the ET-GOA monitor, the
 //! limits [`MAX_ACTIVE`] and [`KEEP_ENDED`], shutdown) are
-//! [`crate::service::live`]'s. Sessions live in memory (not across restarts); a
-//! simulated episode's trajectory and each session's final summary are stored; a
-//! server shutdown ends running sessions with reason `shutdown`.
+//! [`crate::service::live`]'s. Sessions are durable (their status and every event
+//! are stored; `GET …/live`, `GET …/live/{id}/events` in [`crate::api::live_history`]);
+//! a simulated episode's trajectory, an external session's observed trajectory and
+//! each session's final summary are stored; a server shutdown ends running sessions
+//! with reason `shutdown` (status `interrupted`).
 
 use axum::extract::{Path, State};
 use axum::http::StatusCode;
@@ -87,6 +89,8 @@ async fn create_live(
 
 /// A live session's status: counts, the current assessment, the end summary, and
 /// `monitor`, the resolved ET-GOA settings (trigger kind with its δ or period, samples).
+/// Sessions are durable: after a restart (or once it left memory) the stored status
+/// answers, `interrupted` for a session that was running when the server stopped.
 #[utoipa::path(
     get,
     path = "/apps/{app}/live/{id}",
@@ -104,7 +108,7 @@ async fn get_live(
     State(st): State<AppState>,
     Path((app, id)): Path<(String, String)>,
 ) -> Result<Json<Value>, ApiError> {
-    Ok(Json(st.live.get(&app, &id)?.status_json()))
+    Ok(Json(st.live.status_doc(&app, &id).await?))
 }
 
 /// Feeds an external session one observation; answers its step report (Surprise

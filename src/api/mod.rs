@@ -52,6 +52,7 @@ pub mod apps;
 pub mod assessments;
 pub mod auth;
 pub mod body;
+pub mod competency_examples;
 pub mod competency_models;
 pub mod conditions;
 pub mod episodes;
@@ -61,12 +62,14 @@ pub mod health;
 pub mod jobs;
 pub mod json;
 pub mod live;
+pub mod live_history;
 pub mod metrics;
 pub mod openapi;
 pub mod runs;
 pub mod stream;
 pub mod tls;
 pub mod trajectories;
+pub mod trajectory_replay;
 pub mod ui;
 pub mod world_models;
 
@@ -154,6 +157,9 @@ pub fn v1_router() -> OpenApiRouter<AppState> {
         .merge(trajectories::router())
         .merge(assessments::router())
         .merge(live::router())
+        .merge(live_history::router())
+        .merge(competency_examples::router())
+        .merge(trajectory_replay::router())
         .merge(world_models::router())
         .merge(runs::router())
 }

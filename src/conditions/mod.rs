@@ -30,6 +30,7 @@ pub use hidden::{
 pub use matrix_io::{MatrixFormat, read_binary, write_matrix};
 pub use statements::{Condition, Statement, format_quantity};
 pub use svg::tree_svg;
+pub use svg::{path_to, tree_svg_highlight};
 pub use synthetic::{SyntheticSpec, planted_matrix};
 pub use tree::{
     Criterion, LeafPerformance, Node, Performance, Split, Target, Tree, TreeParams, wilson,

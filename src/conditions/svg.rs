@@ -44,6 +44,44 @@ fn wrap(s: &str, width: usize) -> Vec<String> {
 
 /// Draws `tree` as a standalone SVG document.
 pub fn tree_svg(tree: &Tree) -> String {
+    tree_svg_highlight(tree, None)
+}
+
+/// The node ids from the root to `node` (empty when `node` is not in the tree).
+pub fn path_to(tree: &Tree, node: usize) -> Vec<usize> {
+    if node >= tree.nodes.len() {
+        return Vec::new();
+    }
+    let mut parent = vec![None; tree.nodes.len()];
+    for nd in &tree.nodes {
+        if let Some(sp) = &nd.split {
+            for c in [sp.left, sp.right] {
+                if c < parent.len() {
+                    parent[c] = Some(nd.id);
+                }
+            }
+        }
+    }
+    let mut path = vec![node];
+    let mut at = node;
+    while let Some(p) = parent[at] {
+        path.push(p);
+        at = p;
+        if path.len() > tree.nodes.len() {
+            break;
+        }
+    }
+    path.reverse();
+    path
+}
+
+/// Draws `tree` with the path from the root to node `highlight` (a statement's
+/// leaf) marked: its edges thick and dashed, its boxes with a thick border and a
+/// leading ▶, the node itself ringed and captioned — distinguishable without
+/// colour. The marked elements carry `class="path"`.
+pub fn tree_svg_highlight(tree: &Tree, highlight: Option<usize>) -> String {
+    let on_path: Vec<usize> = highlight.map(|h| path_to(tree, h)).unwrap_or_default();
+    let marked = |id: usize| on_path.contains(&id);
     let n = tree.nodes.len();
     let mut x = vec![0.0f64; n];
     // Leaves evenly spaced in pre-order; internal nodes centred over their children.
@@ -85,9 +123,14 @@ pub fn tree_svg(tree: &Tree) -> String {
             for (child, label) in [(sp.left, "yes"), (sp.right, "no")] {
                 let (x1, y1) = (x[node.id], y(node.depth) + 30.0);
                 let (x2, y2) = (x[child], y(node.depth + 1) - 30.0);
+                let style = if marked(node.id) && marked(child) {
+                    r##"class="path" stroke="#0b3d91" stroke-width="5" stroke-dasharray="10 4""##
+                } else {
+                    r##"stroke="#666""##
+                };
                 let _ = writeln!(
                     s,
-                    r##"<line x1="{x1:.1}" y1="{y1:.1}" x2="{x2:.1}" y2="{y2:.1}" stroke="#666"/><text x="{:.1}" y="{:.1}" fill="#444" text-anchor="middle">{label}</text>"##,
+                    r##"<line x1="{x1:.1}" y1="{y1:.1}" x2="{x2:.1}" y2="{y2:.1}" {style}/><text x="{:.1}" y="{:.1}" fill="#444" text-anchor="middle">{label}</text>"##,
                     (x1 + x2) / 2.0 + if label == "yes" { -12.0 } else { 12.0 },
                     (y1 + y2) / 2.0
                 );
@@ -102,11 +145,21 @@ pub fn tree_svg(tree: &Tree) -> String {
                     Some(t) => format!("{} < {}?", sp.name, format_quantity(t, &sp.unit)),
                     None => format!("{}?", sp.name),
                 };
+                let test = if marked(node.id) {
+                    format!("▶ {test}")
+                } else {
+                    test
+                };
                 let lines = wrap(&test, 34);
                 let h = 14.0 * lines.len() as f64 + 20.0;
+                let style = if marked(node.id) {
+                    r##"class="path" fill="#e8eefb" stroke="#0b3d91" stroke-width="4""##
+                } else {
+                    r##"fill="#f4f4f4" stroke="#333""##
+                };
                 let _ = writeln!(
                     s,
-                    r##"<rect x="{:.1}" y="{:.1}" width="{BOX_W}" height="{h:.1}" rx="6" fill="#f4f4f4" stroke="#333"/>"##,
+                    r##"<rect x="{:.1}" y="{:.1}" width="{BOX_W}" height="{h:.1}" rx="6" {style}/>"##,
                     cx - BOX_W / 2.0,
                     cy - h / 2.0
                 );
@@ -127,6 +180,13 @@ pub fn tree_svg(tree: &Tree) -> String {
             }
             None => {
                 let r = 26.0;
+                if marked(node.id) {
+                    let _ = writeln!(
+                        s,
+                        r##"<circle class="path" cx="{cx:.1}" cy="{cy:.1}" r="{:.1}" fill="none" stroke="#0b3d91" stroke-width="4" stroke-dasharray="6 3"/>"##,
+                        r + 7.0
+                    );
+                }
                 if !node.counts.is_empty() {
                     let total: usize = node.counts.iter().sum();
                     let mut a0 = -std::f64::consts::FRAC_PI_2;
@@ -178,7 +238,12 @@ pub fn tree_svg(tree: &Tree) -> String {
                         2.0 * r
                     );
                 }
-                let mut lines = vec![format!("{} (n={})", node.prediction, node.n)];
+                let mut lines = vec![format!(
+                    "{}{} (n={})",
+                    if marked(node.id) { "▶ " } else { "" },
+                    node.prediction,
+                    node.n
+                )];
                 if let Some(p) = &node.performance {
                     lines.push(if p.binary {
                         format!(
@@ -202,6 +267,17 @@ pub fn tree_svg(tree: &Tree) -> String {
                 }
             }
         }
+    }
+    if let Some(&h) = on_path.last() {
+        let _ = writeln!(
+            s,
+            r#"<text class="path" x="10" y="40" font-size="12">▶ and the thick dashed edges: the path from the root to node {h} (the statement's {})</text>"#,
+            if tree.nodes[h].split.is_none() {
+                "leaf"
+            } else {
+                "node"
+            }
+        );
     }
     // Legend of class colours.
     let ly = height - 20.0;
@@ -228,5 +304,51 @@ mod tests {
     fn wraps_at_spaces() {
         assert_eq!(wrap("aa bb cc", 5), vec!["aa bb", "cc"]);
         assert_eq!(esc("a < b & c"), "a &lt; b &amp; c");
+    }
+
+    /// root 0 → (1: leaf, 2 → (3: leaf, 4: leaf)).
+    fn small_tree() -> Tree {
+        let split = |left: usize, right: usize, name: &str| {
+            serde_json::json!({"feature": 0, "name": name, "unit": "", "binary": false,
+                               "threshold": 0.5, "left": left, "right": right, "gain": 0.1})
+        };
+        let leaf = |id: usize, depth: usize| {
+            serde_json::json!({"id": id, "depth": depth, "n": 5, "counts": [3, 2],
+                               "prediction": "yes", "value": 0.6, "impurity": 0.4})
+        };
+        let mut root = leaf(0, 0);
+        root["split"] = split(1, 2, "gap");
+        let mut mid = leaf(2, 1);
+        mid["split"] = split(3, 4, "width");
+        serde_json::from_value(serde_json::json!({
+            "task": "classification", "label": "success", "classes": ["no", "yes"],
+            "params": {"criterion": "gini", "max_depth": 3, "max_leaves": null,
+                       "min_samples_leaf": 1, "bins": 16},
+            "nodes": [root, leaf(1, 1), mid, leaf(3, 2), leaf(4, 2)]
+        }))
+        .expect("a tree")
+    }
+
+    #[test]
+    fn highlight_marks_exactly_the_root_to_leaf_path() {
+        let t = small_tree();
+        assert_eq!(path_to(&t, 4), vec![0, 2, 4]);
+        assert_eq!(path_to(&t, 1), vec![0, 1]);
+        assert_eq!(path_to(&t, 0), vec![0]);
+        assert!(path_to(&t, 9).is_empty());
+        let plain = tree_svg(&t);
+        assert!(!plain.contains("class=\"path\""));
+        assert!(!plain.contains('▶'));
+        let svg = tree_svg_highlight(&t, Some(4));
+        // Two boxes (0, 2), two edges (0→2, 2→4), the ring of leaf 4, the caption.
+        assert_eq!(svg.matches("<rect class=\"path\"").count(), 2, "{svg}");
+        assert_eq!(svg.matches("<line").filter(|_| true).count(), 4);
+        assert_eq!(svg.matches("class=\"path\" stroke=").count(), 2, "{svg}");
+        assert_eq!(svg.matches("<circle class=\"path\"").count(), 1);
+        assert!(svg.contains("▶ gap &lt;"), "{svg}");
+        assert!(svg.contains("▶ width &lt;"), "{svg}");
+        assert!(svg.contains("the path from the root to node 4 (the statement's leaf)"));
+        // Leaf 1 is not on the path: its text has no marker.
+        assert_eq!(svg.matches("▶ yes (n=5)").count(), 1);
     }
 }

@@ -230,6 +230,14 @@ pub trait Application: Send + Sync {
     fn evaluate(&self, scenario: &Scenario, states: &[Vec<f32>], tasks: &[Vec<f32>]) -> Outcome;
     /// An SVG picture of a trajectory.
     fn render_svg(&self, trajectory: &Trajectory) -> String;
+    /// The picture of a trajectory replayed up to control step `step` (the agent
+    /// where it was at `step`, the path so far). Default: [`Application::render_svg`]
+    /// of the trajectory cut at `step` ([`crate::traj::Trajectory::upto`]); an
+    /// application whose picture scales to the path overrides it to keep the whole
+    /// episode's frame.
+    fn render_svg_at(&self, trajectory: &Trajectory, step: usize) -> String {
+        self.render_svg(&trajectory.upto(step))
+    }
     /// A coarse behaviour label of a trajectory (e.g. the Pusher's contact pattern:
     /// `push`, `tap`, `wall bounce`), used by `simulate --summary`. Default: none.
     fn behaviour(&self, _trajectory: &Trajectory) -> Option<String> {

@@ -245,6 +245,43 @@ fn from_matrix(m: Option<pb::Matrix>) -> Vec<Vec<f32>> {
 }
 
 impl Trajectory {
+    /// The trajectory as it stood at control step `step` (states and tasks
+    /// `0..=step`, actions and rewards `0..step`, events up to `step`), for replays.
+    /// A cut before the end has an outcome that says so (`reason: "replay: step k of
+    /// N"`, not terminated, no metrics); at or past the end it is the whole trajectory.
+    pub fn upto(&self, step: usize) -> Trajectory {
+        let n = self.actions.len();
+        if step >= n || self.states.len() != n + 1 {
+            return self.clone();
+        }
+        Trajectory {
+            id: self.id.clone(),
+            app: self.app.clone(),
+            scenario: self.scenario.clone(),
+            policy: self.policy.clone(),
+            states: self.states[..=step].to_vec(),
+            tasks: self.tasks[..(step + 1).min(self.tasks.len())].to_vec(),
+            actions: self.actions[..step].to_vec(),
+            rewards: self.rewards[..step.min(self.rewards.len())].to_vec(),
+            events: self
+                .events
+                .iter()
+                .filter(|e| e.step <= step)
+                .cloned()
+                .collect(),
+            outcome: Outcome {
+                success: false,
+                steps: step,
+                terminated: false,
+                truncated: false,
+                reason: format!("replay: step {step} of {n}"),
+                metrics: Default::default(),
+            },
+        }
+    }
+}
+
+impl Trajectory {
     /// Number of control steps.
     pub fn len(&self) -> usize {
         self.actions.len()

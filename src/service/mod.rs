@@ -26,6 +26,7 @@
 //! it and never `api` or a `cli` module.
 
 pub mod assess;
+pub mod competency_examples;
 pub mod competency_models;
 pub mod conditions;
 pub mod episodes;
@@ -202,6 +203,16 @@ impl Services {
             .migrate()
             .await
             .context("applying database migrations")?;
+        let interrupted = store
+            .interrupt_live_sessions()
+            .await
+            .context("marking live sessions of a previous process interrupted")?;
+        if interrupted > 0 {
+            tracing::warn!(
+                interrupted,
+                "marked live sessions left running by a previous process as interrupted"
+            );
+        }
         let hub = StreamHub::new(settings.stream.topic_buffer);
         let jobs = JobRunner::new(store.clone(), hub.clone(), settings.jobs.max_concurrent)
             .await

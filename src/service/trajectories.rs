@@ -54,7 +54,7 @@ pub struct Uploaded {
     pub policies: Vec<String>,
 }
 
-fn check_agent(name: &str, field: &str) -> Result<(), ServiceError> {
+pub(crate) fn check_agent(name: &str, field: &str) -> Result<(), ServiceError> {
     let ok = !name.is_empty()
         && name.len() <= 64
         && name
@@ -71,7 +71,7 @@ fn check_agent(name: &str, field: &str) -> Result<(), ServiceError> {
 }
 
 /// The stored policy for an agent name (`external:` added once).
-fn external_policy(name: &str) -> String {
+pub(crate) fn external_policy(name: &str) -> String {
     let bare = name.strip_prefix("external:").unwrap_or(name);
     format!("external:{bare}")
 }

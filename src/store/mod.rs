@@ -17,6 +17,10 @@
 //! - `competency.rs` — atomic visibility of competency models:
 //!   [`Store::publish_competency_model`], [`Store::discard_competency_model`].
 //! - `jobs.rs` — background job rows ([`JobRecord`]), used by [`crate::jobs`].
+//! - `live.rs` — durable ET-GOA live sessions ([`LiveSessionRow`], [`LiveEventRow`]):
+//!   [`Store::insert_live_session`], [`Store::record_live_progress`],
+//!   [`Store::interrupt_live_sessions`], [`Store::page_live_sessions`],
+//!   [`Store::page_live_events`].
 //!
 //! Connection: WAL journal, foreign keys on, a busy timeout, the database file and
 //! its directory created when missing; [`Store::migrate`] applies the migrations
@@ -26,6 +30,7 @@
 
 mod competency;
 mod jobs;
+mod live;
 mod records;
 mod run_items;
 mod runs;
@@ -40,6 +45,7 @@ use sqlx::sqlite::{
 };
 
 pub use jobs::{JobRecord, JobStatus};
+pub use live::{LiveEventRow, LiveSessionRow, NewLiveSession};
 pub use records::{JsonRecord, NewRecord, RecordFilter, RecordKind};
 pub use run_items::RunItem;
 pub use runs::RunRecord;

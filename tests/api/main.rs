@@ -5,6 +5,7 @@ mod helpers;
 
 mod assessments;
 mod auth;
+mod competency_examples;
 mod competency_models;
 mod conditions;
 mod episodes;
@@ -14,6 +15,7 @@ mod health;
 mod http2;
 mod jobs;
 mod live;
+mod live_history;
 mod openapi;
 mod runs;
 mod services;

@@ -99,6 +99,10 @@ class Api:
     def get(self, path):
         return self.call("GET", path, token=None)
 
+    def text(self, path):
+        with urllib.request.urlopen(self.base + path, context=CTX, timeout=60) as r:
+            return r.status, r.read().decode()
+
     def post(self, path, body):
         return self.call("POST", path, body)
 
@@ -265,7 +269,19 @@ def main():
                 assert page.locator(".app-card[data-app=pusher] svg.chart").count() >= 1, "training curve"
                 assert page.locator(".app-card[data-app=pusher] .no-competency").count() == (0 if has_comp else 1)
                 assert page.get_attribute("#nav a[data-page=apps]", "aria-current") == "page"
+                # the world model's reliability diagram, from its stored calibration bins
+                meta = api.get("/api/v1/apps/pusher/world-models")[1]["stochastic"]
+                maps = [c for c in meta.get("calibration", []) if c.get("reliability_raw")]
+                figs = page.locator(".app-card[data-app=pusher] figure.reliability")
+                assert figs.count() == len(maps) >= 1, f"{figs.count()} diagrams for {len(maps)} calibration maps"
+                fig = figs.first
+                assert fig.locator("svg.chart").count() == 1
+                assert "held-out scenarios" in fig.inner_text()
+                nonempty = sum(1 for b in maps[0]["reliability_raw"] if b["count"] > 0)
+                d = fig.locator("path.line").nth(1).get_attribute("d")
+                assert d.count("L") + 1 == nonempty, (d, nonempty)
                 shot("01-apps.png")
+                fig.screenshot(path=str(SHOTS / "16-apps-reliability.png"))
                 clean("apps page")
 
             def keyboard():
@@ -298,6 +314,14 @@ def main():
                 assert page.inner_text("#replay-t-value").startswith("t = 0 "), page.inner_text("#replay-t-value")
                 page.eval_on_selector("#replay-t", "e => { e.value = 5; e.dispatchEvent(new Event('input')); }")
                 assert page.inner_text("#replay-t-value").startswith("t = 5 ")
+                # the picture follows the slider: the server draws the arm at step 5
+                wait_js("document.querySelector('#traj-image').dataset.step === '5'")
+                wait_js("document.querySelector('#traj-image').complete && document.querySelector('#traj-image').naturalWidth > 0")
+                src = page.get_attribute("#traj-image", "src")
+                assert src.endswith("/steps/5/image.svg"), src
+                tid = src.split("/trajectories/")[1].split("/")[0]
+                at5, full = api.text(src)[1], api.text(f"/api/v1/trajectories/{tid}/image.svg")[1]
+                assert at5 != full and "replay: step 5 of" in at5, "the step-5 picture is the episode cut at 5"
                 shot("03-trajectory.png")
                 clean("trajectory viewer")
 
@@ -379,8 +403,53 @@ def main():
                 assert page.get_attribute("#live-trajectory", "href") == f"#/trajectories/{tid}"
                 clean("live view")
 
+            def live_joined_mid_session():
+                # A session already running when the page opens: the page reads the
+                # stored history, then follows the stream, and ends with every step.
+                st, r = api.post("/api/v1/apps/pusher/live", {
+                    "scenario": seeded["scenario"], "speed": 1, "wait_for_subscriber_secs": 0,
+                    "outcomes": [{"metric": "success"}],
+                    "monitor": {"samples": 16, "trigger": {"kind": "surprise", "delta": 0.05}}})
+                assert st == 201, (st, r)
+                sid = r["id"]
+                deadline = time.monotonic() + 30
+                before = 0
+                while before < 15:
+                    assert time.monotonic() < deadline, f"only {before} observations stored in 30 s"
+                    time.sleep(0.2)
+                    before = len(api.get(f"/api/v1/apps/pusher/live/{sid}/events?kind=observation&limit=1000")[1]["items"])
+                goto(f"#/live/pusher/{sid}")
+                wait_js("document.querySelector('#live-view') && document.querySelector('#live-view').dataset.loaded === '1'")
+                first = int(page.inner_text("#live-count"))
+                assert first >= before, f"the page showed {first} steps on arrival, {before} were stored"
+                assert "from the stored history" in page.inner_text("#live-events")
+                shot("17-live-joined.png")
+                wait_js("document.querySelector('#live-status').textContent === 'ended'", 60)
+                final = api.get(f"/api/v1/apps/pusher/live/{sid}")[1]
+                page.wait_for_selector("#live-end")
+                assert int(page.inner_text("#live-count")) == final["observations"]
+                d = page.get_attribute(".si-chart path.line", "d")
+                assert d.count("L") + 1 == final["observations"], "one SI point per step, none missed at the join"
+                hist, streamed = [int(x) for x in re.findall(r"\d+", page.inner_text("#live-events"))[:2]]
+                assert hist > 0 and streamed > 0, page.inner_text("#live-events")
+                events = len(api.get(f"/api/v1/apps/pusher/live/{sid}/events?limit=1000")[1]["items"])
+                assert hist + streamed == events, (hist, streamed, events)
+                assert page.locator(".goa-chart svg.chart path.mk.ok, .goa-chart svg.chart path.mk.bad").count() == 1
+                clean("live session joined mid-way")
+                # an ended session opened later: all of it from the history
+                goto(f"#/live/pusher/{sid}")
+                wait_js("document.querySelector('#live-view') && document.querySelector('#live-view').dataset.loaded === '1'")
+                assert int(page.inner_text("#live-count")) == final["observations"]
+                assert page.inner_text("#live-events").startswith(f"{events} from the stored history, 0 streamed")
+                shot("18-live-history.png")
+                clean("ended live session from its history")
+
             def live_from_page():
                 goto("#/live?app=pusher&speed=0&samples=8")
+                page.wait_for_selector("a.live-session-link")
+                listed = api.get("/api/v1/apps/pusher/live?limit=20")[1]["items"]
+                assert page.locator("a.live-session-link").count() == len(listed) >= 2
+                assert page.get_attribute("a.live-session-link >> nth=0", "href") == f"#/live/pusher/{listed[0]['id']}"
                 shot("09-live-form.png")
                 page.select_option("#live-source", "sample")
                 page.click("#live-start")  # the token is already in sessionStorage
@@ -416,10 +485,22 @@ def main():
                 page.wait_for_selector(".tree-svg")
                 assert page.locator(".tree-node.on-path").count() >= 1
                 page.wait_for_selector("#examples, #no-examples")
+                # the server's tree with the statement's path highlighted
+                wait_js("document.querySelector('#tree-svg-highlighted').complete && document.querySelector('#tree-svg-highlighted').naturalWidth > 0")
+                svg = api.text(page.get_attribute("#tree-svg-highlighted", "src"))[1]
+                assert 'class="path"' in svg and "the path from the root to node" in svg
+                assert "fall in this leaf" in page.inner_text("#examples"), page.inner_text("#examples")
+                assert page.evaluate("getComputedStyle(document.querySelector('ul.example-list')).listStyleType") == "none"
                 shot("11-competency-statement.png")
                 assert page.locator("a.example-link").count() >= 1, page.inner_text("#no-examples")
                 page.locator("a.example-link").first.click()
                 page.wait_for_selector("#traj-image")
+                # replay the example: the picture moves with the slider
+                page.eval_on_selector("#replay-t", "e => { e.value = 3; e.dispatchEvent(new Event('input')); }")
+                wait_js("document.querySelector('#traj-image').dataset.step === '3'")
+                wait_js("document.querySelector('#traj-image').complete && document.querySelector('#traj-image').naturalWidth > 0")
+                assert page.get_attribute("#traj-image", "src").endswith("/steps/3/image.svg")
+                shot("19-competency-example-replay.png")
                 clean("competency drill-down")
 
             def runs():
@@ -477,6 +558,7 @@ def main():
                              ("trajectories drill-down", trajectories_drilldown),
                              ("token dialog and fan chart", token_dialog_and_fan),
                              ("assess this scenario", assess), ("live chart fills", live_fills),
+                             ("live session joined mid-way", live_joined_mid_session),
                              ("live session from the page", live_from_page),
                              ("competency", competency), ("V&V runs", runs), ("narrow window", narrow)]:
                 check(name, fn)

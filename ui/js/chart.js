@@ -160,16 +160,20 @@ function legend(opts) {
 const rate = (o) => (o && typeof o === "object" ? o.rate : o);
 
 /** A reliability diagram from bins [{lo, hi, n, mean_predicted, observed}] (or [p, o, n] triples). */
-export function reliabilityDiagram(bins, { title = "Reliability diagram" } = {}) {
-  const pts = bins
-    .map((b) => (Array.isArray(b) ? { p: b[0], o: b[1], n: b[2] } : { p: b.mean_p ?? b.mean_predicted ?? b.predicted ?? b.p, o: rate(b.observed ?? b.frequency ?? b.o), n: b.n ?? b.count }))
-    .filter((b) => b.p !== undefined && b.o !== undefined && b.o !== null && (b.n === undefined || b.n > 0));
+export function reliabilityDiagram(bins, { title = "Reliability diagram", label = "observed (per bin)", more = [] } = {}) {
+  const norm = (bs) => bs
+    .map((b) => (Array.isArray(b) ? { p: b[0], o: b[1], n: b[2] } : { p: b.mean_forecast ?? b.mean_p ?? b.mean_predicted ?? b.predicted ?? b.p, o: rate(b.mean_observed ?? b.observed ?? b.frequency ?? b.o), n: b.n ?? b.count }))
+    .filter((b) => b.p !== undefined && b.p !== null && b.o !== undefined && b.o !== null && (b.n === undefined || b.n > 0));
+  const styles = [["s1", "square", null], ["s2", "circle", "6 3"], ["s4", "triangle", "2 3"]];
+  const sets = [{ label, bins }, ...more];
+  const n = (bs) => norm(bs).reduce((a, b) => a + (b.n || 0), 0);
   return lineChart({
-    title, desc: "Observed frequency against predicted probability per bin; the diagonal is perfect calibration.",
+    title, desc: "Observed frequency against predicted probability per bin; the diagonal is perfect calibration. " +
+      sets.map((x) => `${x.label}: ${norm(x.bins).length} non-empty bins, ${n(x.bins)} forecasts.`).join(" "),
     width: 360, height: 300, x: { label: "predicted probability", domain: [0, 1] }, y: { label: "observed frequency", domain: [0, 1] },
     series: [
       { label: "perfect calibration", points: [[0, 0], [1, 1]], cls: "s3", dash: "4 4" },
-      { label: "observed (per bin)", points: pts.map((b) => [b.p, b.o]), cls: "s1", marker: "square" },
+      ...sets.map((x, i) => ({ label: x.label, points: norm(x.bins).map((b) => [b.p, b.o]), cls: styles[i % 3][0], marker: styles[i % 3][1], dash: styles[i % 3][2] })),
     ],
   });
 }

@@ -589,6 +589,10 @@ impl Application for UavApp {
     fn render_svg(&self, trajectory: &Trajectory) -> String {
         render::render(trajectory)
     }
+
+    fn render_svg_at(&self, trajectory: &Trajectory, step: usize) -> String {
+        render::render_upto(trajectory, Some(step))
+    }
 }
 
 #[cfg(test)]

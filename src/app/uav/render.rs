@@ -74,6 +74,16 @@ fn polyline(out: &mut String, v: &View, pts: &[[f32; 2]], style: &str) {
 
 /// Renders a trajectory of the UAV application.
 pub fn render(t: &Trajectory) -> String {
+    render_upto(t, None)
+}
+
+/// Renders a trajectory replayed up to control step `upto` (the whole episode
+/// without it): the frame is the whole episode's (it does not rescale as the path
+/// grows), the path and the end marker stop at `upto`.
+pub fn render_upto(full: &Trajectory, upto: Option<usize>) -> String {
+    let cut = upto.filter(|&k| k < full.actions.len());
+    let shown = cut.map(|k| full.upto(k));
+    let t = shown.as_ref().unwrap_or(full);
     let mission = Mission::from_scenario(&t.scenario).ok();
     let (w, h) = (1000.0f32, 480.0f32);
     let mut out = String::new();
@@ -82,15 +92,15 @@ pub fn render(t: &Trajectory) -> String {
         r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
     );
     let _ = writeln!(out, r##"<rect width="{w}" height="{h}" fill="#fbfbf8"/>"##);
-    let xy: Vec<[f32; 2]> = t
+    let xy: Vec<[f32; 2]> = full
         .states
         .iter()
         .filter(|s| s.len() > idx::Z)
         .map(|s| [s[idx::X], s[idx::Y]])
         .collect();
-    let start = t.states.first().filter(|s| s.len() > idx::Z);
+    let start = full.states.first().filter(|s| s.len() > idx::Z);
     let (sx, sy) = start.map_or((0.0, 0.0), |s| (s[idx::X], s[idx::Y]));
-    let side: Vec<[f32; 2]> = t
+    let side: Vec<[f32; 2]> = full
         .states
         .iter()
         .filter(|s| s.len() > idx::Z)
@@ -112,6 +122,9 @@ pub fn render(t: &Trajectory) -> String {
     }
     let top = View::new(10.0, 30.0, 480.0, 440.0, &top_pts);
     let sidev = View::new(510.0, 30.0, 480.0, 440.0, &side_pts);
+    // Drawn: the path up to the replayed step (the frame above is the episode's).
+    let keep = cut.map_or(xy.len(), |k| (k + 1).min(xy.len()));
+    let (xy, side) = (&xy[..keep], &side[..keep.min(side.len())]);
     let title = format!(
         "UAV {} — {} ({} steps, {})",
         t.policy,
@@ -191,11 +204,11 @@ pub fn render(t: &Trajectory) -> String {
             r##"<line x1="{x1:.1}" y1="{y1:.1}" x2="{x2:.1}" y2="{y2:.1}" stroke="#39f" stroke-width="3"><title>wind {ws:.1} m/s</title></line><text x="{x2:.1}" y="{y2:.1}" fill="#39f">wind {ws:.1} m/s</text>"##
         );
     }
-    polyline(&mut out, &top, &xy, r##"stroke="#c22" stroke-width="2""##);
+    polyline(&mut out, &top, xy, r##"stroke="#c22" stroke-width="2""##);
     polyline(
         &mut out,
         &sidev,
-        &side,
+        side,
         r##"stroke="#c22" stroke-width="2""##,
     );
     if let (Some(a), Some(b)) = (xy.first(), xy.last()) {

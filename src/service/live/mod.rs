@@ -11,9 +11,15 @@
 //! ([`worker`]) that holds the ET-GOA monitor (`tch` tensors are `!Sync`;
 //! forecasting never runs on the async executor); the world model and the ET-GOA
 //! calibration come from the [`ModelRegistry`]. At most [`MAX_ACTIVE`] sessions run
-//! at once; the last [`KEEP_ENDED`] ended ones stay readable. Sessions live in
-//! memory; a simulated episode's trajectory and each session's final summary are
-//! stored.
+//! at once; the last [`KEEP_ENDED`] ended ones stay in memory. Every session is
+//! also durable ([`history`]): its row and every event are written to the store
+//! *before* the event is published (so subscribe-then-read-history misses nothing;
+//! each event's data carries its `seq`), `GET …/live/{id}` answers from the store
+//! once the session left memory (after a restart a session that was running reads
+//! `interrupted`), and `…/live/{id}/events` pages the history. A simulated
+//! episode's trajectory, an external session's observed trajectory (policy
+//! `external:<agent>`, rewards 0: the client sends none) and each session's final
+//! summary are stored.
 //!
 //! Events on `live/{id}` (`kind`, `data`): `assessment` (t, reason, GOA per outcome
 //! with label and statements; the pre-mission one has `t: 0`), `observation` (t,
@@ -23,6 +29,7 @@
 //! `stopped`, `idle` or `shutdown` — the actual outcome and whether each requested
 //! outcome met its threshold, counts, the stored trajectory id for simulated runs).
 
+pub mod history;
 mod worker;
 
 use std::collections::{HashMap, VecDeque};
@@ -116,6 +123,11 @@ pub struct LiveRequest {
     /// Simulated: the agent (default `agent`).
     #[serde(default)]
     pub policy: Option<String>,
+    /// External: the name of the client's agent (1–64 of `A-Z a-z 0-9 _ - .`,
+    /// default `live`); the trajectory stored at the end has the policy
+    /// `external:<agent>`.
+    #[serde(default)]
+    pub agent: Option<String>,
     /// Simulated: pace as a multiple of real time (default 1; 0 = unpaced, as fast as possible).
     #[serde(default)]
     pub speed: Option<f64>,
@@ -145,6 +157,35 @@ pub enum LiveStatus {
     Ended,
     /// Failed (see `error`).
     Failed,
+    /// The server stopped while it was running: a graceful shutdown (its `end` has
+    /// reason `shutdown`) or a process that is gone (marked at the next start-up).
+    Interrupted,
+}
+
+impl LiveStatus {
+    /// The text form stored and shown (`running`, `interrupted` …).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LiveStatus::Starting => "starting",
+            LiveStatus::Running => "running",
+            LiveStatus::Ended => "ended",
+            LiveStatus::Failed => "failed",
+            LiveStatus::Interrupted => "interrupted",
+        }
+    }
+
+    /// Parses [`LiveStatus::as_str`]'s form.
+    pub fn parse(text: &str) -> Option<LiveStatus> {
+        [
+            LiveStatus::Starting,
+            LiveStatus::Running,
+            LiveStatus::Ended,
+            LiveStatus::Failed,
+            LiveStatus::Interrupted,
+        ]
+        .into_iter()
+        .find(|s| s.as_str() == text)
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -190,6 +231,8 @@ pub struct Session {
     shutdown: AtomicBool,
     /// The resolved ET-GOA settings (trigger with its δ, samples …), as the status shows them.
     monitor: Value,
+    /// The last event `seq` given out (events count from 1).
+    pub(crate) seq: std::sync::atomic::AtomicI64,
 }
 
 impl Session {
@@ -230,7 +273,10 @@ impl Session {
 
     /// True once it ended or failed.
     pub fn is_over(&self) -> bool {
-        matches!(self.status(), LiveStatus::Ended | LiveStatus::Failed)
+        matches!(
+            self.status(),
+            LiveStatus::Ended | LiveStatus::Failed | LiveStatus::Interrupted
+        )
     }
 
     /// Validates an external observation against the time order and the spec and
@@ -244,7 +290,7 @@ impl Session {
         }
         let mut st = self.state.lock();
         match st.status {
-            LiveStatus::Ended | LiveStatus::Failed => {
+            LiveStatus::Ended | LiveStatus::Failed | LiveStatus::Interrupted => {
                 return Err(ServiceError::Conflict(format!(
                     "live session `{}` has ended",
                     self.id
@@ -425,6 +471,7 @@ impl LiveSessions {
             stop: AtomicBool::new(false),
             shutdown: AtomicBool::new(false),
             monitor: serde_json::to_value(&plan.cfg).unwrap_or(Value::Null),
+            seq: std::sync::atomic::AtomicI64::new(0),
         });
         {
             let mut sessions = self.inner.lock();
@@ -434,6 +481,25 @@ impl LiveSessions {
                 )));
             }
             sessions.map.insert(id.clone(), session.clone());
+        }
+        let stored = self
+            .store
+            .insert_live_session(&crate::store::NewLiveSession {
+                id: &id,
+                app: &session.app,
+                mode: match plan.mode {
+                    LiveMode::Simulated => "simulated",
+                    LiveMode::External => "external",
+                },
+                status: LiveStatus::Starting.as_str(),
+                scenario: &serde_json::to_value(&plan.scenario).unwrap_or(Value::Null),
+                monitor: &session.monitor,
+                summary: &session.status_json(),
+            })
+            .await;
+        if let Err(e) = stored {
+            self.inner.lock().map.remove(&id);
+            return Err(e.into());
         }
         let (ready_tx, ready_rx) =
             tokio::sync::oneshot::channel::<Result<Assessment, ServiceError>>();
@@ -593,7 +659,31 @@ fn build_plan(
     if req.max_steps == Some(0) {
         return Err(ServiceError::field("max_steps", "must be at least 1"));
     }
-    let policy = req.policy.unwrap_or_else(|| "agent".into());
+    let policy = match req.mode {
+        LiveMode::Simulated => {
+            if req.agent.is_some() {
+                return Err(ServiceError::field(
+                    "agent",
+                    "only for external sessions (a simulated one names its `policy`)",
+                ));
+            }
+            req.policy.unwrap_or_else(|| "agent".into())
+        }
+        LiveMode::External => {
+            if req.policy.is_some() {
+                return Err(ServiceError::field(
+                    "policy",
+                    "only for simulated sessions (an external one names its `agent`)",
+                ));
+            }
+            let agent = req.agent.unwrap_or_else(|| "live".into());
+            super::trajectories::check_agent(
+                agent.strip_prefix("external:").unwrap_or(&agent),
+                "agent",
+            )?;
+            super::trajectories::external_policy(&agent)
+        }
+    };
     super::assess::check_scenario(app.as_ref(), &req.scenario)?;
     let calibration = if cfg.surprise.model_error.is_empty() {
         models.calibration(&spec)

@@ -1,7 +1,8 @@
 //! The thread of one live session: loads the world model from the registry, makes
 //! the pre-mission assessment, then plays (simulated) or receives (external) the
-//! episode step by step through the ET-GOA monitor, publishing every event to the
-//! session's [`EventSink`] and storing the trajectory and the final summary.
+//! episode step by step through the ET-GOA monitor, storing every event (with the
+//! session's status document, one transaction per step) and then publishing it to
+//! the session's [`EventSink`], and storing the trajectory and the final summary.
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -16,7 +17,7 @@ use crate::app::{Expectations, Trajectory};
 use crate::competency::forecasters::PwmForecaster;
 use crate::competency::{Assessment, CompetencyError, EtGoa, ObservedStep, StepReport};
 use crate::service::{ModelRegistry, ServiceError};
-use crate::store::{NewRecord, RecordKind, Store};
+use crate::store::{LiveEventRow, NewRecord, RecordKind, Store, now_micros};
 use crate::traj::Outcome;
 
 /// What a simulated episode recorded so far.
@@ -58,7 +59,46 @@ fn assessment_event(t: usize, reason: &str, a: &Assessment) -> Value {
 
 impl Worker {
     fn publish(&self, kind: &str, data: Value) {
-        self.sink.publish(&self.session.topic(), kind, data);
+        self.emit(vec![(kind, data)], None);
+    }
+
+    /// Stores events (each given the next `seq`, also put into its data) with the
+    /// session's current status document in one transaction, then publishes them.
+    /// A failed write is logged and the events are published anyway.
+    fn emit(&self, events: Vec<(&str, Value)>, trajectory_id: Option<&str>) {
+        let now = now_micros();
+        let t_now = self.session.state.lock().t as i64;
+        let rows: Vec<LiveEventRow> = events
+            .into_iter()
+            .map(|(kind, mut data)| {
+                let seq = self.session.seq.fetch_add(1, Ordering::SeqCst) + 1;
+                if let Some(o) = data.as_object_mut() {
+                    o.insert("seq".into(), json!(seq));
+                }
+                LiveEventRow {
+                    seq,
+                    t: data.get("t").and_then(Value::as_i64).unwrap_or(t_now),
+                    kind: kind.to_string(),
+                    data,
+                    created_at: now,
+                }
+            })
+            .collect();
+        let status = self.session.status();
+        let doc = self.session.status_json();
+        if let Err(e) = self.rt.block_on(self.store.record_live_progress(
+            &self.session.id,
+            &rows,
+            status.as_str(),
+            &doc,
+            trajectory_id,
+        )) {
+            tracing::warn!(session = %self.session.id, error = %e, "storing live events failed");
+        }
+        let topic = self.session.topic();
+        for r in rows {
+            self.sink.publish(&topic, &r.kind, r.data);
+        }
     }
 
     /// The thread's body: a panic in the forecaster fails the session instead of
@@ -180,47 +220,52 @@ impl Worker {
         }
     }
 
-    /// Publishes a step's events and updates the status.
+    /// Updates the status with a step, then stores and publishes its events.
     fn report(&self, obs: &ObservedStep, r: &StepReport) {
-        self.publish(
-            "observation",
-            json!({"t": obs.t, "state": obs.state, "task": obs.task, "action": obs.action}),
-        );
-        self.publish(
-            "si",
-            json!({
-                "t": r.t, "si": r.surprise.si, "dim": r.surprise.dim, "dim_name": r.dim_name,
-                "samples_at_t": r.surprise.n, "triggered": r.triggered,
-            }),
-        );
+        {
+            let mut st = self.session.state.lock();
+            st.t = r.t;
+            st.observations += 1;
+            st.last_si = Some(r.surprise.si);
+            st.compute_seconds += r.compute_seconds;
+            if r.triggered {
+                st.triggers += 1;
+                st.assessments += 1;
+                st.assessment = r.assessment.clone();
+            }
+        }
+        let mut events = vec![
+            (
+                "observation",
+                json!({"t": obs.t, "state": obs.state, "task": obs.task, "action": obs.action}),
+            ),
+            (
+                "si",
+                json!({
+                    "t": r.t, "si": r.surprise.si, "dim": r.surprise.dim, "dim_name": r.dim_name,
+                    "samples_at_t": r.surprise.n, "triggered": r.triggered,
+                }),
+            ),
+        ];
         if r.triggered {
-            self.publish(
+            events.push((
                 "trigger",
                 json!({"t": r.t, "si": r.surprise.si, "dim_name": r.dim_name, "reason": r.reason}),
-            );
+            ));
             if let Some(a) = &r.assessment {
-                self.publish(
+                events.push((
                     "assessment",
                     assessment_event(r.t, r.reason.as_deref().unwrap_or("re-assessed"), a),
-                );
+                ));
             }
         } else if let Some(reason) = &r.reason {
             // A trigger whose re-forecast failed: the last assessment stands.
-            self.publish(
+            events.push((
                 "error",
                 json!({"t": r.t, "message": reason, "fatal": false}),
-            );
+            ));
         }
-        let mut st = self.session.state.lock();
-        st.t = r.t;
-        st.observations += 1;
-        st.last_si = Some(r.surprise.si);
-        st.compute_seconds += r.compute_seconds;
-        if r.triggered {
-            st.triggers += 1;
-            st.assessments += 1;
-            st.assessment = r.assessment.clone();
-        }
+        self.emit(events, None);
     }
 
     fn run_simulated(
@@ -402,7 +447,26 @@ impl Worker {
         };
         let h = monitor.history();
         let outcome = plan.app.evaluate(&plan.scenario, &h.states, &h.tasks);
-        self.finish(plan, monitor, end_reason, false, &outcome, None);
+        // The observed trajectory, stored like an upload of the client's agent
+        // (`external:<agent>`); the client sends no rewards (0) and no events.
+        let traj = Trajectory {
+            id: None,
+            app: spec.app.clone(),
+            scenario: plan.scenario.clone(),
+            policy: plan.policy.clone(),
+            states: h.states.clone(),
+            tasks: h.tasks.clone(),
+            actions: h.actions.clone(),
+            rewards: vec![0.0; h.actions.len()],
+            events: vec![],
+            outcome: outcome.clone(),
+        };
+        let trajectory_id = self
+            .rt
+            .block_on(self.store.insert_trajectory(&traj, None))
+            .map_err(|e| tracing::warn!(error = %e, "storing the live trajectory failed"))
+            .ok();
+        self.finish(plan, monitor, end_reason, false, &outcome, trajectory_id);
     }
 
     fn finish(
@@ -445,11 +509,15 @@ impl Worker {
         }
         {
             let mut s = self.session.state.lock();
-            s.status = LiveStatus::Ended;
+            s.status = if reason == "shutdown" {
+                LiveStatus::Interrupted
+            } else {
+                LiveStatus::Ended
+            };
             s.end = Some(end.clone());
             s.compute_seconds = monitor.compute_seconds();
         }
-        self.publish("end", end);
+        self.emit(vec![("end", end)], trajectory_id.as_deref());
         self.sessions.lock().mark_ended(&self.session.id);
     }
 }

@@ -26,6 +26,27 @@ function reliabilityOf(meta) {
   return Array.isArray(bins) && bins.length ? bins : null;
 }
 
+// The reliability diagrams `alpaca pwm calibrate` stores with the model: per
+// calibration map (model kind × simulator variant), 10 bins of P(success) measured
+// on held-out real episodes, raw and after the isotonic map.
+function calibrationDiagrams(meta) {
+  const maps = (meta && Array.isArray(meta.calibration) ? meta.calibration : []).filter((c) => Array.isArray(c.reliability_raw) && c.reliability_raw.length);
+  return maps.map((c) => h("figure", { class: "reliability" },
+    reliabilityDiagram(c.reliability_raw, {
+      title: `Reliability of P(success), ${c.kind} on the ${c.stochastic ? "stochastic" : "deterministic"} simulator`,
+      label: "raw forecast", more: Array.isArray(c.reliability_calibrated) ? [{ label: "calibrated (isotonic)", bins: c.reliability_calibrated }] : [],
+    }),
+    h("figcaption", {}, `${c.check_scenarios} held-out scenarios (seed ${c.check_seed}); Brier ${num(c.check_brier_raw, 3)} raw → ${num(c.check_brier_calibrated, 3)} calibrated; `,
+      `fitted on ${c.fit_scenarios} scenarios × ${c.fit_rollouts} real rollouts for `, h("code", {}, c.model_version),
+      c.model_version !== meta.version ? h("strong", {}, " (another model version: not applied)") : ""),
+    h("details", {}, h("summary", {}, "Bins"), table([
+      { label: "bin", cell: (b) => `${num(b.lo, 1)}–${num(b.hi, 1)}` },
+      { label: "forecasts", cell: (b) => String(b.count) },
+      { label: "mean forecast", cell: (b) => (b.mean_forecast === null ? "–" : num(b.mean_forecast, 3)) },
+      { label: "observed rate", cell: (b) => (b.mean_observed === null ? "–" : num(b.mean_observed, 3)) },
+    ], c.reliability_raw, { caption: "Raw forecasts per bin" }))));
+}
+
 async function worldModel(app) {
   const wm = await get(`/api/v1/apps/${app}/world-models`);
   const out = [];
@@ -34,6 +55,7 @@ async function worldModel(app) {
     if (!meta) continue;
     const t = meta.training || {};
     const bins = reliabilityOf(meta);
+    const diagrams = calibrationDiagrams(meta);
     out.push(h("div", { class: "wm" },
       h("h3", {}, `World model (${variant})`),
       dl([
@@ -42,8 +64,9 @@ async function worldModel(app) {
         ["training time", t.wall_s ? num(t.wall_s, 0) + " s" : "–"],
       ]),
       lossChart(t),
-      bins ? reliabilityDiagram(bins, { title: `Reliability of ${meta.version}` })
-        : h("p", { class: "muted" }, "No reliability diagram is stored with this model (alpaca pwm eval prints the tables)."),
+      bins ? reliabilityDiagram(bins, { title: `Reliability of ${meta.version}` }) : null,
+      diagrams.length ? diagrams : bins ? null
+        : h("p", { class: "muted no-reliability" }, "No reliability diagram is stored with this model (alpaca pwm calibrate stores one with each calibration map)."),
     ));
   }
   return out.length ? out : [h("p", { class: "muted" }, "No world model is served for this application (alpaca pwm train).")];

@@ -200,9 +200,11 @@ async function examples(app, id, st) {
   let ids = Array.isArray(direct) ? direct.map((x) => (typeof x === "string" ? x : x.id)) : null;
   let how = "listed by the model for this leaf";
   if (!ids) {
-    const r = await getOrNull(`/api/v1/apps/${app}/competency-models/${encodeURIComponent(id)}/statements/${encodeURIComponent(st.id)}/trajectories?limit=10`);
+    const r = await getOrNull(`/api/v1/apps/${app}/competency-models/${encodeURIComponent(id)}/statements/${encodeURIComponent(st.id)}/trajectories?limit=6`);
     if (r) ids = items(r).map((x) => (typeof x === "string" ? x : x.id));
-    how = "the server's trajectories of this leaf";
+    how = r && r.matched !== undefined
+      ? `${r.matched} stored trajectories fall in this leaf, among the ${r.scanned} most recent (condition checked with the model's own features${r.by_strategy ? ", strategy with its strategy model" : ""}${r.unchecked ? `; ${r.unchecked} could not be checked` : ""})`
+      : "the server's trajectories of this leaf";
   }
   if (!ids) {
     // Clauses on observable scenario parameters can be checked here; scene features cannot.
@@ -262,7 +264,11 @@ async function statement(root, app, id, sid) {
         ["tree / leaf", `${st.tree} / node ${st.leaf}`],
       ])),
     section("Tree path", tree && tree.tree ? treePath(tree.tree, st.leaf) : h("p", { class: "muted" }, `The model has no tree ${st.tree}.`),
-      svgUrl ? h("p", {}, h("a", { href: svgUrl, id: "tree-svg-link" }, "the whole tree as the server draws it (SVG)")) : null),
+      h("figure", { class: "table-wrap server-tree" },
+        h("img", { id: "tree-svg-highlighted", src: `/api/v1/apps/${app}/competency-models/${encodeURIComponent(id)}/statements/${encodeURIComponent(st.id)}/tree.svg`,
+          alt: `The server's drawing of tree ${st.tree} with the path from the root to node ${st.leaf} highlighted: thick dashed edges, thick borders and ▶ on the path's boxes, the leaf ringed` }),
+        h("figcaption", {}, "The tree as the server draws it, the statement's path highlighted (thick dashed edges, ▶).")),
+      svgUrl ? h("p", {}, h("a", { href: svgUrl, id: "tree-svg-link" }, "the whole tree without the highlight (SVG)")) : null),
     section("Example trajectories", exBox),
     h("p", {}, h("a", { href: `#/assess/${app}` }, "Assess a scenario against this model's application")));
   fill(exBox, await examples(app, id, st).catch((e) => h("p", { class: "error" }, describe(e))));

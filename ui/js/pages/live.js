@@ -1,7 +1,11 @@
-// Live ET-GOA (report §4.7.2, Figure 14): start a simulated session, or open one by
-// id, and watch it over `WS /api/v1/stream` (topic `live/{id}`): per step the
-// pre-mission GOA, the re-assessments at triggers (with their intervals), the
-// Surprise Index against δ with the triggering dimension, and the actual outcome.
+// Live ET-GOA (report §4.7.2, Figure 14): start a simulated session, or open one
+// from the list of stored sessions, and watch it: per step the pre-mission GOA, the
+// re-assessments at triggers (with their intervals), the Surprise Index against δ
+// with the triggering dimension, and the actual outcome. Sessions are durable: the
+// page subscribes to `live/{id}` first, then reads the stored history
+// (`GET …/live/{id}/events`, paged) and then applies the streamed events whose
+// `seq` is past the history's last — a page joining mid-session (or after the end,
+// or after a restart) draws the whole episode.
 
 import { get, post, describe } from "../api.js";
 import { h, fill, num, pct, short, dl, section, table, goaBadge, verdict } from "../dom.js";
@@ -89,10 +93,39 @@ function startForm(root, apps, query, ctx) {
     e.preventDefault();
     if (openId.value.trim()) location.hash = `#/live/${appSel.value}/${encodeURIComponent(openId.value.trim())}`;
   });
+  const list = h("div", { id: "live-sessions" }, h("p", { class: "muted" }, "Loading sessions…"));
+  const showList = () => sessionList(list, appSel.value).catch((e) => fill(list, h("p", { class: "error" }, describe(e))));
+  appSel.addEventListener("change", showList);
+  showList();
   fill(root, h("h1", {}, "Live ET-GOA"),
     section("Start a simulated session", h("p", { class: "muted" },
       "Our simulator and agent fly the scenario; the server makes the pre-mission assessment, then re-assesses with ET-GOA whenever the Surprise Index falls to δ or below. Needs the bearer token."), form),
-    section("Watch a running session", openForm));
+    section("Sessions", list),
+    section("Watch a session by id", openForm));
+}
+
+/** The application's stored live sessions (newest first, paged by the server). */
+async function sessionList(el, app, cursor) {
+  const page = await get(`/api/v1/apps/${app}/live?limit=20${cursor ? "&cursor=" + encodeURIComponent(cursor) : ""}`);
+  const more = page.next_cursor ? h("button", { type: "button", class: "secondary", id: "live-sessions-more" }, "Older sessions") : null;
+  if (more) more.addEventListener("click", () => sessionList(el, app, page.next_cursor).catch((e) => fill(el, h("p", { class: "error" }, describe(e)))));
+  fill(el, table([
+    { label: "session", cell: (x) => h("a", { href: `#/live/${app}/${encodeURIComponent(x.id)}`, class: "live-session-link" }, short(x.id)) },
+    { label: "started", cell: (x) => x.created_at.replace("T", " ").slice(0, 19) },
+    { label: "mode", cell: (x) => x.mode },
+    { label: "status", cell: (x) => h("span", { class: "badge " + statusClass(x.status) }, x.status) },
+    { label: "steps", cell: (x) => String(x.t) },
+    { label: "triggers", cell: (x) => String(x.triggers) },
+    { label: "ended because", cell: (x) => x.end_reason || "–" },
+    { label: "trajectory", cell: (x) => (x.trajectory_id ? h("a", { href: `#/trajectories/${x.trajectory_id}` }, short(x.trajectory_id)) : "–") },
+  ], page.items, { caption: `Live sessions of ${app}, newest first`, empty: `No live session of ${app} yet.` }),
+  cursor ? h("p", {}, h("button", { type: "button", class: "secondary", id: "live-sessions-first" }, "Newest sessions")) : null, more);
+  const first = el.querySelector("#live-sessions-first");
+  if (first) first.addEventListener("click", () => sessionList(el, app).catch(() => {}));
+}
+
+function statusClass(s) {
+  return s === "ended" ? "ok" : s === "failed" ? "bad" : s === "interrupted" ? "bad" : "warn";
 }
 
 /** The state of one watched session, filled by its events. */
@@ -110,13 +143,36 @@ class Watch {
     this.triggers = []; // {t, si, dim_name, reason}
     this.errors = [];
     this.log = [];
-    this.lastT = status.t || 0;
-    this.joinedAt = status.status === "running" ? status.t || 0 : 0;
-    this.end = status.end || null;
+    this.lastT = 0;
+    this.end = null;
     this.lagged = 0;
-    const pre = (stored && stored.pre) || (status.assessments <= 1 ? status.assessment : null);
-    if (pre && status.status !== "running") this.addAssessment({ t: 0, reason: "pre-mission", outcomes: outcomesOf(pre) });
-    else if (status.assessment && status.status === "running") this.addAssessment({ t: status.t || 0, reason: status.assessments > 1 ? "current (joined)" : "pre-mission", outcomes: outcomesOf(status.assessment) });
+    this.lastSeq = 0; // the last event applied (history, then stream)
+    this.fromHistory = 0;
+    this.streamed = 0;
+    this.stored = stored;
+  }
+
+  /** Before any event arrived (a server without the history route): what the status tells. */
+  seedFromStatus() {
+    const status = this.status;
+    const pre = (this.stored && this.stored.pre) || (status.assessments <= 1 ? status.assessment : null);
+    if (pre) this.addAssessment({ t: 0, reason: "pre-mission", outcomes: outcomesOf(pre) });
+    else if (status.assessment) this.addAssessment({ t: status.t || 0, reason: "current (joined)", outcomes: outcomesOf(status.assessment) });
+    this.lastT = status.t || 0;
+    this.end = status.end || null;
+  }
+
+  /** Applies an event once: stored and streamed copies share `data.seq`. */
+  apply(m, source) {
+    const seq = m.data && typeof m.data.seq === "number" ? m.data.seq : null;
+    if (seq !== null) {
+      if (seq <= this.lastSeq) return false;
+      this.lastSeq = seq;
+    }
+    if (source === "history") this.fromHistory++;
+    else this.streamed++;
+    this.onEvent(m);
+    return true;
   }
 
   addAssessment(a) {
@@ -158,7 +214,7 @@ class Watch {
         break;
       case "end":
         this.end = d;
-        this.status.status = "ended";
+        this.status.status = d.reason === "shutdown" ? "interrupted" : "ended";
         this.lastT = Math.max(this.lastT, d.t || 0);
         this.log.push(`t=${d.t} end (${d.reason})`);
         break;
@@ -222,12 +278,13 @@ function renderWatch(el, w) {
       dl([
         ["session", h("code", { id: "live-id" }, w.id)],
         ["application", w.app],
-        ["status", h("span", { id: "live-status", class: "badge " + (statusWord === "ended" ? "ok" : statusWord === "failed" ? "bad" : "warn") }, statusWord)],
+        ["status", h("span", { id: "live-status", class: "badge " + statusClass(statusWord) }, statusWord)],
         ["step", h("span", { id: "live-t" }, `${w.lastT} of ${w.spec.horizon}`)],
         ["observations received", h("span", { id: "live-count" }, String(w.si.length))],
         ["triggers", h("span", { id: "live-triggers" }, String(w.triggers.length))],
         ["trigger", w.periodic ? `periodic, every ${w.periodic} steps` : w.delta !== null ? `SI ≤ δ = ${w.delta}` : "unknown until the first trigger"],
-        w.joinedAt ? ["joined at", `t=${w.joinedAt} (earlier steps were not seen)`] : null,
+        ["events", h("span", { id: "live-events" }, `${w.fromHistory} from the stored history, ${w.streamed} streamed`)],
+        w.status.status === "interrupted" ? ["interrupted", "the server stopped while this session ran; the history up to then is shown"] : null,
         w.lagged ? ["lagged", `${w.lagged} events skipped`] : null,
       ])),
     // One column, one shared step axis: the GOA of each outcome above the Surprise Index (Figure 14).
@@ -267,6 +324,17 @@ function renderWatch(el, w) {
   );
 }
 
+/** Every stored event of a session, oldest first (walks the pages). */
+async function history(app, id, onPage) {
+  let cursor = null;
+  for (;;) {
+    const page = await get(`/api/v1/apps/${app}/live/${encodeURIComponent(id)}/events?limit=1000${cursor ? "&cursor=" + encodeURIComponent(cursor) : ""}`);
+    onPage(page.items);
+    if (!page.next_cursor) return;
+    cursor = page.next_cursor;
+  }
+}
+
 async function watch(root, app, id, ctx) {
   const [status, appInfo] = await Promise.all([get(`/api/v1/apps/${app}/live/${encodeURIComponent(id)}`), get(`/api/v1/apps/${app}`)]);
   const stored = JSON.parse(sessionStorage.getItem(REQ_KEY(id)) || "null");
@@ -274,15 +342,17 @@ async function watch(root, app, id, ctx) {
   const el = h("div", { id: "live-view" });
   const stop = h("button", { type: "button", id: "live-stop", class: "secondary" }, "Stop session");
   fill(root, h("h1", {}, `Live ET-GOA — ${app} `, h("code", {}, short(id))),
-    h("p", { class: "buttons" }, h("a", { href: `#/live?app=${app}` }, "← start another"), stop), el);
+    h("p", { class: "buttons" }, h("a", { href: `#/live?app=${app}` }, "← all sessions, start another"), stop), el);
   let queued = false;
+  const over = () => ["ended", "failed", "interrupted"].includes(w.status.status);
   const redraw = () => {
     if (queued) return;
     queued = true;
     requestAnimationFrame(() => {
       queued = false;
       renderWatch(el, w);
-      stop.disabled = w.status.status === "ended" || w.status.status === "failed";
+      stop.disabled = over();
+      el.dataset.loaded = "1";
     });
   };
   stop.addEventListener("click", async () => {
@@ -293,17 +363,51 @@ async function watch(root, app, id, ctx) {
       ctx.notice(describe(e), "error");
     }
   });
+  const finished = ["ended", "failed", "interrupted"].includes(status.status);
+  // Subscribe before reading the history: every event is stored before it is
+  // streamed, so history + (streamed events past its last seq) misses nothing.
+  let stream = null;
+  const early = [];
+  let live = false;
+  if (!finished) {
+    stream = new Stream({ onStatus: (m) => { if (m.level === "warn" || m.op === "error") ctx.notice(m.message, "warn"); } });
+    await stream.subscribe(`live/${id}`, (m) => {
+      if (!live) {
+        early.push(m);
+        return;
+      }
+      if (m.op === "lagged") w.onEvent(m);
+      else w.apply(m, "stream");
+      redraw();
+    });
+  }
+  try {
+    await history(app, id, (items) => {
+      for (const e of items) w.apply({ kind: e.kind, data: e.data }, "history");
+    });
+  } catch (e) {
+    if (e.status !== 404) throw e;
+    w.seedFromStatus(); // an older server without the history route
+  }
+  for (const m of early) {
+    if (m.op === "lagged") w.onEvent(m);
+    else w.apply(m, "stream");
+  }
+  live = true;
+  if (finished) {
+    w.status.status = status.status;
+    if (!w.end && status.end) w.end = status.end;
+  }
   renderWatch(el, w);
-  if (status.status === "ended" || status.status === "failed") {
-    stop.disabled = true;
-    ctx.notice(status.status === "ended" ? "This session has ended; its events are no longer streamed — the summary is shown." : `This session failed: ${status.error}`, status.status === "ended" ? "info" : "error");
+  stop.disabled = over();
+  el.dataset.loaded = "1";
+  if (finished) {
+    const words = { ended: ["This session has ended; its stored history is shown.", "info"],
+      interrupted: ["This session was interrupted (the server stopped while it ran); its stored history is shown.", "warn"],
+      failed: [`This session failed: ${status.error}`, "error"] };
+    ctx.notice(...words[status.status]);
     return null;
   }
-  const stream = new Stream({ onStatus: (m) => { if (m.level === "warn" || m.op === "error") ctx.notice(m.message, "warn"); } });
-  await stream.subscribe(`live/${id}`, (m) => {
-    w.onEvent(m);
-    redraw();
-  });
   return () => stream.close();
 }
 

@@ -57,8 +57,10 @@ async function list(root, query) {
   await load();
 }
 
-/** The state replay: a slider over t, the chosen state dimensions plotted with a cursor at t, the values at t. */
-function replay(t, spec) {
+/** The state replay: a slider over t moves the agent in the picture (the server
+ * draws the trajectory as it stood at step t: `…/steps/{t}/image.svg`), plots the
+ * chosen state dimensions with a cursor at t, and lists the values at t. */
+function replay(t, spec, img) {
   const T = t.states.length - 1;
   const dims = spec.state.map((d, i) => ({ ...d, i }));
   const pick = dims.slice(0, Math.min(4, dims.length)).map((d) => d.i);
@@ -69,8 +71,20 @@ function replay(t, spec) {
   const dimSel = h("select", { id: "replay-dims", multiple: true, size: Math.min(6, dims.length), "aria-label": "state dimensions to plot" },
     dims.map((d) => h("option", { value: d.i, selected: pick.includes(d.i) }, `${d.name} (${d.unit || "-"})`)));
   const styles = [["s1", null, "circle"], ["s2", "6 3", "square"], ["s3", "2 3", "triangle"], ["s4", "10 3 2 3", "diamond"]];
+  let pending = null;
+  const picture = (k) => {
+    // Debounced: one request per resting position of the slider.
+    clearTimeout(pending);
+    pending = setTimeout(() => {
+      if (!img) return;
+      img.src = `/api/v1/trajectories/${encodeURIComponent(t.id)}/steps/${k}/image.svg`;
+      img.alt = `Trajectory ${short(t.id)} at step ${k} of ${T}, drawn by the ${t.app} application`;
+      img.dataset.step = String(k);
+    }, 60);
+  };
   const draw = () => {
     const k = Number(slider.value);
+    picture(k);
     const chosen = [...dimSel.selectedOptions].map((o) => Number(o.value)).slice(0, 4);
     fill(tLabel, `t = ${k} (${num(k * spec.dt, 2)} s) of ${T}`);
     // Each dimension scaled to its nominal range so they share one axis.
@@ -100,6 +114,7 @@ function replay(t, spec) {
   slider.addEventListener("input", draw);
   dimSel.addEventListener("change", draw);
   draw();
+  clearTimeout(pending); // the full picture is already shown at t = T
   return section("Replay the state",
     h("div", { class: "fields" }, h("div", {}, h("label", { for: "replay-t" }, "Time step"), slider, tLabel), h("div", {}, h("label", { for: "replay-dims" }, "Plot (up to 4)"), dimSel)),
     chartBox, valueBox);
@@ -124,6 +139,7 @@ async function viewer(root, id, ctx) {
     }
   });
   const params = Object.entries(t.scenario.params).sort(([a], [b]) => a.localeCompare(b));
+  const img = h("img", { src: `/api/v1/trajectories/${t.id}/image.svg`, alt: `Picture of trajectory ${short(t.id)} drawn by the ${t.app} application`, id: "traj-image", dataset: { step: String(t.states.length - 1) } });
   fill(root,
     h("h1", {}, `Trajectory `, h("code", {}, short(t.id)), ` — ${t.app}`),
     h("p", { class: "buttons" },
@@ -131,7 +147,7 @@ async function viewer(root, id, ctx) {
       h("a", { href: `#/assess/${t.app}?from=${t.id}`, id: "assess-link" }, "Assess this scenario"), " · ",
       h("a", { href: `#/live?app=${t.app}&from=${t.id}` }, "Fly it live with ET-GOA")),
     h("div", { class: "grid2" },
-      section("Picture", h("div", { class: "traj-svg" }, h("img", { src: `/api/v1/trajectories/${t.id}/image.svg`, alt: `Picture of trajectory ${short(t.id)} drawn by the ${t.app} application`, id: "traj-image" }))),
+      section("Picture", h("div", { class: "traj-svg" }, img), h("p", { class: "muted" }, "The time slider below replays the episode in this picture.")),
       section("Outcome",
         dl([
           ["id", h("code", {}, t.id)],
@@ -143,7 +159,7 @@ async function viewer(root, id, ctx) {
         h("h3", {}, "Scenario"),
         table([{ label: "parameter", cell: ([k]) => k }, { label: "value", cell: ([, v]) => num(v, 4) }], params),
         h("p", { class: "muted" }, `seed ${t.scenario.seed}, ${t.scenario.stochastic ? "stochastic" : "deterministic"}${(t.scenario.hidden || []).length ? ", hidden: " + t.scenario.hidden.join(", ") : ""}`))),
-    replay(t, app.spec),
+    replay(t, app.spec, img),
     section("Forecast", h("p", { class: "muted" }, "What the world model forecasts for this scenario (needs the bearer token)."), fanBtn, fan),
     section(`Events (${(t.events || []).length})`, table([
       { label: "step", cell: (e) => String(e.step) },
