@@ -341,8 +341,8 @@ mod tests {
         assert!(!plain.contains('▶'));
         let svg = tree_svg_highlight(&t, Some(4));
         // Two boxes (0, 2), two edges (0→2, 2→4), the ring of leaf 4, the caption.
-        assert_eq!(svg.matches("<rect class=\"path\"").count(), 2, "{svg}");
-        assert_eq!(svg.matches("<line").filter(|_| true).count(), 4);
+        assert_eq!(svg.matches("rx=\"6\" class=\"path\"").count(), 2, "{svg}");
+        assert_eq!(svg.matches("<line").count(), 4);
         assert_eq!(svg.matches("class=\"path\" stroke=").count(), 2, "{svg}");
         assert_eq!(svg.matches("<circle class=\"path\"").count(), 1);
         assert!(svg.contains("▶ gap &lt;"), "{svg}");

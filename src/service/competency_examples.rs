@@ -1,7 +1,9 @@
 //! Example trajectories of a competency statement (issue 22's drill-down): the
 //! stored trajectories of the application whose scenario satisfies the statement's
-//! condition — [`CompetencyModel::matching`] on each trajectory's scenario, so the
-//! condition features are computed exactly as the model's build computed them — and,
+//! condition — [`CompetencyModel::matching`]'s computation (the scene, then the
+//! model's condition features, then [`GeneralStatement::holds`]), batched over all
+//! scenarios with `features.values_many` so the model's layout matrix is built once,
+//! and `matching` scenario by scenario when the batch cannot be computed — and,
 //! for a statement about a strategy, whose behaviour the model's strategy model
 //! labels with that strategy. Those are the trajectories that fall in the
 //! statement's leaf; also the statement's tree with the root→leaf path highlighted.
@@ -106,13 +108,45 @@ pub async fn examples(
             let mut ids = Vec::new();
             let mut kept = Vec::new();
             let mut unchecked = 0;
-            for t in &full {
-                match model.matching(application.as_ref(), &t.scenario) {
-                    Ok(list) if list.iter().any(|s| s.id == stmt.id) => {
-                        kept.push(t.clone());
+            // The condition features of every scenario at once (the same
+            // computation as `CompetencyModel::matching`, batched: the feature
+            // matrix over the model's layout is built once); when the batch fails
+            // (a scenario whose scene cannot be computed), scenario by scenario.
+            let lines: Vec<serde_json::Value> = full
+                .iter()
+                .map(|t| serde_json::json!({ "scenario": t.scenario }))
+                .collect();
+            let batch = crate::conditions::dataset::scenes(Some(application.as_ref()), &lines)
+                .ok()
+                .filter(|_| {
+                    full.iter().all(|t| {
+                        application.validate_scenario(&t.scenario).is_ok()
+                            && t.scenario.app == model.app
+                    })
+                })
+                .and_then(|scenes| model.features.values_many(&scenes).ok());
+            match batch {
+                Some((names, rows)) => {
+                    for (t, row) in full.iter().zip(rows) {
+                        let lookup =
+                            |name: &str| names.iter().position(|n| n == name).map(|i| row[i]);
+                        match stmt.holds(&lookup) {
+                            Ok(true) => kept.push(t.clone()),
+                            Ok(false) => {}
+                            Err(_) => unchecked += 1,
+                        }
                     }
-                    Ok(_) => {}
-                    Err(_) => unchecked += 1,
+                }
+                None => {
+                    for t in &full {
+                        match model.matching(application.as_ref(), &t.scenario) {
+                            Ok(list) if list.iter().any(|s| s.id == stmt.id) => {
+                                kept.push(t.clone())
+                            }
+                            Ok(_) => {}
+                            Err(_) => unchecked += 1,
+                        }
+                    }
                 }
             }
             let by_strategy = stmt.strategy.is_some() && model.strategy_model.is_some();

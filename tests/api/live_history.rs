@@ -125,8 +125,9 @@ async fn a_restart_keeps_live_sessions_and_their_history() {
     assert_eq!(stored["policy"], "external:my-ppo", "{stored}");
     assert_eq!(stored["states"].as_array().unwrap().len(), 6);
     assert_eq!(stored["actions"].as_array().unwrap().len(), 5);
-    assert_eq!(stored["states"][5], json!(traj.states[5]));
-    assert_eq!(stored["actions"][4], json!(traj.actions[4]));
+    let row = |v: &Value| -> Vec<f32> { serde_json::from_value(v.clone()).unwrap() };
+    assert_eq!(row(&stored["states"][5]), traj.states[5]);
+    assert_eq!(row(&stored["actions"][4]), traj.actions[4]);
     assert_eq!(stored["outcome"]["steps"], 5, "{stored}");
 
     // An external session still running (3 observations), followed over the

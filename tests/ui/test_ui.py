@@ -270,8 +270,9 @@ def main():
                 assert page.locator(".app-card[data-app=pusher] .no-competency").count() == (0 if has_comp else 1)
                 assert page.get_attribute("#nav a[data-page=apps]", "aria-current") == "page"
                 # the world model's reliability diagram, from its stored calibration bins
-                meta = api.get("/api/v1/apps/pusher/world-models")[1]["stochastic"]
-                maps = [c for c in meta.get("calibration", []) if c.get("reliability_raw")]
+                wm = api.get("/api/v1/apps/pusher/world-models")[1]
+                maps = [c for v in ("stochastic", "deterministic") for c in ((wm.get(v) or {}).get("calibration") or [])
+                        if c.get("reliability_raw")]
                 figs = page.locator(".app-card[data-app=pusher] figure.reliability")
                 assert figs.count() == len(maps) >= 1, f"{figs.count()} diagrams for {len(maps)} calibration maps"
                 fig = figs.first
