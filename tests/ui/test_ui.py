@@ -438,6 +438,7 @@ def main():
                 assert page.locator(".goa-chart svg.chart path.mk.ok, .goa-chart svg.chart path.mk.bad").count() == 1
                 clean("live session joined mid-way")
                 # an ended session opened later: all of it from the history
+                goto("#/apps")
                 goto(f"#/live/pusher/{sid}")
                 wait_js("document.querySelector('#live-view') && document.querySelector('#live-view').dataset.loaded === '1'")
                 assert int(page.inner_text("#live-count")) == final["observations"]
