@@ -22,12 +22,21 @@ run: setup
 test: setup
 	$(CARGO) test --release --locked --all-targets
 	$(MAKE) test-ui
+	$(MAKE) test-contract
 
 ## test-ui: the dashboard's browser tests (headless Chromium via Playwright against a real server; < 1 min)
 .PHONY: test-ui
 test-ui: setup
 	$(CARGO) build --release --locked --bin alpaca
 	scripts/test-ui.sh
+
+## test-contract: the API contract against a real server — schemathesis on /api/v1/openapi.json
+## (scripts/contract.sh, every check, 0 failures) and the curl scripts (scripts/api/run-all.sh); a few minutes
+.PHONY: test-contract
+test-contract: setup
+	$(CARGO) build --release --locked --bin alpaca
+	scripts/contract.sh
+	scripts/api/run-all.sh
 
 ## ci: what .ci/run runs — the layering check, formatting, clippy with warnings as errors, then the tests
 ci: check test

@@ -44,7 +44,7 @@ pub fn router() -> OpenApiRouter<AppState> {
     params(("app" = String, Path, description = "Application id, e.g. `pusher`")),
     request_body = AssessmentRequest,
     responses(
-        (status = 201, description = "The stored assessment: `id`, `assessment` (GOA, labels, statements, intervals), `fan_chart`", body = Object),
+        (status = 201, description = "The stored assessment: `id`, `assessment` (GOA, labels, statements, intervals), `fan_chart`", body = crate::api::schemas::AssessmentDocument),
         (status = 404, description = "Unknown application", body = crate::api::error::ErrorBody),
         (status = 422, description = "Invalid field (named in `details.field`): unknown metric, thresholds out of order, wrong scenario, sample cap", body = crate::api::error::ErrorBody),
         (status = 503, description = "No trained world model", body = crate::api::error::ErrorBody)
@@ -90,7 +90,7 @@ async fn create_assessment(
         ("id" = String, Path, description = "Assessment id from the POST")
     ),
     responses(
-        (status = 200, description = "The assessment", body = Object),
+        (status = 200, description = "The assessment (with `created_at`)", body = crate::api::schemas::AssessmentDocument),
         (status = 404, description = "Unknown application or assessment", body = crate::api::error::ErrorBody)
     )
 )]

@@ -95,7 +95,7 @@ impl RecentForecasts {
     params(("app" = String, Path, description = "Application id, e.g. `pusher`")),
     request_body = ForecastRequest,
     responses(
-        (status = 201, description = "The forecast (same JSON as `alpaca forecast`) with its `id`", body = Object),
+        (status = 201, description = "The forecast (same JSON as `alpaca forecast`) with its `id`", body = crate::api::schemas::ForecastDocument),
         (status = 404, description = "Unknown application", body = crate::api::error::ErrorBody),
         (status = 422, description = "Invalid field (named in `details.field`)", body = crate::api::error::ErrorBody),
         (status = 503, description = "No trained world model", body = crate::api::error::ErrorBody)

@@ -25,9 +25,11 @@ pub fn router() -> OpenApiRouter<AppState> {
 #[serde(deny_unknown_fields)]
 pub struct SelfTestRequest {
     /// Number of steps (1–10000); progress is reported after each.
+    #[schema(minimum = 1, maximum = 10000)]
     pub steps: u32,
     /// Milliseconds each step sleeps (0–10000).
     #[serde(default)]
+    #[schema(maximum = 10000)]
     pub step_ms: u64,
     /// Fail deliberately after this many steps (to see a `failed` job).
     #[serde(default)]
@@ -116,6 +118,7 @@ pub struct JobQuery {
     /// Only jobs of this application.
     pub app: Option<String>,
     /// At most this many (default 50, at most 1000).
+    #[param(minimum = 1, maximum = 1000)]
     pub limit: Option<usize>,
 }
 

@@ -95,6 +95,7 @@ pub fn finish_document(doc: utoipa::openapi::OpenApi) -> Value {
             }
         }
     }
+    super::contract::complete(&mut v);
     v
 }
 

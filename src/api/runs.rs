@@ -41,7 +41,7 @@ pub fn router() -> OpenApiRouter<AppState> {
     tag = "runs",
     request_body = RunRequest,
     responses(
-        (status = 202, description = "The run is stored and its job started: `id`, `job_id`, `topic`, `total`", body = Object),
+        (status = 202, description = "The run is stored and its job started: `id`, `job_id`, `topic`, `url`, `total`", body = crate::api::schemas::RunStarted),
         (status = 422, description = "Invalid field (named in `details.field`): unknown app/mode/condition/strategy/competency model, empty/inverted/out-of-range ranges, missing trajectory, counts ≤ 0 or above the cap", body = crate::api::error::ErrorBody),
         (status = 503, description = "No trained world model", body = crate::api::error::ErrorBody)
     ),
@@ -50,16 +50,19 @@ pub fn router() -> OpenApiRouter<AppState> {
 async fn create_run(
     State(st): State<AppState>,
     Json(req): Json<RunRequest>,
-) -> Result<(StatusCode, Json<Value>), ApiError> {
+) -> Result<(StatusCode, Json<crate::api::schemas::RunStarted>), ApiError> {
     let plan = req.plan(&st.store, &st.models).await?;
     let total = plan.total();
     let (id, job) = runs::start(&st.services, plan).await?;
     Ok((
         StatusCode::ACCEPTED,
-        Json(
-            json!({"id": id, "job_id": job, "topic": format!("runs/{id}"),
-                    "url": format!("/api/v1/runs/{id}"), "total": total}),
-        ),
+        Json(crate::api::schemas::RunStarted {
+            topic: format!("runs/{id}"),
+            url: format!("/api/v1/runs/{id}"),
+            total: total as u64,
+            id,
+            job_id: job,
+        }),
     ))
 }
 
@@ -71,6 +74,7 @@ pub struct RunsQuery {
     /// Only this application.
     pub app: Option<String>,
     /// Most runs (1–500, default 50).
+    #[param(minimum = 1, maximum = 500)]
     pub limit: Option<usize>,
 }
 
@@ -80,7 +84,7 @@ pub struct RunsQuery {
     path = "/runs",
     tag = "runs",
     params(RunsQuery),
-    responses((status = 200, description = "`{items, next_cursor}` (newest first; next_cursor is always null: at most `limit` runs)", body = Object))
+    responses((status = 200, description = "`{items, next_cursor}` (newest first; next_cursor is always null: at most `limit` runs)", body = crate::api::schemas::RunsPage))
 )]
 async fn list_runs(
     State(st): State<AppState>,
@@ -113,7 +117,7 @@ async fn load(st: &AppState, id: &str) -> Result<crate::store::RunRecord, ApiErr
     tag = "runs",
     params(("id" = String, Path, description = "Run id")),
     responses(
-        (status = 200, body = Object),
+        (status = 200, body = crate::api::schemas::RunDocument),
         (status = 404, description = "No such run", body = crate::api::error::ErrorBody)
     )
 )]
@@ -131,6 +135,7 @@ async fn get_run(
 #[into_params(parameter_in = Query)]
 pub struct ItemsQuery {
     /// Page size, 1–500 (default 50).
+    #[param(minimum = 1, maximum = 500)]
     pub limit: Option<usize>,
     /// `next_cursor` of the previous page.
     pub cursor: Option<String>,
@@ -145,7 +150,7 @@ pub struct ItemsQuery {
     tag = "runs",
     params(("id" = String, Path, description = "Run id"), ItemsQuery),
     responses(
-        (status = 200, body = Object),
+        (status = 200, body = crate::api::schemas::RunItemsPage),
         (status = 404, description = "No such run", body = crate::api::error::ErrorBody),
         (status = 422, description = "Invalid `limit` or `cursor`", body = crate::api::error::ErrorBody)
     )
@@ -190,20 +195,24 @@ async fn list_run_trajectories(
     tag = "runs",
     params(("id" = String, Path, description = "Run id")),
     responses(
-        (status = 200, body = Object),
+        (status = 200, body = crate::api::schemas::RunReport),
         (status = 404, description = "No such run", body = crate::api::error::ErrorBody)
     )
 )]
 async fn get_report(
     State(st): State<AppState>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<crate::api::schemas::RunReport>, ApiError> {
     let (run, report, notes) = runs::report(&st.store, &id).await?;
     let status = runs::effective_status(&st.services, &run).await?;
-    Ok(Json(
-        json!({"run_id": run.id, "app": run.app, "mode": run.mode, "status": status,
-                   "metrics": report, "notes": notes}),
-    ))
+    Ok(Json(crate::api::schemas::RunReport {
+        run_id: run.id,
+        app: run.app,
+        mode: run.mode,
+        status,
+        metrics: report,
+        notes,
+    }))
 }
 
 /// The same report as a self-contained HTML page (inline SVG charts, no scripts).
@@ -240,7 +249,7 @@ async fn get_report_html(
     tag = "runs",
     params(("id" = String, Path, description = "Run id")),
     responses(
-        (status = 202, description = "Cancellation requested", body = Object),
+        (status = 202, description = "Cancellation requested", body = crate::api::schemas::RunCancelled),
         (status = 404, description = "No such run", body = crate::api::error::ErrorBody),
         (status = 409, description = "The run is not running", body = crate::api::error::ErrorBody)
     ),
@@ -249,12 +258,15 @@ async fn get_report_html(
 async fn cancel_run(
     State(st): State<AppState>,
     Path(id): Path<String>,
-) -> Result<(StatusCode, Json<Value>), ApiError> {
+) -> Result<(StatusCode, Json<crate::api::schemas::RunCancelled>), ApiError> {
     load(&st, &id).await?;
     runs::cancel(&st.services, &id).await?;
     Ok((
         StatusCode::ACCEPTED,
-        Json(json!({"id": id, "status": "cancelled"})),
+        Json(crate::api::schemas::RunCancelled {
+            id,
+            status: "cancelled".into(),
+        }),
     ))
 }
 
@@ -266,7 +278,7 @@ async fn cancel_run(
     tag = "runs",
     params(("id" = String, Path, description = "Run id")),
     responses(
-        (status = 202, description = "A new job continues the run: `id`, `job_id`", body = Object),
+        (status = 202, description = "A new job continues the run: `id`, `job_id`, `topic`", body = crate::api::schemas::RunResumed),
         (status = 404, description = "No such run", body = crate::api::error::ErrorBody),
         (status = 409, description = "The run is running or finished", body = crate::api::error::ErrorBody)
     ),
@@ -275,7 +287,7 @@ async fn cancel_run(
 async fn resume_run(
     State(st): State<AppState>,
     Path(id): Path<String>,
-) -> Result<(StatusCode, Json<Value>), ApiError> {
+) -> Result<(StatusCode, Json<crate::api::schemas::RunResumed>), ApiError> {
     load(&st, &id).await?;
     let job = runs::resume(&st.services, &id).await.map_err(|e| match e {
         ServiceError::InvalidField { path, reason } => ApiError::from(ServiceError::Conflict(
@@ -285,6 +297,10 @@ async fn resume_run(
     })?;
     Ok((
         StatusCode::ACCEPTED,
-        Json(json!({"id": id, "job_id": job, "topic": format!("runs/{id}")})),
+        Json(crate::api::schemas::RunResumed {
+            topic: format!("runs/{id}"),
+            id,
+            job_id: job,
+        }),
     ))
 }

@@ -101,7 +101,7 @@ async fn start_training(
     tag = "world-models",
     params(("app" = String, Path, description = "Application id")),
     responses(
-        (status = 200, description = "`{\"stochastic\": meta|null, \"deterministic\": meta|null}`; `meta.calibration`: the calibration maps with their held-out reliability diagrams", body = Object),
+        (status = 200, description = "`{\"stochastic\": meta|null, \"deterministic\": meta|null}`; `meta.calibration`: the calibration maps with their held-out reliability diagrams", body = crate::api::schemas::WorldModels),
         (status = 404, description = "Unknown application", body = crate::api::error::ErrorBody)
     ),
     security(("bearer" = []))

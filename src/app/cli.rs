@@ -448,50 +448,7 @@ fn box_space(dims: &[super::Dim]) -> Value {
     })
 }
 
-/// One episode in the Minari-like layout: observations (state ++ task, N+1 rows),
-/// actions, rewards, terminations, truncations (N rows each) and per-step infos
-/// (the events of that step).
-pub fn minari_episode(id: usize, t: &Trajectory) -> Value {
-    let n = t.len();
-    let observations: Vec<Vec<f32>> = t
-        .states
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            let mut o = s.clone();
-            if let Some(task) = t.tasks.get(i) {
-                o.extend_from_slice(task);
-            }
-            o
-        })
-        .collect();
-    let mut terminations = vec![false; n];
-    let mut truncations = vec![false; n];
-    if n > 0 {
-        terminations[n - 1] = t.outcome.terminated;
-        truncations[n - 1] = t.outcome.truncated;
-    }
-    let mut infos: Vec<Vec<&super::Event>> = vec![Vec::new(); n];
-    for e in &t.events {
-        let i = e.step.saturating_sub(1).min(n.saturating_sub(1));
-        if n > 0 {
-            infos[i].push(e);
-        }
-    }
-    json!({
-        "id": id,
-        "total_steps": n,
-        "seed": t.scenario.seed,
-        "scenario": t.scenario,
-        "observations": observations,
-        "actions": t.actions,
-        "rewards": t.rewards,
-        "terminations": terminations,
-        "truncations": truncations,
-        "infos": infos.iter().map(|ev| json!({"events": ev})).collect::<Vec<_>>(),
-        "outcome": t.outcome,
-    })
-}
+pub use super::gymnasium::minari_episode;
 
 /// Runs `export`.
 pub fn run_export(args: ExportArgs) -> anyhow::Result<()> {

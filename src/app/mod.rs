@@ -15,6 +15,7 @@
 
 pub mod cli;
 mod episode;
+pub mod gymnasium;
 pub mod pusher;
 pub mod render;
 pub mod toy;

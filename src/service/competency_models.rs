@@ -730,6 +730,7 @@ pub struct StatementsQuery {
     /// Only statements of this tree (a tree id of the model).
     pub tree: Option<String>,
     /// Page size, 1–1000 (default 50).
+    #[param(minimum = 1, maximum = 1000)]
     pub limit: Option<usize>,
     /// `next_cursor` of the previous page (omit for the first page).
     pub cursor: Option<String>,

@@ -33,8 +33,10 @@ pub struct UploadRequest {
     /// the policy `external:<agent>`. Without it each trajectory's own `policy`
     /// names the agent (`external:` is not doubled).
     #[serde(default)]
+    #[schema(pattern = "^(external:)?[A-Za-z0-9_.-]{1,64}$")]
     pub agent: Option<String>,
     /// The trajectories (1–1000), in the shape `alpaca simulate` writes.
+    #[schema(min_items = 1, max_items = 1000)]
     pub trajectories: Vec<Trajectory>,
 }
 
@@ -263,7 +265,14 @@ pub struct ListQuery {
     pub policy: Option<String>,
     /// Only successful (`true`) or failed (`false`) episodes.
     pub success: Option<bool>,
+    /// Only the trajectories of this V&V run (`GET /runs/{id}`).
+    pub run: Option<String>,
+    /// Only trajectories stored at or after this instant (RFC 3339, e.g.
+    /// `2026-12-18T16:00:00Z` or with an offset `+01:00`).
+    #[param(format = DateTime)]
+    pub since: Option<String>,
     /// Page size, 1–500 (default 50).
+    #[param(minimum = 1, maximum = 500)]
     pub limit: Option<usize>,
     /// `next_cursor` of the previous page (omit for the first page).
     pub cursor: Option<String>,
@@ -298,10 +307,18 @@ pub async fn list(store: &Store, q: ListQuery) -> Result<TrajectoryPage, Service
             ServiceError::field("cursor", "not a cursor this server gave (use next_cursor)")
         })?),
     };
+    let since = match q.since.as_deref() {
+        None => None,
+        Some(s) => Some(parse_rfc3339(s).ok_or_else(|| {
+            ServiceError::field("since", "an RFC 3339 date-time, e.g. 2026-12-18T16:00:00Z")
+        })?),
+    };
     let filter = TrajectoryFilter {
         app: q.app.as_deref(),
         policy: q.policy.as_deref(),
         success: q.success,
+        run: q.run.as_deref(),
+        since,
     };
     let (items, next) = store
         .page_trajectories(&filter, after.as_ref(), limit)
@@ -312,9 +329,121 @@ pub async fn list(store: &Store, q: ListQuery) -> Result<TrajectoryPage, Service
     })
 }
 
+/// Parses an RFC 3339 date-time (`YYYY-MM-DDTHH:MM:SS[.fraction](Z|±HH:MM)`, `T`/`Z`
+/// in either case, a space for `T`) into microseconds since the Unix epoch; `None`
+/// when it is not one. A leap second (`:60`) counts as the last microsecond of its
+/// minute; fractions beyond microseconds are cut.
+pub fn parse_rfc3339(s: &str) -> Option<i64> {
+    let b = s.as_bytes();
+    let num = |r: std::ops::Range<usize>| -> Option<i64> {
+        let part = b.get(r)?;
+        if part.is_empty() || !part.iter().all(u8::is_ascii_digit) {
+            return None;
+        }
+        std::str::from_utf8(part).ok()?.parse().ok()
+    };
+    if b.len() < 20 || b[4] != b'-' || b[7] != b'-' || b[13] != b':' || b[16] != b':' {
+        return None;
+    }
+    if !matches!(b[10], b'T' | b't' | b' ') {
+        return None;
+    }
+    let (y, mo, d) = (num(0..4)?, num(5..7)?, num(8..10)?);
+    let (h, mi, sec) = (num(11..13)?, num(14..16)?, num(17..19)?);
+    let mut i = 19;
+    let mut micros = 0i64;
+    if b[i] == b'.' {
+        let start = i + 1;
+        i = start;
+        while i < b.len() && b[i].is_ascii_digit() {
+            i += 1;
+        }
+        if i == start {
+            return None;
+        }
+        let digits = &s[start..i.min(start + 6)];
+        micros = digits.parse::<i64>().ok()? * 10i64.pow(6 - digits.len() as u32);
+    }
+    let offset = match b.get(i..)? {
+        [b'Z' | b'z'] => 0,
+        [sign @ (b'+' | b'-'), h1, h2, b':', m1, m2] => {
+            let oh = num(i + 1..i + 3)?;
+            let om = num(i + 4..i + 6)?;
+            let _ = (h1, h2, m1, m2);
+            if oh > 23 || om > 59 {
+                return None;
+            }
+            let o = (oh * 60 + om) * 60;
+            if *sign == b'+' { o } else { -o }
+        }
+        _ => return None,
+    };
+    let leap = (1..=12).contains(&mo) && {
+        let dim = [31, 28, 31, 30, 31, 30, 31, 31, 30, 31, 30, 31][(mo - 1) as usize]
+            + i64::from(mo == 2 && (y % 4 == 0 && (y % 100 != 0 || y % 400 == 0)));
+        d >= 1 && d <= dim
+    };
+    if !leap || h > 23 || mi > 59 || sec > 60 {
+        return None;
+    }
+    // Days from civil (Howard Hinnant), the inverse of `store::rfc3339`.
+    let (yy, mm) = if mo <= 2 {
+        (y - 1, mo + 9)
+    } else {
+        (y, mo - 3)
+    };
+    let era = yy.div_euclid(400);
+    let yoe = yy - era * 400;
+    let doy = (153 * mm + 2) / 5 + d - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    let days = era * 146_097 + doe - 719_468;
+    let (sec, micros) = if sec == 60 {
+        (59, 999_999)
+    } else {
+        (sec, micros)
+    };
+    let secs = days * 86_400 + h * 3600 + mi * 60 + sec - offset;
+    Some(secs * 1_000_000 + micros)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rfc3339_round_trips_and_rejects_garbage() {
+        for micros in [
+            0i64,
+            1_766_073_600_123_456,
+            951_782_400_000_000,
+            -86_400_000_000,
+        ] {
+            let text = crate::store::rfc3339(micros);
+            assert_eq!(parse_rfc3339(&text), Some(micros), "{text}");
+        }
+        assert_eq!(
+            parse_rfc3339("2026-12-18T17:00:00+01:00"),
+            parse_rfc3339("2026-12-18T16:00:00Z")
+        );
+        assert_eq!(
+            parse_rfc3339("2026-12-18t16:00:00.5z"),
+            Some(parse_rfc3339("2026-12-18T16:00:00Z").unwrap() + 500_000)
+        );
+        for bad in [
+            "",
+            "2026-12-18",
+            "2026-13-01T00:00:00Z",
+            "2026-02-29T00:00:00Z",
+            "2026-12-18T24:00:00Z",
+            "2026-12-18T16:00:00",
+            "2026-12-18T16:00:00.Z",
+            "2026-12-18T16:00:00+1:00",
+            "２０２６-12-18T16:00:00Z",
+        ] {
+            assert_eq!(parse_rfc3339(bad), None, "{bad}");
+        }
+        assert!(parse_rfc3339("2024-02-29T23:59:60Z").is_some());
+    }
 
     fn toy_traj() -> Trajectory {
         let a = crate::app::get("pusher").unwrap();

@@ -36,6 +36,10 @@ pub struct TrajectoryFilter<'a> {
     pub policy: Option<&'a str>,
     /// Only successful / failed episodes.
     pub success: Option<bool>,
+    /// Only the trajectories of this V&V run (its own, or linked from its slots).
+    pub run: Option<&'a str>,
+    /// Only those stored at or after this instant (µs since the epoch).
+    pub since: Option<i64>,
 }
 
 /// A position in the newest-first order of trajectories (`created_at`, then `id`,
@@ -212,6 +216,9 @@ impl Store {
              WHERE ($1 IS NULL OR app = $1) AND ($2 IS NULL OR policy = $2) \
              AND ($3 IS NULL OR success = $3) \
              AND ($4 IS NULL OR created_at < $4 OR (created_at = $4 AND id < $5)) \
+             AND ($7 IS NULL OR run_id = $7 OR id IN \
+                  (SELECT trajectory_id FROM run_items WHERE run_id = $7)) \
+             AND ($8 IS NULL OR created_at >= $8) \
              ORDER BY created_at DESC, id DESC LIMIT $6",
         )
         .bind(filter.app)
@@ -220,6 +227,8 @@ impl Store {
         .bind(after.map(|c| c.created_at))
         .bind(after.map(|c| c.id.as_str()))
         .bind((limit + 1) as i64)
+        .bind(filter.run)
+        .bind(filter.since)
         .fetch_all(&self.pool)
         .await?;
         let mut items = Vec::with_capacity(rows.len().min(limit));

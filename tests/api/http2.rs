@@ -1,5 +1,6 @@
 //! Early answers over HTTP/2 and HTTP/1.1 (issue 21, item 2): a 401 (no token), 403
-//! (wrong token), 404 (unknown route) or 413 (too large) given before the request
+//! (wrong token), 404 (unknown route), 405 (method not allowed), 413 (too large) or
+//! 415 (not JSON) given before the request
 //! body is read reaches the client with its JSON error *every* time, whatever the
 //! size of the body. Each case runs in a loop: the failure was a race (h2 reset the
 //! stream with `CANCEL` when the handler dropped an unread body before the response
@@ -41,6 +42,8 @@ struct Case {
     raw_len: usize,
     status: u16,
     code: &'static str,
+    /// The request's `Content-Type`.
+    content_type: &'static str,
 }
 
 /// A JSON body of exactly `len` bytes (`{"episodes":1,"pad":"xxx…"}`, or the bare
@@ -68,7 +71,7 @@ async fn run(
     for round in 0..ROUNDS {
         let mut rb = client
             .post(app.url(case.path))
-            .header("content-type", "application/json")
+            .header("content-type", case.content_type)
             .body(body.clone());
         if let Some(t) = case.token {
             rb = rb.bearer_auth(t);
@@ -103,6 +106,8 @@ async fn run(
     failures
 }
 
+const JSON: &str = "application/json";
+
 fn cases() -> Vec<Case> {
     const EPISODES: &str = "/api/v1/apps/pusher/episodes";
     vec![
@@ -114,6 +119,7 @@ fn cases() -> Vec<Case> {
             raw_len: RAW_BODY,
             status: 401,
             code: "unauthorized",
+            content_type: JSON,
         },
         Case {
             name: "401 large",
@@ -123,6 +129,7 @@ fn cases() -> Vec<Case> {
             raw_len: RAW_BODY,
             status: 401,
             code: "unauthorized",
+            content_type: JSON,
         },
         Case {
             name: "403 large",
@@ -132,6 +139,7 @@ fn cases() -> Vec<Case> {
             raw_len: RAW_BODY,
             status: 403,
             code: "forbidden",
+            content_type: JSON,
         },
         Case {
             name: "404 large",
@@ -141,6 +149,7 @@ fn cases() -> Vec<Case> {
             raw_len: RAW_BODY,
             status: 404,
             code: "not_found",
+            content_type: JSON,
         },
         Case {
             name: "413",
@@ -150,6 +159,37 @@ fn cases() -> Vec<Case> {
             raw_len: RAW_TOO_LARGE,
             status: 413,
             code: "payload_too_large",
+            content_type: JSON,
+        },
+        Case {
+            name: "405 large",
+            path: "/api/v1/apps",
+            token: Some(TEST_TOKEN),
+            body_len: 60_000,
+            raw_len: RAW_BODY,
+            status: 405,
+            code: "method_not_allowed",
+            content_type: JSON,
+        },
+        Case {
+            name: "415 small",
+            path: EPISODES,
+            token: Some(TEST_TOKEN),
+            body_len: 14,
+            raw_len: RAW_BODY,
+            status: 415,
+            code: "unsupported_media_type",
+            content_type: "text/plain",
+        },
+        Case {
+            name: "415 large",
+            path: EPISODES,
+            token: Some(TEST_TOKEN),
+            body_len: 60_000,
+            raw_len: RAW_BODY,
+            status: 415,
+            code: "unsupported_media_type",
+            content_type: "text/plain",
         },
         Case {
             name: "413 unauthenticated",
@@ -159,6 +199,7 @@ fn cases() -> Vec<Case> {
             raw_len: RAW_TOO_LARGE,
             status: 401,
             code: "unauthorized",
+            content_type: JSON,
         },
     ]
 }
@@ -218,6 +259,7 @@ async fn raw_h2_early_answer(
     addr: &str,
     path: &str,
     token: Option<&str>,
+    content_type: &str,
     len: usize,
 ) -> Result<(u16, Option<String>), String> {
     use futures::future::poll_fn;
@@ -230,7 +272,7 @@ async fn raw_h2_early_answer(
     tokio::spawn(conn);
     let mut client = client.ready().await.map_err(|e| format!("ready: {e}"))?;
     let mut req = http::Request::post(format!("http://{addr}{path}"))
-        .header("content-type", "application/json")
+        .header("content-type", content_type)
         .header("content-length", len.to_string());
     if let Some(t) = token {
         req = req.header("authorization", format!("Bearer {t}"));
@@ -310,7 +352,15 @@ async fn early_answers_let_the_http2_upload_finish() {
     for case in cases() {
         let mut failures = Vec::new();
         for round in 0..rounds {
-            match raw_h2_early_answer(&addr, case.path, case.token, case.raw_len).await {
+            match raw_h2_early_answer(
+                &addr,
+                case.path,
+                case.token,
+                case.content_type,
+                case.raw_len,
+            )
+            .await
+            {
                 Ok((status, code))
                     if status == case.status && code.as_deref() == Some(case.code) => {}
                 Ok(other) => failures.push(format!("round {round}: {other:?}")),
@@ -327,5 +377,85 @@ async fn early_answers_let_the_http2_upload_finish() {
         }
     }
     assert!(report.is_empty(), "{}", report.join("\n"));
+    app.stop().await;
+}
+
+/// A request whose body never finishes is answered 408 with our JSON error once
+/// `server.request_timeout_secs` passed — over HTTP/2 (a raw `h2` client announcing
+/// a body it never sends) and HTTP/1.1 (a raw TCP client sending half the
+/// announced body), several times each, and the server goes on serving.
+#[tokio::test]
+async fn a_stalled_body_is_answered_408() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let app = spawn_app_with(|s| {
+        s.server.tls = false;
+        s.server.request_timeout_secs = 1;
+    })
+    .await;
+    let addr = app.base.trim_start_matches("http://").to_string();
+    for round in 0..3 {
+        // HTTP/2: headers only, the body never comes.
+        let tcp = tokio::net::TcpStream::connect(&addr)
+            .await
+            .expect("connect");
+        let (client, conn) = h2::client::handshake(tcp).await.expect("handshake");
+        tokio::spawn(conn);
+        let mut client = client.ready().await.expect("ready");
+        let req = http::Request::post(format!("http://{addr}/api/v1/apps/pusher/episodes"))
+            .header("content-type", JSON)
+            .header("content-length", "100")
+            .header("authorization", format!("Bearer {TEST_TOKEN}"))
+            .body(())
+            .unwrap();
+        let (resp, _send) = client.send_request(req, false).expect("send_request");
+        let t0 = std::time::Instant::now();
+        let resp = tokio::time::timeout(std::time::Duration::from_secs(10), resp)
+            .await
+            .expect("an answer within 10 s")
+            .expect("a response, not a reset");
+        assert_eq!(resp.status().as_u16(), 408, "h2 round {round}");
+        assert!(t0.elapsed() >= std::time::Duration::from_millis(900));
+        let mut body = resp.into_body();
+        let mut text = Vec::new();
+        while let Some(chunk) = body.data().await {
+            text.extend_from_slice(&chunk.expect("body"));
+        }
+        let v: serde_json::Value = serde_json::from_slice(&text).expect("JSON error");
+        assert_eq!(v["error"]["code"], "timeout", "{v}");
+
+        // HTTP/1.1: half the announced body, then silence.
+        let mut tcp = tokio::net::TcpStream::connect(&addr)
+            .await
+            .expect("connect");
+        let head = format!(
+            "POST /api/v1/apps/pusher/episodes HTTP/1.1\r\nhost: {addr}\r\ncontent-type: application/json\r\nauthorization: Bearer {TEST_TOKEN}\r\ncontent-length: 100\r\n\r\n{{\"episodes\":"
+        );
+        tcp.write_all(head.as_bytes()).await.expect("write");
+        let mut got = Vec::new();
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(10), async {
+            let mut buf = [0u8; 4096];
+            loop {
+                match tcp.read(&mut buf).await {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => {
+                        got.extend_from_slice(&buf[..n]);
+                        if got.windows(4).any(|w| w == b"\r\n\r\n")
+                            && String::from_utf8_lossy(&got).contains("\"timeout\"")
+                        {
+                            break;
+                        }
+                    }
+                }
+            }
+        })
+        .await;
+        let text = String::from_utf8_lossy(&got);
+        assert!(text.starts_with("HTTP/1.1 408"), "h1 round {round}: {text}");
+        assert!(
+            text.contains("\"code\":\"timeout\""),
+            "h1 round {round}: {text}"
+        );
+    }
+    assert_eq!(app.client.get("/healthz").await.status, 200);
     app.stop().await;
 }

@@ -263,3 +263,240 @@ async fn bad_uploads_name_the_trajectory_and_field_and_store_nothing() {
     assert!(page["next_cursor"].is_null());
     app.stop().await;
 }
+
+/// A JSON-lines body of trajectories.
+fn ndjson(ts: &[Value]) -> String {
+    let mut s = String::new();
+    for t in ts {
+        s.push_str(&t.to_string());
+        s.push('\n');
+    }
+    s
+}
+
+#[tokio::test]
+async fn json_lines_uploads_and_the_run_and_since_filters() {
+    let app = spawn_app().await;
+    let path = "/api/v1/apps/pusher/trajectories";
+    let ts = simulated(3);
+    // A first upload, then the instant after it.
+    app.client
+        .post(
+            path,
+            &json!({"agent": "before", "trajectories": [ts[0].clone()]}),
+        )
+        .await
+        .assert_status(201);
+    std::thread::sleep(std::time::Duration::from_millis(5));
+    let since = alpaca::store::rfc3339(alpaca::store::now_micros());
+    // JSON lines, with a blank line, the agent in the query.
+    let body = format!("{}\n\n{}", ndjson(&ts[1..2]), ndjson(&ts[2..3]));
+    let r = app
+        .client
+        .post_raw(
+            &format!("{path}?agent=lines-agent"),
+            "application/x-ndjson",
+            body,
+        )
+        .await
+        .assert_status(201)
+        .json();
+    assert_eq!(r["ids"].as_array().unwrap().len(), 2, "{r}");
+    assert_eq!(r["policies"], json!(["external:lines-agent"]));
+    let ids = r["ids"].clone();
+    let page = app
+        .client
+        .get(&format!("/api/v1/trajectories?since={since}"))
+        .await
+        .assert_status(200)
+        .json();
+    let got: Vec<&Value> = page["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| &i["id"])
+        .collect();
+    assert_eq!(
+        got,
+        vec![&ids[1], &ids[0]],
+        "newest first, only since: {page}"
+    );
+    // An offset is the same instant.
+    let all = app
+        .client
+        .get("/api/v1/trajectories?since=2000-01-01T01:00:00%2B01:00")
+        .await
+        .assert_status(200)
+        .json();
+    assert_eq!(all["items"].as_array().unwrap().len(), 3);
+    let e = app
+        .client
+        .get("/api/v1/trajectories?since=yesterday")
+        .await
+        .assert_error(422, "invalid_field");
+    assert_eq!(e["details"]["field"], "since");
+    // `run=` of a run that does not exist (nothing of it stored): an empty page.
+    let none = app
+        .client
+        .get("/api/v1/trajectories?run=no-such-run")
+        .await
+        .assert_status(200)
+        .json();
+    assert_eq!(none["items"], json!([]));
+    // A bad line names the trajectory (the blank line does not count) and its line.
+    let mut spoiled = ts[2].clone();
+    spoiled["states"] = json!("nope");
+    let body = format!("{}\n\n{}\n", ts[1], spoiled);
+    let e = app
+        .client
+        .post_raw(path, "application/x-ndjson", body)
+        .await
+        .assert_error(422, "invalid_field");
+    assert_eq!(e["details"]["field"], "trajectories[1]", "{e}");
+    assert!(
+        e["error"]["message"].as_str().unwrap().contains("line 3"),
+        "{e}"
+    );
+    // Spec checks apply to JSON lines as to JSON.
+    let mut short = ts[1].clone();
+    short["states"].as_array_mut().unwrap().pop();
+    let e = app
+        .client
+        .post_raw(path, "application/x-ndjson", ndjson(&[short]))
+        .await
+        .assert_error(422, "invalid_field");
+    assert_eq!(e["details"]["field"], "trajectories[0].states", "{e}");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn a_trajectory_reads_back_as_a_gymnasium_episode_and_as_json_lines() {
+    let app = spawn_app().await;
+    let ts = simulated(1);
+    let r = app
+        .client
+        .post(
+            "/api/v1/apps/pusher/trajectories",
+            &json!({"agent": "gym", "trajectories": ts}),
+        )
+        .await
+        .assert_status(201)
+        .json();
+    let id = r["ids"][0].as_str().unwrap().to_string();
+    let t = &ts[0];
+    let n = t["actions"].as_array().unwrap().len();
+    let state_dim = t["states"][0].as_array().unwrap().len();
+    let task_dim = t["tasks"][0].as_array().unwrap().len();
+    let e = app
+        .client
+        .get(&format!("/api/v1/trajectories/{id}?format=gymnasium"))
+        .await
+        .assert_status(200)
+        .json();
+    assert_eq!(e["total_steps"], n);
+    let obs = e["observations"].as_array().unwrap();
+    assert_eq!(obs.len(), n + 1);
+    assert_eq!(obs[0].as_array().unwrap().len(), state_dim + task_dim);
+    assert_eq!(obs[0][0], t["states"][0][0]);
+    assert_eq!(obs[0][state_dim], t["tasks"][0][0]);
+    assert_eq!(e["actions"], t["actions"]);
+    assert_eq!(e["rewards"], t["rewards"]);
+    let term = e["terminations"].as_array().unwrap();
+    assert_eq!(term.len(), n);
+    assert_eq!(term[n - 1], t["outcome"]["terminated"]);
+    assert_eq!(e["truncations"][n - 1], t["outcome"]["truncated"]);
+    // JSON lines: by `Accept`, and by `format`.
+    for rb in [
+        app.client
+            .request(reqwest::Method::GET, &format!("/api/v1/trajectories/{id}"))
+            .header("accept", "application/x-ndjson"),
+        app.client.request(
+            reqwest::Method::GET,
+            &format!("/api/v1/trajectories/{id}?format=ndjson"),
+        ),
+    ] {
+        let r = app.client.send(rb).await.assert_status(200);
+        assert_eq!(r.headers["content-type"], "application/x-ndjson");
+        let lines: Vec<Value> = r
+            .text
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("a JSON line"))
+            .collect();
+        assert_eq!(lines.len(), n + 1);
+        assert_eq!(lines[0]["kind"], "episode");
+        assert_eq!(lines[0]["id"], id.as_str());
+        assert_eq!(lines[0]["policy"], "external:gym");
+        assert_eq!(lines[1]["kind"], "step");
+        assert_eq!(lines[1]["observation"], obs[0]);
+        assert_eq!(lines[1]["next_observation"], obs[1]);
+        assert_eq!(lines[n]["action"], t["actions"][n - 1]);
+        assert_eq!(lines[n]["terminated"], t["outcome"]["terminated"]);
+    }
+    // The default stays the stored trajectory.
+    let stored = app
+        .client
+        .get(&format!("/api/v1/trajectories/{id}"))
+        .await
+        .assert_status(200)
+        .json();
+    assert_eq!(stored["states"], t["states"]);
+    app.client
+        .get(&format!("/api/v1/trajectories/{id}?format=parquet"))
+        .await
+        .assert_error(400, "bad_request");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn analyses_are_built_on_uploaded_trajectories() {
+    let app = spawn_app().await;
+    // Only uploaded trajectories are stored: whatever the analyses count is theirs.
+    let ts = simulated(60);
+    app.client
+        .post_raw(
+            "/api/v1/apps/pusher/trajectories?agent=byo",
+            "application/x-ndjson",
+            ndjson(&ts),
+        )
+        .await
+        .assert_status(201);
+    // Conditions.
+    let r = app
+        .client
+        .post(
+            "/api/v1/apps/pusher/conditions",
+            &json!({"label": "success", "max_depth": 2, "min_leaf": 5}),
+        )
+        .await
+        .assert_status(202)
+        .json();
+    assert_eq!(r["trajectories"], 60, "{r}");
+    let job = app.wait_job(r["id"].as_str().unwrap()).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
+    // A competency model (its strategies are mined from the same trajectories).
+    let r = app
+        .client
+        .post(
+            "/api/v1/apps/pusher/competency-models",
+            &json!({"max_depth": 2, "min_leaf": 5, "min_n": 10}),
+        )
+        .await
+        .assert_status(202)
+        .json();
+    assert_eq!(r["real"], 60, "{r}");
+    let id = r["id"].as_str().unwrap().to_string();
+    let job = app.wait_job(&id).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
+    let model = app
+        .client
+        .get(&format!("/api/v1/apps/pusher/competency-models/{id}"))
+        .await
+        .assert_status(200)
+        .json();
+    assert_eq!(model["data"]["real"], 60, "{model}");
+    assert!(
+        !model["strategies"].as_array().unwrap().is_empty(),
+        "strategies mined from the uploads: {model}"
+    );
+    app.stop().await;
+}
