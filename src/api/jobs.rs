@@ -31,8 +31,9 @@ pub struct SelfTestRequest {
     #[serde(default)]
     #[schema(maximum = 10000)]
     pub step_ms: u64,
-    /// Fail deliberately after this many steps (to see a `failed` job).
+    /// Fail deliberately after this many steps (to see a `failed` job; 0–10000).
     #[serde(default)]
+    #[schema(maximum = 10000)]
     pub fail_after: Option<u32>,
 }
 
@@ -85,6 +86,12 @@ async fn start_self_test(
     }
     if req.step_ms > 10_000 {
         return Err(ApiError::invalid_field("step_ms", "must be at most 10000"));
+    }
+    if req.fail_after.is_some_and(|f| f > 10_000) {
+        return Err(ApiError::invalid_field(
+            "fail_after",
+            "must be at most 10000",
+        ));
     }
     let params = serde_json::json!({"steps": req.steps, "step_ms": req.step_ms, "fail_after": req.fail_after});
     let (steps, step_ms, fail_after) = (req.steps, req.step_ms, req.fail_after);

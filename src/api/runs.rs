@@ -138,6 +138,7 @@ pub struct ItemsQuery {
     #[param(minimum = 1, maximum = 500)]
     pub limit: Option<usize>,
     /// `next_cursor` of the previous page.
+    #[param(pattern = "^[0-9]{1,18}$")]
     pub cursor: Option<String>,
 }
 
@@ -168,13 +169,15 @@ async fn list_run_trajectories(
             "must be between 1 and 500",
         ));
     }
-    let after =
-        match &q.cursor {
-            None => None,
-            Some(c) => Some(c.parse::<i64>().ok().filter(|v| *v >= 0).ok_or_else(|| {
-                ApiError::invalid_field("cursor", "not a cursor of this listing")
-            })?),
-        };
+    let after = match &q.cursor {
+        None => None,
+        Some(c) => Some(
+            Some(c)
+                .filter(|c| !c.is_empty() && c.len() <= 18 && c.bytes().all(|b| b.is_ascii_digit()))
+                .and_then(|c| c.parse::<i64>().ok())
+                .ok_or_else(|| ApiError::invalid_field("cursor", "not a cursor of this listing"))?,
+        ),
+    };
     let (items, more) = st.store.page_run_items(&id, after, limit).await?;
     let next = if more {
         items.last().map(|i| i.idx.to_string())

@@ -103,8 +103,7 @@ async fn start_training(
     responses(
         (status = 200, description = "`{\"stochastic\": meta|null, \"deterministic\": meta|null}`; `meta.calibration`: the calibration maps with their held-out reliability diagrams", body = crate::api::schemas::WorldModels),
         (status = 404, description = "Unknown application", body = crate::api::error::ErrorBody)
-    ),
-    security(("bearer" = []))
+    )
 )]
 async fn current_models(
     State(st): State<AppState>,

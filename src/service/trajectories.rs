@@ -275,6 +275,7 @@ pub struct ListQuery {
     #[param(minimum = 1, maximum = 500)]
     pub limit: Option<usize>,
     /// `next_cursor` of the previous page (omit for the first page).
+    #[param(pattern = "^([0-9]{1,18}_[A-Za-z0-9-]{1,64})?$")]
     pub cursor: Option<String>,
 }
 

@@ -61,6 +61,11 @@ impl TrajectoryCursor {
     /// Parses [`TrajectoryCursor::encode`]'s form; `None` for anything else.
     pub fn parse(text: &str) -> Option<TrajectoryCursor> {
         let (ts, id) = text.split_once('_')?;
+        // Exactly what `encode` writes (and the listing's documented pattern):
+        // 1–18 digits (no sign), `_`, the id.
+        if ts.is_empty() || ts.len() > 18 || !ts.bytes().all(|b| b.is_ascii_digit()) {
+            return None;
+        }
         let created_at = ts.parse::<i64>().ok()?;
         let id_ok = !id.is_empty()
             && id.len() <= 64
