@@ -32,5 +32,5 @@ EXCLUDE='^(start_training|create_live|post_observation|stop_live|stream)$'
   -H "Authorization: Bearer $ALPACA_TOKEN" --tls-verify false \
   -n "${CONTRACT_EXAMPLES:-10}" --seed "${CONTRACT_SEED:-20261218}" -c all \
   --exclude-operation-id-regex "$EXCLUDE" \
-  --request-timeout 60 --workers 2 \
+  --request-timeout 60 --workers 1 \
   --report junit --report-dir "$ALPACA_TEST_DIR/report" "$@"
