@@ -233,6 +233,7 @@ pub enum TrajectoryFormat {
 #[into_params(parameter_in = Query)]
 pub struct TrajectoryFormatQuery {
     /// `json` (default; `ndjson` when `Accept: application/x-ndjson`), `gymnasium`, `ndjson`.
+    #[param(inline)]
     pub format: Option<TrajectoryFormat>,
 }
 

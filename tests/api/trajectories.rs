@@ -353,10 +353,7 @@ async fn json_lines_uploads_and_the_run_and_since_filters() {
         .await
         .assert_error(422, "invalid_field");
     assert_eq!(e["details"]["field"], "trajectories[1]", "{e}");
-    assert!(
-        e["error"]["message"].as_str().unwrap().contains("line 3"),
-        "{e}"
-    );
+    assert!(e["message"].as_str().unwrap().contains("line 3"), "{e}");
     // Spec checks apply to JSON lines as to JSON.
     let mut short = ts[1].clone();
     short["states"].as_array_mut().unwrap().pop();
@@ -383,7 +380,14 @@ async fn a_trajectory_reads_back_as_a_gymnasium_episode_and_as_json_lines() {
         .assert_status(201)
         .json();
     let id = r["ids"][0].as_str().unwrap().to_string();
-    let t = &ts[0];
+    // The views are of the stored trajectory.
+    let stored = app
+        .client
+        .get(&format!("/api/v1/trajectories/{id}"))
+        .await
+        .assert_status(200)
+        .json();
+    let t = &stored;
     let n = t["actions"].as_array().unwrap().len();
     let state_dim = t["states"][0].as_array().unwrap().len();
     let task_dim = t["tasks"][0].as_array().unwrap().len();
@@ -432,14 +436,10 @@ async fn a_trajectory_reads_back_as_a_gymnasium_episode_and_as_json_lines() {
         assert_eq!(lines[n]["action"], t["actions"][n - 1]);
         assert_eq!(lines[n]["terminated"], t["outcome"]["terminated"]);
     }
-    // The default stays the stored trajectory.
-    let stored = app
-        .client
-        .get(&format!("/api/v1/trajectories/{id}"))
-        .await
-        .assert_status(200)
-        .json();
-    assert_eq!(stored["states"], t["states"]);
+    // The default stays the stored trajectory: the upload's states (as f32).
+    let back: alpaca::app::Trajectory = serde_json::from_value(stored.clone()).unwrap();
+    let sent: alpaca::app::Trajectory = serde_json::from_value(ts[0].clone()).unwrap();
+    assert_eq!(back.states, sent.states);
     app.client
         .get(&format!("/api/v1/trajectories/{id}?format=parquet"))
         .await
@@ -451,15 +451,18 @@ async fn a_trajectory_reads_back_as_a_gymnasium_episode_and_as_json_lines() {
 async fn analyses_are_built_on_uploaded_trajectories() {
     let app = spawn_app().await;
     // Only uploaded trajectories are stored: whatever the analyses count is theirs.
+    // Three JSON-lines uploads of 20 (60 at once would pass the 2 MiB body limit).
     let ts = simulated(60);
-    app.client
-        .post_raw(
-            "/api/v1/apps/pusher/trajectories?agent=byo",
-            "application/x-ndjson",
-            ndjson(&ts),
-        )
-        .await
-        .assert_status(201);
+    for chunk in ts.chunks(20) {
+        app.client
+            .post_raw(
+                "/api/v1/apps/pusher/trajectories?agent=byo",
+                "application/x-ndjson",
+                ndjson(chunk),
+            )
+            .await
+            .assert_status(201);
+    }
     // Conditions.
     let r = app
         .client
