@@ -64,6 +64,7 @@ pub mod live;
 pub mod metrics;
 pub mod openapi;
 pub mod runs;
+pub mod strategies;
 pub mod stream;
 pub mod tls;
 pub mod trajectories;
@@ -156,6 +157,7 @@ pub fn v1_router() -> OpenApiRouter<AppState> {
         .merge(live::router())
         .merge(world_models::router())
         .merge(runs::router())
+        .merge(strategies::router())
 }
 
 /// The whole application: routes, fallbacks, middleware, state.

@@ -41,6 +41,7 @@ Live events: websocket `/api/v1/stream`."
         (name = "jobs", description = "Background jobs"),
         (name = "stream", description = "Websocket event stream"),
         (name = "runs", description = "V&V harness runs: per-trajectory predictions, outcomes, Table 2 metrics, reports"),
+        (name = "strategies", description = "Strategy models: abstraction, feature scores, symmetries, categories, strategies with formulas and English, pictures"),
     )
 )]
 struct BaseDoc;

@@ -251,6 +251,15 @@ pub trait Application: Send + Sync {
     fn symmetry_candidates(&self) -> Vec<SymmetryCandidate> {
         Vec::new()
     }
+    /// Dimensions the symmetry discriminator reads relative to the trajectory's
+    /// start (`strategy::symmetry`): `(state dimension, task dimensions along the
+    /// same axis)` for each axis along which the application's world has no
+    /// structure of its own, so that an absolute position there only says where
+    /// the episode started (a scenario distribution), not how it behaved.
+    /// Default: none (every value absolute).
+    fn symmetry_relative_dims(&self) -> Vec<(usize, Vec<usize>)> {
+        Vec::new()
+    }
     /// `trajectory` under the candidate `name` (states, tasks, actions and the
     /// events that name oriented objects, all transformed consistently); `u` in
     /// [0, 1) picks the amount of a continuous transformation (a translation's

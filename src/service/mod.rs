@@ -33,6 +33,7 @@ pub mod forecast;
 pub mod live;
 pub mod models;
 pub mod runs;
+pub mod strategies;
 pub mod strategy_models;
 pub mod trajectories;
 pub mod world_models;

@@ -25,6 +25,8 @@ pub enum RecordKind {
     Statement,
     /// `assessments` (`model_id`, `trajectory_id`, `run_id` as applicable).
     Assessment,
+    /// `strategy_models` (strategy builds, `service::strategies`; no links).
+    StrategyModel,
 }
 
 impl RecordKind {
@@ -33,6 +35,7 @@ impl RecordKind {
             RecordKind::Model => "competency_models",
             RecordKind::Statement => "statements",
             RecordKind::Assessment => "assessments",
+            RecordKind::StrategyModel => "strategy_models",
         }
     }
     fn what(self) -> &'static str {
@@ -40,6 +43,7 @@ impl RecordKind {
             RecordKind::Model => "competency model",
             RecordKind::Statement => "statement",
             RecordKind::Assessment => "assessment",
+            RecordKind::StrategyModel => "strategy model",
         }
     }
 }

@@ -82,7 +82,7 @@ pub fn project(rows: &[Vec<u8>], cols: &[usize]) -> Vec<Vec<u8>> {
 }
 
 /// One candidate granularity and the fraction of varying sequences it keeps.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct GranularityCheck {
     /// Window length in control steps.
     pub steps: usize,
@@ -91,7 +91,7 @@ pub struct GranularityCheck {
 }
 
 /// The chosen granularity and the candidates it was chosen from.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct Granularity {
     /// Window length in control steps.
     pub steps: usize,

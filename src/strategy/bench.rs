@@ -4,7 +4,9 @@
 //!    levels → collapsed abstract trajectory) on one thread, median of `reps`;
 //! 2. **dtw** — the pairwise DTW matrix (Hamming step cost, warping penalty; the
 //!    pipeline's exact pass, no cut-off) over `n_dtw` distinct abstract
-//!    trajectories of at most 64 steps, on one thread, median of `reps`; the same
+//!    trajectories of at most 64 steps, on one thread, median of `reps`, both
+//!    the scalar pass (one pair at a time) and the pipeline's vectorised one
+//!    ([`super::dtw_lanes`]; their checksums must be equal bit for bit); the same
 //!    sequences are written for `scripts/bench_dtw.py`, which times
 //!    `dtaidistance`'s C `distance_matrix_fast` (single thread, same penalty) in
 //!    the same run when `--python` exists. Its step cost is the squared
@@ -117,24 +119,44 @@ pub fn run(
     let dist = Distance::Dtw {
         penalty: super::DEFAULT_WARP_PENALTY,
     };
-    let mut secs = Vec::new();
-    let mut checksum = 0.0;
-    for _ in 0..a.reps {
-        let t0 = Instant::now();
-        let m = one.install(|| {
-            super::cluster::Matrix::build(n, |i, j| {
-                dist.between(&sym.seqs[i], &sym.seqs[j], &sym.table, ns)
-            })
-        });
-        secs.push(t0.elapsed().as_secs_f64());
-        checksum = m.d.iter().map(|v| f64::from(*v)).sum::<f64>();
+    let refs: Vec<&[u32]> = sym.seqs.iter().map(Vec::as_slice).collect();
+    // the scalar pass (one pair at a time) and the vectorised one (a query
+    // against `dtw_lanes::LANES` sequences at once), both on one thread
+    let timed = |lanes: bool| {
+        let mut secs = Vec::new();
+        let mut checksum = 0.0;
+        for _ in 0..a.reps {
+            let t0 = Instant::now();
+            let m = one.install(|| {
+                if lanes {
+                    super::dtw_lanes::pairwise_rows(&refs, Some(&sym.rows), &sym.table, ns, dist)
+                } else {
+                    super::cluster::Matrix::build(n, |i, j| {
+                        dist.between(refs[i], refs[j], &sym.table, ns)
+                    })
+                }
+            });
+            secs.push(t0.elapsed().as_secs_f64());
+            checksum = m.d.iter().map(|v| f64::from(*v)).sum::<f64>();
+        }
+        (median(secs), checksum)
+    };
+    let (scalar, scalar_sum) = timed(false);
+    let (ours, checksum) = timed(true);
+    if checksum.to_bits() != scalar_sum.to_bits() {
+        bail!("the vectorised DTW matrix differs from the scalar one: {checksum} vs {scalar_sum}");
     }
-    let ours = median(secs);
     let mean_len = sym.seqs.iter().map(Vec::len).sum::<usize>() as f64 / n as f64;
     rows.push(
-        json!({"bench": "strategies.dtw", "implementation": "alpaca", "sequences": n,
-               "mean_length": mean_len, "pairs": n * (n - 1) / 2, "threads": 1,
-               "median_s": ours, "checksum": checksum}),
+        json!({"bench": "strategies.dtw", "implementation": "alpaca scalar (one pair at a time)",
+               "sequences": n, "symbols": ns, "mean_length": mean_len, "pairs": n * (n - 1) / 2,
+               "threads": 1, "median_s": scalar, "checksum": scalar_sum}),
+    );
+    rows.push(
+        json!({"bench": "strategies.dtw", "implementation":
+                   format!("alpaca lanes ({} sequences per pass, packed Hamming step costs)", super::dtw_lanes::LANES),
+               "sequences": n, "mean_length": mean_len, "pairs": n * (n - 1) / 2, "threads": 1,
+               "median_s": ours, "checksum": checksum, "speedup_over_scalar": scalar / ours}),
     );
     if let Some(python) = a.python.as_ref().filter(|p| p.exists()) {
         let file = std::env::temp_dir().join(format!("alpaca-dtw-{}.json", std::process::id()));
@@ -170,7 +192,8 @@ pub fn run(
         rows.push(row);
         if let Some(py) = py {
             rows.push(
-                json!({"bench": "strategies.dtw.ratio", "dtaidistance_over_alpaca": py / ours}),
+                json!({"bench": "strategies.dtw.ratio", "dtaidistance_over_alpaca": py / ours,
+                       "dtaidistance_over_alpaca_scalar": py / scalar}),
             );
         }
     } else {

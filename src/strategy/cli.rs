@@ -57,6 +57,10 @@ pub struct BuildArgs {
     /// Skip symmetry detection (then the relevant score is null).
     #[arg(long)]
     pub no_symmetry: bool,
+    /// Estimate the deliberate score with the leave-one-out k-NN estimate
+    /// instead of the neural autoregressive classifier.
+    #[arg(long)]
+    pub knn_mi: bool,
     /// Largest held-out discriminator accuracy of a symmetry (0.5–1).
     #[arg(long, default_value_t = 0.6)]
     pub symmetry_max_accuracy: f64,
@@ -138,6 +142,7 @@ pub fn build_config(a: &BuildArgs) -> anyhow::Result<BuildConfig> {
         min_support: a.min_support,
         max_error: a.max_error,
         formula_timeout: Duration::from_secs_f64(a.formula_timeout),
+        neural_mi: !a.knn_mi,
         ..BuildConfig::default()
     })
 }

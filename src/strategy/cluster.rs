@@ -62,7 +62,7 @@ pub struct Clustering {
 }
 
 /// One k tried.
-#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct KCheck {
     /// Number of clusters.
     pub k: usize,

@@ -31,7 +31,7 @@ use crate::logic::{Trace, TraceDistance};
 pub const DEFAULT_WARP_PENALTY: f64 = 0.5;
 
 /// A distance between abstract trajectories.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(tag = "name", rename_all = "snake_case")]
 pub enum Distance {
     /// Dynamic time warping with a Hamming step cost and a warping penalty.

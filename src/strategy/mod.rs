@@ -7,12 +7,17 @@
 //! * [`abstraction`] — levels, granularity (chosen automatically), abstract
 //!   trajectories (collapsed), folding with counts, symbols;
 //! * [`scores`] — contextual (declared dimensions, checked by
-//!   [`scores::undeclared_reads`]) and deliberate (`I(x; s0)` in nats, a
-//!   leave-one-out k-NN estimate — *not* the report's neural estimator);
+//!   [`scores::undeclared_reads`]) and a leave-one-out k-NN estimate of the
+//!   deliberate score (`--knn-mi`);
+//! * [`mi`] — the deliberate score `I(x; s0) = H(x) − H(x | s0)` in nats from
+//!   the report's neural estimator: a small autoregressive classifier in tch,
+//!   `p(x_t | s0, x_<t)` with and without `s0`, held out (the default);
 //! * [`categories`] — Cramér's V and correlation clustering of kept features;
 //! * [`distance`] — DTW (Hamming step cost, warping penalty, lower bound and
 //!   early abandoning), Wagner–Fischer edit and length-invariant stretch
 //!   distances, also as `logic::TraceDistance`;
+//! * [`dtw_lanes`] — the pairwise DTW matrix, one query against several
+//!   sequences at once (vectorised, bit-for-bit the scalar values);
 //! * [`cluster`] — weighted k-medoids (BUILD + alternating), weighted
 //!   silhouette, k ≥ 2 by silhouette with a support floor;
 //! * [`model`] — the pipeline, the formulas (the logic library's SLTL learner,
@@ -24,9 +29,8 @@
 //!   time-reversal control) and the *relevant* score (invariance of each
 //!   feature's levels under the detected symmetries);
 //!
-//! **Not built** (issue 16): the neural estimator of `H(x | s0)`, the
-//! unsupervised and one-class LTL fallbacks for unclear clusters. [`bench`]
-//! is `alpaca bench strategies`.
+//! **Not built** (issue 16): the unsupervised and one-class LTL fallbacks for
+//! unclear clusters. [`bench`] is `alpaca bench strategies`.
 
 pub mod abstraction;
 pub mod bench;
@@ -34,7 +38,9 @@ pub mod categories;
 pub mod cli;
 pub mod cluster;
 pub mod distance;
+pub mod dtw_lanes;
 pub mod maintain;
+pub mod mi;
 pub mod model;
 pub mod scores;
 pub mod symmetry;

@@ -47,7 +47,7 @@ use super::abstraction::{
     symbolise,
 };
 use super::categories::{ASSOCIATION_THRESHOLD, correlation_clusters, cramers_v};
-use super::cluster::{KCheck, Matrix, choose_k};
+use super::cluster::{KCheck, choose_k};
 use super::distance::Distance;
 use super::scores::{deliberate, initial_states, token};
 use super::symmetry::{self, SymmetryConfig, SymmetryResult};
@@ -112,6 +112,10 @@ pub struct BuildConfig {
     /// Smallest relevance of a kept feature (0 = relevance is reported and
     /// orders nothing out; features without a relevance are never dropped by it).
     pub min_relevance: f64,
+    /// Estimate the deliberate score with the neural autoregressive classifier
+    /// ([`super::mi`], default) rather than the leave-one-out k-NN estimate
+    /// ([`super::scores::deliberate`]).
+    pub neural_mi: bool,
 }
 
 impl Default for BuildConfig {
@@ -131,6 +135,7 @@ impl Default for BuildConfig {
             refine_rounds: 6,
             symmetry: SymmetryConfig::default(),
             min_relevance: 0.0,
+            neural_mi: true,
         }
     }
 }
@@ -176,7 +181,7 @@ impl BuildConfig {
 }
 
 /// One row of the feature table.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct FeatureReport {
     /// Feature name.
     pub name: String,
@@ -195,9 +200,11 @@ pub struct FeatureReport {
     pub relevant: Option<f64>,
     /// `I(x; s0)` in nats.
     pub deliberate: f64,
-    /// `H(x)` in nats (leave-one-out).
+    /// `H(x)` in nats (held out: the neural estimator without `s0`, or
+    /// leave-one-out counts with the k-NN estimate).
     pub entropy: f64,
-    /// `H(x | s0)` in nats (leave-one-out k-NN).
+    /// `H(x | s0)` in nats (held out: the neural autoregressive classifier, or
+    /// the leave-one-out k-NN estimate).
     pub conditional_entropy: f64,
     /// Whether the feature is used for categories.
     pub kept: bool,
@@ -207,7 +214,7 @@ pub struct FeatureReport {
 pub type SymmetryReport = SymmetryResult;
 
 /// A logic proposition of a category: one level of one feature.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Proposition {
     /// Name used in formulas (`touch_hand`, `bank_left`).
     pub name: String,
@@ -220,7 +227,7 @@ pub struct Proposition {
 }
 
 /// The medoid of a strategy.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct MedoidTrajectory {
     /// Index (in the build input) of a trajectory with the medoid's abstract trajectory.
     pub index: usize,
@@ -235,7 +242,7 @@ pub struct MedoidTrajectory {
 }
 
 /// One strategy of a category.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Strategy {
     /// Id, `c1.s2`.
     pub id: String,
@@ -258,7 +265,7 @@ pub struct Strategy {
 }
 
 /// One strategy category.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Category {
     /// Id, `c1`.
     pub id: String,
@@ -287,7 +294,7 @@ pub struct Category {
 }
 
 /// One trajectory's labels.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Labelled {
     /// Index in the input.
     pub index: usize,
@@ -301,7 +308,7 @@ pub struct Labelled {
 }
 
 /// Correlation-clustering settings and the association matrix of the kept features.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct CategoryCriterion {
     /// The criterion in words.
     pub criterion: String,
@@ -314,7 +321,7 @@ pub struct CategoryCriterion {
 }
 
 /// The result of [`build`]: everything needed to report and to label.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct StrategyModel {
     /// Application id.
     pub app: String,
@@ -558,7 +565,11 @@ fn build_levels_with(
         .enumerate()
         .map(|(f, feat)| {
             let tokens: Vec<Vec<u8>> = levels.iter().map(|r| token(r, f)).collect();
-            let (i, h, hc) = deliberate(&tokens, s0);
+            let (i, h, hc) = if cfg.neural_mi {
+                super::mi::neural_deliberate(&tokens, s0, 16 + f as u64)
+            } else {
+                deliberate(&tokens, s0)
+            };
             FeatureReport {
                 name: feat.name.clone(),
                 description: feat.description.clone(),
@@ -606,7 +617,18 @@ fn build_levels_with(
     };
     let mut notes = vec![
         relevance_note,
-        "deliberate: leave-one-out k-nearest-neighbour estimate of I(x; s0) over the standardised initial state and task (x = the feature's collapsed level sequence, first 8 runs), not the report's neural estimator".to_string(),
+        if cfg.neural_mi {
+            format!(
+                "deliberate: I(x; s0) = H(x) − H(x | s0) in nats from a neural autoregressive classifier p(x_t | s0, x_<t) (tch MLP, {} tanh units, two-fold cross-fitted, early stopping) with and without the standardised initial state and task (x = the feature's collapsed level sequence, first {} runs)",
+                super::mi::HIDDEN,
+                super::scores::SEQ_RUNS
+            )
+        } else {
+            format!(
+                "deliberate: leave-one-out k-nearest-neighbour estimate of I(x; s0) over the standardised initial state and task (x = the feature's collapsed level sequence, first {} runs), not the report's neural estimator",
+                super::scores::SEQ_RUNS
+            )
+        },
     ];
     let mut kept: Vec<usize> = (0..features.len()).filter(|&f| reports[f].kept).collect();
     if kept.is_empty() {
@@ -724,9 +746,8 @@ fn build_levels_with(
         let sym = symbolise(&folded.unique);
         let ns = sym.rows.len();
         let dist = cfg.distance;
-        let m = Matrix::build(order.len(), |i, j| {
-            dist.between(&sym.seqs[order[i]], &sym.seqs[order[j]], &sym.table, ns)
-        });
+        let picked: Vec<&[u32]> = order.iter().map(|&u| sym.seqs[u].as_slice()).collect();
+        let m = super::dtw_lanes::pairwise_rows(&picked, Some(&sym.rows), &sym.table, ns, dist);
         let w: Vec<f64> = order.iter().map(|&u| folded.counts[u] as f64).collect();
         let Some((clustering, checks)) = choose_k(&m, &w, cfg.k_max, cfg.min_support) else {
             categories.push(cat);

@@ -23,7 +23,12 @@
 //!
 //! Simplifications, stated: the discriminator reads fixed-length windows
 //! (`window` states at a stride, with tasks and actions; periodic dimensions as
-//! sine and cosine), not whole variable-length trajectories through a recurrent
+//! sine and cosine; along the axes the application names in
+//! `Application::symmetry_relative_dims` — the UAV's x and y — positions are
+//! read relative to the trajectory's start, so that a translation along an
+//! axis where the world has no structure is judged by the behaviour, not by
+//! where the recorded episodes happened to start), not whole variable-length
+//! trajectories through a recurrent
 //! network as in the report's Ref. [9]; candidates are proposed by the
 //! application (the report's "given candidate transformations"), not searched.
 
@@ -84,7 +89,7 @@ impl Default for SymmetryConfig {
 }
 
 /// One candidate's result.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct SymmetryResult {
     /// Candidate name.
     pub transform: String,
@@ -111,23 +116,42 @@ fn wilson(p: f64, n: usize) -> [f64; 2] {
 
 /// A window's input vector: `window` states (periodic dimensions as sin, cos),
 /// their tasks and actions (the last action repeated past the end).
-fn window_vector(spec: &Spec, t: &Trajectory, start: usize, cfg: &SymmetryConfig) -> Vec<f32> {
+fn window_vector(
+    spec: &Spec,
+    t: &Trajectory,
+    start: usize,
+    cfg: &SymmetryConfig,
+    relative: &[(usize, Vec<usize>)],
+) -> Vec<f32> {
     let mut v = Vec::new();
     let last = t.states.len().saturating_sub(1);
+    // the trajectory's own origin along the application's free axes
+    let origin = |d: usize| -> Option<f32> { t.states.first().and_then(|s| s.get(d)).copied() };
+    let state_origin: Vec<Option<f32>> = (0..spec.state.len())
+        .map(|d| relative.iter().find(|r| r.0 == d).and_then(|r| origin(r.0)))
+        .collect();
+    let task_origin = |k: usize| -> Option<f32> {
+        relative
+            .iter()
+            .find(|r| r.1.contains(&k))
+            .and_then(|r| origin(r.0))
+    };
     for j in 0..cfg.window {
         let i = (start + j * cfg.stride).min(last);
         if let Some(s) = t.states.get(i) {
-            for (d, x) in spec.state.iter().zip(s) {
+            for (k, (d, x)) in spec.state.iter().zip(s).enumerate() {
                 if d.is_periodic() {
                     v.push(x.sin());
                     v.push(x.cos());
                 } else {
-                    v.push(*x);
+                    v.push(*x - state_origin.get(k).copied().flatten().unwrap_or(0.0));
                 }
             }
         }
         if let Some(task) = t.tasks.get(i) {
-            v.extend_from_slice(task);
+            for (k, x) in task.iter().enumerate() {
+                v.push(*x - task_origin(k).unwrap_or(0.0));
+            }
         }
         let a = t.actions.get(i.min(t.actions.len().saturating_sub(1)));
         if let Some(a) = a {
@@ -262,6 +286,7 @@ pub fn detect(
     cfg: &SymmetryConfig,
 ) -> Vec<SymmetryResult> {
     let spec = app.spec();
+    let relative = app.symmetry_relative_dims();
     let step = trajectories
         .len()
         .div_ceil(cfg.max_trajectories.max(2))
@@ -292,7 +317,7 @@ pub fn detect(
                 continue;
             };
             for &s in &starts[i] {
-                out.push(window_vector(spec, &t, s, cfg));
+                out.push(window_vector(spec, &t, s, cfg, &relative));
             }
         }
         out
@@ -418,4 +443,45 @@ pub fn relevance(
         .into_iter()
         .map(|(eq, n)| (n > 0).then(|| eq as f64 / n as f64))
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::app::{EpisodeRequest, Expectations, run_episode};
+
+    #[test]
+    fn the_uav_discriminator_reads_horizontal_position_from_the_start_and_altitude_as_it_is() {
+        let app = crate::app::uav::UavApp::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let scenario = app
+            .sample_scenario(&mut rng, &Default::default(), false)
+            .unwrap();
+        let t = run_episode(
+            &app,
+            &EpisodeRequest {
+                scenario,
+                policy: "random".into(),
+                expectations: Expectations::default(),
+            },
+        )
+        .unwrap();
+        let cfg = SymmetryConfig::default();
+        let rel = app.symmetry_relative_dims();
+        assert!(!rel.is_empty());
+        let w = |t: &Trajectory, rel: &[(usize, Vec<usize>)]| {
+            window_vector(app.spec(), t, 3, &cfg, rel)
+        };
+        let close = |a: &[f32], b: &[f32]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-3)
+        };
+        let xy = app.transform_trajectory(&t, "translate_xy", 0.3).unwrap();
+        let z = app.transform_trajectory(&t, "translate_z", 0.8).unwrap();
+        // a horizontal move of the whole flight and its goals is invisible …
+        assert!(close(&w(&t, &rel), &w(&xy, &rel)));
+        // … which it is not with absolute positions (the old discriminator input)
+        assert!(!close(&w(&t, &[]), &w(&xy, &[])));
+        // the altitude is read as it is: a vertical move shows
+        assert!(!close(&w(&t, &rel), &w(&z, &rel)));
+    }
 }

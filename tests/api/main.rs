@@ -17,6 +17,7 @@ mod live;
 mod openapi;
 mod runs;
 mod services;
+mod strategies;
 mod stream;
 mod torch;
 mod trajectories;

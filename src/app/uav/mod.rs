@@ -351,6 +351,10 @@ impl Application for UavApp {
         symmetry::candidates()
     }
 
+    fn symmetry_relative_dims(&self) -> Vec<(usize, Vec<usize>)> {
+        symmetry::relative_dims()
+    }
+
     fn transform_trajectory(
         &self,
         t: &Trajectory,

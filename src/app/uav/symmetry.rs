@@ -31,6 +31,19 @@ const NAMES: [(&str, &str); 4] = [
     ),
 ];
 
+/// What the discriminator reads relative to the start: the horizontal
+/// position (state x, y and the goals' x, y). The world has no horizontal
+/// structure — no terrain, uniform wind — so an absolute x or y only tells
+/// where a flight started (every recorded flight starts at the origin); the
+/// altitude stays absolute because the world does have structure in z: the
+/// ground at z = 0 (take-off, landing, ground contact) and the air density and
+/// temperature that change with height. A translation in z is therefore still
+/// visible to the discriminator through the altitude the dynamics happen at;
+/// one in x or y only through dynamics that depend on where they happen.
+pub fn relative_dims() -> Vec<(usize, Vec<usize>)> {
+    vec![(X, vec![0, 3]), (Y, vec![1, 4])]
+}
+
 /// The candidates, in a fixed order.
 pub fn candidates() -> Vec<SymmetryCandidate> {
     NAMES
