@@ -68,6 +68,7 @@ pub mod metrics;
 pub mod openapi;
 pub mod runs;
 pub mod schemas;
+pub mod strategies;
 pub mod stream;
 pub mod tls;
 pub mod trajectories;
@@ -164,6 +165,7 @@ pub fn v1_router() -> OpenApiRouter<AppState> {
         .merge(trajectory_replay::router())
         .merge(world_models::router())
         .merge(runs::router())
+        .merge(strategies::router())
 }
 
 /// The whole application: routes, fallbacks, middleware, state.

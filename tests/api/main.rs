@@ -19,6 +19,7 @@ mod live_history;
 mod openapi;
 mod runs;
 mod services;
+mod strategies;
 mod stream;
 mod torch;
 mod trajectories;
