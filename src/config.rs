@@ -79,6 +79,32 @@ pub struct Settings {
     pub compute: ComputeSettings,
     /// Trained artefacts.
     pub models: ModelsSettings,
+    /// V&V run caps.
+    #[serde(default)]
+    pub runs: RunSettings,
+}
+
+/// `[runs]`: caps of `POST /runs` and `alpaca vv run` (larger requests → 422 naming
+/// the field).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSettings {
+    /// Most trajectories one run may ask for in all.
+    pub max_trajectories: i64,
+    /// Most `episodes` (per condition, replications K, or range draws) in one request.
+    pub max_per_request: i64,
+    /// Most forecast samples per prediction (`assess.samples`).
+    pub max_prediction_samples: usize,
+}
+
+impl Default for RunSettings {
+    fn default() -> Self {
+        RunSettings {
+            max_trajectories: 20_000,
+            max_per_request: 5_000,
+            max_prediction_samples: 1_000,
+        }
+    }
 }
 
 /// `[models]`.

@@ -51,7 +51,9 @@ async fn create_run(
     State(st): State<AppState>,
     Json(req): Json<RunRequest>,
 ) -> Result<(StatusCode, Json<Value>), ApiError> {
-    let plan = req.plan(&st.store, &st.models).await?;
+    let plan = req
+        .plan_with(&st.store, &st.models, &st.services.settings.runs)
+        .await?;
     let total = plan.total();
     let (id, job) = runs::start(&st.services, plan).await?;
     Ok((
@@ -70,8 +72,10 @@ async fn create_run(
 pub struct RunsQuery {
     /// Only this application.
     pub app: Option<String>,
-    /// Most runs (1–500, default 50).
+    /// Page size (1–500, default 50).
     pub limit: Option<usize>,
+    /// `next_cursor` of the previous page.
+    pub cursor: Option<String>,
 }
 
 /// Runs, newest first.
@@ -80,7 +84,9 @@ pub struct RunsQuery {
     path = "/runs",
     tag = "runs",
     params(RunsQuery),
-    responses((status = 200, description = "`{items, next_cursor}` (newest first; next_cursor is always null: at most `limit` runs)", body = Object))
+    responses((status = 200, description = "`{items, next_cursor}`, newest first; `next_cursor` (a run id) fetches the next page, null on the last", body = Object),
+        (status = 422, description = "Invalid `limit` or `cursor`", body = crate::api::error::ErrorBody)
+    )
 )]
 async fn list_runs(
     State(st): State<AppState>,
@@ -93,12 +99,30 @@ async fn list_runs(
             "must be between 1 and 500",
         ));
     }
-    let rows = st.store.list_runs(q.app.as_deref(), limit).await?;
+    // The cursor is the last run id of the previous page.
+    let after = match &q.cursor {
+        None => None,
+        Some(c) => match st.store.run_created_micros(c).await? {
+            Some(t) => Some((t, c.as_str())),
+            None => {
+                return Err(ApiError::invalid_field(
+                    "cursor",
+                    "not a cursor of this listing",
+                ));
+            }
+        },
+    };
+    let (rows, more) = st.store.page_runs(q.app.as_deref(), after, limit).await?;
     let mut items = Vec::new();
     for r in &rows {
         items.push(runs::run_document(&st.services, r).await?);
     }
-    Ok(Json(json!({"items": items, "next_cursor": null})))
+    let next = if more {
+        rows.last().map(|r| r.id.clone())
+    } else {
+        None
+    };
+    Ok(Json(json!({"items": items, "next_cursor": next})))
 }
 
 async fn load(st: &AppState, id: &str) -> Result<crate::store::RunRecord, ApiError> {

@@ -11,11 +11,23 @@
 //! - one per measure and strategy, over the trajectories of that strategy
 //!   ("successful and unsuccessful versions of a strategy").
 //!
-//! **Stated leaves.** A node becomes a [`GeneralStatement`] when it has at least
-//! `min_n` trajectories and either is the root (the unconditional statement of the
-//! tree) or its parent's value (mean performance, or the parent's share of the
-//! leaf's strategy) lies outside the leaf's interval — the split changed what can
-//! be said.
+//! **Honest estimation** (as in honest causal trees, Athey & Imbens 2016). With
+//! [`GeneralConfig::honest`] (the default) the trajectories are split at random
+//! (seeded by [`GeneralConfig::seed`]) into two halves, real and imagined ones
+//! separately: the **grow** half fits every tree and decides which nodes are
+//! stated; the **estimation** half, never seen by the tree, gives every number a
+//! statement reports (rate or mean, interval, `n`, imagined share, the most
+//! frequent strategy's share). A leaf selected because its grow-half value
+//! differs from its parent's is therefore not biased by that selection (the
+//! winner's curse of estimating on the data that chose the split). Without it
+//! (`honest: false`) both halves are all the trajectories, as before.
+//!
+//! **Stated leaves.** A node becomes a [`GeneralStatement`] when, on the grow
+//! half, it has at least `min_n` trajectories and either is the root (the
+//! unconditional statement of the tree) or its parent's value (mean performance,
+//! or the parent's share of the node's most frequent strategy) lies outside the
+//! node's 95% interval — the split changed what can be said; and it has at least
+//! `min_n` estimation trajectories.
 //!
 //! **Imagined data.** Imagined trajectories (world-model forecasts from sampled
 //! scenarios, with the ensemble member of each) join the real ones in the
@@ -24,8 +36,12 @@
 //! trajectories only (their statements have `imagined_share` 0). Each statement
 //! reports the imagined share of its support.
 //!
-//! **Intervals.** 95 %: Wilson for rates, normal (1.96 s/√n) for metric means —
-//! the sampling part. The epistemic part: among the node's imagined trajectories,
+//! **Intervals.** A statement's `[lo, hi]` is a 95 % interval for the true rate
+//! (or mean) of the agent in the statement's region (with the strategy, for a
+//! per-strategy statement), not for the rate of a future finite sample: a fresh
+//! sample of `m` trajectories has its own sampling noise on top (see [`check`],
+//! which reports both). Sampling part, from the estimation half: Wilson for
+//! rates, normal (1.96 s/√n) for metric means. The epistemic part: among the node's imagined trajectories,
 //! the mean per ensemble member (members with at least 5), and `σ_e`, the standard
 //! deviation of those member means; the imagined share `w` scales it (the
 //! imagined data weigh `w` in the node's mean), and each side of the interval is
@@ -74,6 +90,11 @@ pub struct GeneralConfig {
     pub strategy: Option<strategy::BuildConfig>,
     /// Fit the per-strategy performance trees.
     pub per_strategy: bool,
+    /// Honest estimation: grow on one half, estimate on the other (module docs).
+    pub honest: bool,
+    /// A strategy model to use instead of running the pipeline (its classifier
+    /// labels the trajectories; `strategy` is then ignored).
+    pub strategy_model: Option<StrategyModel>,
 }
 
 impl Default for GeneralConfig {
@@ -85,6 +106,8 @@ impl Default for GeneralConfig {
             seed: 0,
             strategy: Some(strategy::BuildConfig::default()),
             per_strategy: true,
+            honest: true,
+            strategy_model: None,
         }
     }
 }
@@ -255,6 +278,32 @@ fn node_rows(tree: &Tree, m: &FeatureMatrix, rows: &[usize]) -> Vec<Vec<usize>> 
         }
     }
     out
+}
+
+/// The honest split: `true` for the rows of the estimation half. Real rows
+/// `0..n_real` and imagined rows `n_real..n` are each shuffled (seeded) and
+/// halved, so both halves hold the same share of imagined data.
+fn estimation_half(n_real: usize, n: usize, seed: u64) -> Vec<bool> {
+    use rand::SeedableRng;
+    use rand::seq::SliceRandom;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x686f_6e65_7374);
+    let mut est = vec![false; n];
+    for range in [0..n_real, n_real..n] {
+        let mut idx: Vec<usize> = range.collect();
+        idx.shuffle(&mut rng);
+        for &i in &idx[idx.len() / 2..] {
+            est[i] = true;
+        }
+    }
+    est
+}
+
+/// Splits `rows` into (grow, estimation) rows: both `rows` when `est` is `None`.
+fn halves(rows: &[usize], est: Option<&[bool]>) -> (Vec<usize>, Vec<usize>) {
+    match est {
+        None => (rows.to_vec(), rows.to_vec()),
+        Some(e) => rows.iter().partition(|&&r| !e[r]),
+    }
 }
 
 fn parents(tree: &Tree) -> Vec<Option<usize>> {
@@ -471,6 +520,16 @@ pub fn build(
     (hooks.progress)(0.02, "strategy pipeline");
     let t0 = Instant::now();
     let strategy_model: Option<StrategyModel> = match &cfg.strategy {
+        _ if cfg.strategy_model.is_some() => {
+            let sm = cfg
+                .strategy_model
+                .clone()
+                .filter(|sm| sm.categories.iter().any(|c| !c.strategies.is_empty()));
+            if sm.is_none() {
+                notes.push("the given strategy model has no varying category".into());
+            }
+            sm
+        }
         None => {
             notes.push("strategy pipeline not requested: no strategy statements".into());
             None
@@ -500,12 +559,17 @@ pub fn build(
     if (hooks.cancelled)() {
         return Err(cancelled_err());
     }
-    // Labels of the real rows: category id -> strategy id per row.
+    // Labels of the real rows: category id -> strategy id per row, by the
+    // model's classifier (formula, else nearest medoid) — the labels a checker
+    // gets for fresh trajectories, rather than the pipeline's cluster labels.
     let mut labels: BTreeMap<String, Vec<Option<String>>> = BTreeMap::new();
     if let Some(sm) = &strategy_model {
+        let labelled = sm
+            .label(app, real)
+            .map_err(|e| CompetencyError::field("episodes", e.to_string()))?;
         for c in sm.categories.iter().filter(|c| !c.strategies.is_empty()) {
             let mut col = vec![None; n_real];
-            for l in &sm.trajectories {
+            for l in &labelled {
                 if l.index < n_real {
                     col[l.index] = l.labels.get(&c.id).cloned();
                 }
@@ -513,6 +577,10 @@ pub fn build(
             labels.insert(c.id.clone(), col);
         }
     }
+    let est_mask = cfg
+        .honest
+        .then(|| estimation_half(n_real, all.len(), cfg.seed));
+    let est_mask = est_mask.as_deref();
 
     // 2. Condition features of every scenario.
     (hooks.progress)(0.15, "condition features");
@@ -633,7 +701,8 @@ pub fn build(
                 .copied()
                 .filter(|&r| col[r].is_some())
                 .collect();
-            if rows.len() < 2 * cfg.min_leaf {
+            let (grow, est) = halves(&rows, est_mask);
+            if grow.len() < 2 * cfg.min_leaf || est.len() < cfg.min_n {
                 continue;
             }
             let y: Vec<u32> = (0..all.len())
@@ -649,21 +718,23 @@ pub fn build(
                 names: names.clone(),
                 y: y.clone(),
             };
-            let tree = Tree::fit(&m, &rows, &target, Some(&perf_of(success)), &params)
+            let tree = Tree::fit(&m, &grow, &target, Some(&perf_of(success)), &params)
                 .map_err(|e| rename_cond(e, "episodes"))?;
             let id = format!("strategy:{}", c.id);
-            let node_r = node_rows(&tree, &m, &rows);
+            let node_g = node_rows(&tree, &m, &grow);
+            let node_r = node_rows(&tree, &m, &est);
             let parent = parents(&tree);
             let mut stated: Vec<usize> = vec![0];
             stated.extend(tree.leaves().into_iter().filter(|&l| l != 0));
             for node in stated {
+                let ng = &node_g[node];
                 let nr = &node_r[node];
-                if nr.len() < cfg.min_n {
+                if ng.len() < cfg.min_n || nr.len() < cfg.min_n {
                     continue;
                 }
-                // The node's most frequent strategy and its share.
+                // The node's most frequent strategy (grow half) and its share.
                 let mut counts = vec![0usize; names.len()];
-                for &r in nr {
+                for &r in ng {
                     counts[y[r] as usize] += 1;
                 }
                 let k = counts
@@ -678,10 +749,13 @@ pub fn build(
                 let share = stats(&ind, nr, true, &|_| None);
                 let parent_ref = match parent[node] {
                     Some(p) => {
-                        let ps = stats(&ind, &node_r[p], true, &|_| None);
-                        if ps.mean >= share.lo && ps.mean <= share.hi {
+                        // Selection on the grow half only.
+                        let g = stats(&ind, ng, true, &|_| None);
+                        let pg = stats(&ind, &node_g[p], true, &|_| None);
+                        if pg.mean >= g.lo && pg.mean <= g.hi {
                             continue;
                         }
+                        let ps = stats(&ind, &node_r[p], true, &|_| None);
                         Some(ParentRef {
                             node: p,
                             mean: ps.mean,
@@ -733,7 +807,7 @@ pub fn build(
                 category: Some(c.id.clone()),
                 strategy: None,
                 metric: "success".into(),
-                n: rows.len(),
+                n: grow.len(),
                 tree,
             });
         }
@@ -770,7 +844,8 @@ pub fn build(
                 0.2 + 0.78 * done_trees as f64 / total_trees,
                 &format!("tree {id}"),
             );
-            if rows.len() < (2 * cfg.min_leaf).max(cfg.min_n) {
+            let (grow, est) = halves(rows, est_mask);
+            if grow.len() < (2 * cfg.min_leaf).max(cfg.min_n) || est.len() < cfg.min_n {
                 continue;
             }
             let (target, p) = if ms.name == "success" {
@@ -792,24 +867,29 @@ pub fn build(
                     &reg_params,
                 )
             };
-            let tree = Tree::fit(&m, rows, &target, Some(&perf_of(ms)), p)
+            let tree = Tree::fit(&m, &grow, &target, Some(&perf_of(ms)), p)
                 .map_err(|e| rename_cond(e, "episodes"))?;
-            let node_r = node_rows(&tree, &m, rows);
+            let node_g = node_rows(&tree, &m, &grow);
+            let node_r = node_rows(&tree, &m, &est);
             let parent = parents(&tree);
             let mut stated: Vec<usize> = vec![0];
             stated.extend(tree.leaves().into_iter().filter(|&l| l != 0));
             for node in stated {
+                let ng = &node_g[node];
                 let nr = &node_r[node];
-                if nr.len() < cfg.min_n {
+                if ng.len() < cfg.min_n || nr.len() < cfg.min_n {
                     continue;
                 }
                 let s = stats(&ms.values, nr, ms.binary, &member);
                 let parent_ref = match parent[node] {
                     Some(pn) => {
-                        let ps = stats(&ms.values, &node_r[pn], ms.binary, &member);
-                        if ps.mean >= s.lo && ps.mean <= s.hi {
+                        // Selection on the grow half only.
+                        let g = stats(&ms.values, ng, ms.binary, &member);
+                        let pg = stats(&ms.values, &node_g[pn], ms.binary, &member);
+                        if pg.mean >= g.lo && pg.mean <= g.hi {
                             continue;
                         }
+                        let ps = stats(&ms.values, &node_r[pn], ms.binary, &member);
                         Some(ParentRef {
                             node: pn,
                             mean: ps.mean,
@@ -861,7 +941,7 @@ pub fn build(
                 category: group.as_ref().map(|(c, _)| c.clone()),
                 strategy: group.as_ref().map(|(_, s)| s.id.clone()),
                 metric: ms.name.clone(),
-                n: rows.len(),
+                n: grow.len(),
                 tree,
             });
         }
@@ -909,11 +989,18 @@ pub fn build(
             min_leaf: cfg.min_leaf,
             min_n: cfg.min_n,
             seed: cfg.seed,
-            rule: format!(
-                "a tree node is stated when it has at least {} trajectories and is the root, or is a leaf whose parent's value (mean performance, or the parent's share of the leaf's strategy) lies outside the leaf's 95% interval",
-                cfg.min_n
-            ),
-            interval: "95%: Wilson (rates) or normal (means) over the node's trajectories; each side widened to sqrt(h^2 + (1.96 w s_e)^2), w the imagined share, s_e the standard deviation across ensemble members (with >= 5 samples in the node) of their imagined samples' mean".into(),
+            rule: if cfg.honest {
+                format!(
+                    "honest: trajectories split at random (seed {}) into a grow half (fits the trees, chooses the stated nodes) and an estimation half (every reported value, interval and n); a node is stated when on the grow half it has at least {} trajectories and is the root, or is a leaf whose parent's value (mean performance, or the parent's share of the node's most frequent strategy) lies outside the node's 95% interval, and it has at least {} estimation trajectories",
+                    cfg.seed, cfg.min_n, cfg.min_n
+                )
+            } else {
+                format!(
+                    "not honest (one sample grows, selects and estimates): a tree node is stated when it has at least {} trajectories and is the root, or is a leaf whose parent's value (mean performance, or the parent's share of the leaf's strategy) lies outside the leaf's 95% interval",
+                    cfg.min_n
+                )
+            },
+            interval: "a 95% interval for the true rate (mean) in the statement's region, not for a finite fresh sample's rate: Wilson (rates) or normal (means) over the node's estimation trajectories; each side widened to sqrt(h^2 + (1.96 w s_e)^2), w the imagined share, s_e the standard deviation across ensemble members (with >= 5 samples in the node) of their imagined samples' mean".into(),
         },
         seconds,
         notes,
@@ -951,6 +1038,11 @@ pub struct CheckedStatement {
     /// Whether it lies within the statement's interval widened by the held-out
     /// sample's own sampling half-width (`sqrt(h² + h_obs²)` on each side).
     pub inside_two_sample: bool,
+    /// The chance that a fresh sample of `n` lands inside `[lo, hi]` if the true
+    /// value were the stated one (normal approximation; the sd of a fresh mean is
+    /// `sqrt(p(1−p)/n)` at the stated rate, or the held-out sample's `s/√n`):
+    /// what the plain check can give at best for this statement.
+    pub p_inside_if_exact: f64,
 }
 
 /// The held-out check of a model: how often statements' intervals contain the
@@ -972,6 +1064,10 @@ pub struct HeldOutCheck {
     pub coverage: f64,
     /// Fraction within the two-sample interval (see [`CheckedStatement`]).
     pub coverage_two_sample: f64,
+    /// Mean of [`CheckedStatement::p_inside_if_exact`]: the plain coverage
+    /// expected if every stated value were the true one — the held-out sample's
+    /// own noise alone keeps the plain check below 95%.
+    pub coverage_expected_if_exact: f64,
     /// Each check.
     pub details: Vec<CheckedStatement>,
 }
@@ -1038,6 +1134,17 @@ pub fn check(
                     vals.iter().map(|v| (v - obs).powi(2)).sum::<f64>() / (n - 1).max(1) as f64;
                 1.96 * (var / n as f64).sqrt()
             };
+            let sd_fresh = if binary {
+                (stated * (1.0 - stated) / n as f64).sqrt()
+            } else {
+                h_obs / 1.96
+            };
+            let p_inside_if_exact = if sd_fresh > 0.0 {
+                crate::competency::stats::normal_cdf((hi - stated) / sd_fresh)
+                    - crate::competency::stats::normal_cdf((lo - stated) / sd_fresh)
+            } else {
+                1.0
+            };
             let lo2 = stated - ((stated - lo).powi(2) + h_obs * h_obs).sqrt();
             let hi2 = stated + ((hi - stated).powi(2) + h_obs * h_obs).sqrt();
             details.push(CheckedStatement {
@@ -1050,6 +1157,7 @@ pub fn check(
                 observed: obs,
                 inside: obs >= lo && obs <= hi,
                 inside_two_sample: obs >= lo2 && obs <= hi2,
+                p_inside_if_exact,
             });
         };
         if let (Some(sr), Some(share), Some(l)) = (
@@ -1097,6 +1205,130 @@ pub fn check(
         skipped,
         coverage: frac(&|d| d.inside),
         coverage_two_sample: frac(&|d| d.inside_two_sample),
+        coverage_expected_if_exact: if checked == 0 {
+            f64::NAN
+        } else {
+            details.iter().map(|d| d.p_inside_if_exact).sum::<f64>() / checked as f64
+        },
         details,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// Planted example: success is a fair coin and `time_to_goal` a N(5, 1) draw,
+    /// both independent of the scenario, so every region's true rate is 0.5 and
+    /// true mean 5. A tree still splits (on noise); a leaf stated because its
+    /// value differs from its parent's is, when estimated on the same data,
+    /// biased away from the parent — its interval misses the truth. Returns the
+    /// share of stated non-root intervals containing the true value.
+    fn coverage_of_truth(honest: bool) -> (usize, f64) {
+        let app = crate::app::toy::LinearGaussian::new();
+        let (mut inside, mut total) = (0usize, 0usize);
+        for seed in 0..8u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(100 + seed);
+            let real: Vec<Trajectory> = (0..1200)
+                .map(|_| {
+                    let scenario = app
+                        .sample_scenario(&mut rng, &Default::default(), false)
+                        .unwrap();
+                    let success = rng.random::<f64>() < 0.5;
+                    let z: f64 =
+                        rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng);
+                    Trajectory {
+                        id: None,
+                        app: crate::app::toy::TOY_APP.into(),
+                        scenario,
+                        policy: "agent".into(),
+                        states: vec![vec![0.0, 0.0]],
+                        tasks: vec![vec![0.0]],
+                        actions: vec![],
+                        rewards: vec![],
+                        events: vec![],
+                        outcome: crate::traj::Outcome {
+                            success,
+                            steps: 1,
+                            terminated: true,
+                            truncated: false,
+                            reason: "test".into(),
+                            metrics: [("time_to_goal".to_string(), 5.0 + z)].into(),
+                        },
+                    }
+                })
+                .collect();
+            let cfg = GeneralConfig {
+                max_depth: 4,
+                min_leaf: 20,
+                min_n: 30,
+                seed,
+                strategy: None,
+                honest,
+                ..GeneralConfig::default()
+            };
+            let mut hooks = BuildHooks {
+                statement: &mut |_| Ok(()),
+                progress: &mut |_, _| {},
+                cancelled: &|| false,
+            };
+            let model = build(
+                BuildInput {
+                    app: &app,
+                    id: "m",
+                    created_at: String::new(),
+                    real: &real,
+                    imagined: None,
+                },
+                &cfg,
+                &mut hooks,
+            )
+            .unwrap();
+            for st in model.statements.iter().filter(|s| s.parent.is_some()) {
+                let truth = if st.performance.metric == "success" {
+                    0.5
+                } else {
+                    5.0
+                };
+                total += 1;
+                if st.performance.lo <= truth && truth <= st.performance.hi {
+                    inside += 1;
+                }
+                if honest {
+                    assert!(
+                        st.n >= 30 && st.n <= 600,
+                        "estimation half only: n = {}",
+                        st.n
+                    );
+                }
+            }
+        }
+        (total, inside as f64 / total.max(1) as f64)
+    }
+
+    #[test]
+    fn honest_intervals_cover_the_truth_where_the_biased_ones_do_not() {
+        let (n_biased, biased) = coverage_of_truth(false);
+        let (n_honest, honest) = coverage_of_truth(true);
+        eprintln!("biased {biased:.3} of {n_biased}, honest {honest:.3} of {n_honest}");
+        assert!(n_biased >= 10 && n_honest >= 5, "{n_biased} {n_honest}");
+        // Selected for differing from the parent and estimated on the same data:
+        // most intervals miss the true value.
+        assert!(biased < 0.6, "biased coverage {biased}");
+        // Estimated on the other half: the 95% intervals hold.
+        assert!(honest >= 0.85, "honest coverage {honest}");
+    }
+
+    #[test]
+    fn the_honest_split_halves_real_and_imagined_rows_separately() {
+        let e = estimation_half(101, 141, 3);
+        assert_eq!(e[..101].iter().filter(|&&x| x).count(), 51);
+        assert_eq!(e[101..].iter().filter(|&&x| x).count(), 20);
+        assert_eq!(e, estimation_half(101, 141, 3));
+        assert_ne!(e, estimation_half(101, 141, 4));
+        let (g, s) = halves(&[0, 5, 7, 120], Some(&e));
+        assert_eq!(g.len() + s.len(), 4);
+        assert!(g.iter().all(|&r| !e[r]) && s.iter().all(|&r| e[r]));
+    }
 }

@@ -226,6 +226,12 @@ pub trait Application: Send + Sync {
     fn scene(&self, scenario: &Scenario) -> Scene;
     /// The outcomes an assessment can be asked about.
     fn outcome_metrics(&self) -> Vec<OutcomeMetric>;
+    /// The speed (m/s) a finished trajectory is judged on for the `min_speed`
+    /// expectation (the V&V harness's `expectation_met.min_speed`): by default its
+    /// outcome metric `min_speed`, if it has one.
+    fn expectation_speed(&self, t: &Trajectory) -> Option<f64> {
+        t.outcome.metrics.get("min_speed").copied()
+    }
     /// Outcome of a (possibly predicted) state sequence, from states and tasks alone.
     fn evaluate(&self, scenario: &Scenario, states: &[Vec<f32>], tasks: &[Vec<f32>]) -> Outcome;
     /// An SVG picture of a trajectory.

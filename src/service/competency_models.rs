@@ -141,6 +141,16 @@ pub struct BuildRequest {
     /// Time limit of each strategy formula search in seconds (default 20, 0.1–120).
     #[serde(default)]
     pub formula_timeout_s: Option<f64>,
+    /// Honest estimation (default true): trees grown and stated leaves chosen on
+    /// a random half of the trajectories, every reported value and interval
+    /// estimated on the other half.
+    #[serde(default)]
+    pub honest: Option<bool>,
+    /// Where the strategy model comes from: `pipeline` (default: run the strategy
+    /// pipeline on the real trajectories) or `shipped` (the application's
+    /// `models/<app>/strategy.json`; its classifier labels the trajectories).
+    #[serde(default)]
+    pub strategy_model: Option<String>,
 }
 
 /// A checked build request (no data yet).
@@ -176,9 +186,45 @@ impl BuildRequest {
             min_n: self.min_n.unwrap_or(30),
             seed: self.seed.unwrap_or(0),
             per_strategy: self.per_strategy.unwrap_or(true),
+            honest: self.honest.unwrap_or(true),
             ..GeneralConfig::default()
         };
         cfg.validate()?;
+        match self.strategy_model.as_deref().unwrap_or("pipeline") {
+            "pipeline" => {}
+            "shipped" if self.strategies == Some(false) => {
+                return Err(ServiceError::field(
+                    "strategy_model",
+                    "`shipped` contradicts `strategies: false`",
+                ));
+            }
+            "shipped" => {
+                let app_id = app.spec().app.clone();
+                match super::strategy_models::from_file(models, &app_id) {
+                    Ok(Some(sm)) => cfg.strategy_model = Some(sm),
+                    Ok(None) => {
+                        return Err(ServiceError::field(
+                            "strategy_model",
+                            format!(
+                                "`{app_id}` ships no strategy model (models/{app_id}/strategy.json)"
+                            ),
+                        ));
+                    }
+                    Err(e) => {
+                        return Err(ServiceError::field(
+                            "strategy_model",
+                            format!("the shipped strategy model cannot be read: {e}"),
+                        ));
+                    }
+                }
+            }
+            other => {
+                return Err(ServiceError::field(
+                    "strategy_model",
+                    format!("`{other}` is not `pipeline` or `shipped`"),
+                ));
+            }
+        }
         if self.strategies == Some(false) {
             cfg.strategy = None;
         } else if let (Some(t), Some(bc)) = (self.formula_timeout_s, cfg.strategy.as_mut()) {
@@ -264,6 +310,8 @@ impl BuildPlan {
             "max_depth": self.config.max_depth, "min_leaf": self.config.min_leaf,
             "min_n": self.config.min_n, "seed": self.config.seed,
             "strategies": self.config.strategy.is_some(), "per_strategy": self.config.per_strategy,
+            "honest": self.config.honest,
+            "strategy_model": if self.config.strategy_model.is_some() { "shipped" } else { "pipeline" },
         })
     }
 

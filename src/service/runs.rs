@@ -36,6 +36,7 @@ use super::strategy_models::{self, Resolved};
 use super::{ModelRegistry, ServiceError, Services};
 use crate::app::{Application, EpisodeRequest, Expectations, Scenario, ScenarioRange, Trajectory};
 use crate::competency::forecasters::sample_seed;
+use crate::config::RunSettings;
 use crate::contract::Outcome;
 use crate::hub::StreamHub;
 use crate::pwm::{ForecastOptions, ModelKind};
@@ -47,12 +48,6 @@ use crate::vv::{
     Report, StrategyPrediction, compute_report, halton_point, interest_score,
 };
 
-/// Most trajectories of one run (all conditions together).
-pub const MAX_RUN_TRAJECTORIES: i64 = 20_000;
-/// Most trajectories per condition / replications / range samples asked at once.
-pub const MAX_PER_REQUEST: i64 = 5_000;
-/// Most Monte-Carlo samples per prediction.
-pub const MAX_PREDICTION_SAMPLES: usize = 1_000;
 /// Slots predicted, then simulated together.
 const CHUNK: usize = 8;
 
@@ -349,15 +344,30 @@ fn parse_mode(s: &str) -> Result<Mode, ServiceError> {
     }
 }
 
-fn count(v: Option<i64>, field: &str, default: i64) -> Result<usize, ServiceError> {
+fn count(
+    v: Option<i64>,
+    field: &str,
+    default: i64,
+    caps: &RunSettings,
+) -> Result<usize, ServiceError> {
     let n = v.unwrap_or(default);
-    if !(1..=MAX_PER_REQUEST).contains(&n) {
+    let max = caps.max_per_request;
+    if !(1..=max).contains(&n) {
         return Err(ServiceError::field(
             field,
-            format!("must be between 1 and {MAX_PER_REQUEST}, got {n}"),
+            format!("must be between 1 and {max}, got {n} (settings key runs.max_per_request)"),
         ));
     }
     Ok(n as usize)
+}
+
+/// Caps that refuse nothing: re-planning a run that was accepted when it started.
+fn no_caps() -> RunSettings {
+    RunSettings {
+        max_trajectories: i64::MAX,
+        max_per_request: i64::MAX,
+        max_prediction_samples: usize::MAX,
+    }
 }
 
 /// Checks a range's intervals: finite, non-empty (min < max), named parameters of
@@ -440,11 +450,22 @@ fn scenario_at(
 
 impl RunRequest {
     /// Validates the whole request into a plan (async: it may read a stored
-    /// trajectory and competency model). Nothing is stored.
+    /// trajectory and competency model) under the default caps. Nothing is stored.
     pub async fn plan(
         self,
         store: &Store,
         registry: &Arc<ModelRegistry>,
+    ) -> Result<RunPlan, ServiceError> {
+        self.plan_with(store, registry, &RunSettings::default())
+            .await
+    }
+
+    /// [`RunRequest::plan`] under the configured caps (`[runs]` settings).
+    pub async fn plan_with(
+        self,
+        store: &Store,
+        registry: &Arc<ModelRegistry>,
+        caps: &RunSettings,
     ) -> Result<RunPlan, ServiceError> {
         let app = super::resolve_app(&self.app).map_err(|e| match e {
             ServiceError::UnknownApp(id) => {
@@ -480,8 +501,9 @@ impl RunRequest {
             }
             _ => None,
         };
+        let caps = caps.clone();
         crate::telemetry::spawn_blocking_with_span(move || {
-            self.plan_blocking(app, mode, models, stored)
+            self.plan_blocking(app, mode, models, stored, &caps)
         })
         .await
         .map_err(|e| ServiceError::Internal(e.to_string()))?
@@ -493,6 +515,7 @@ impl RunRequest {
         mode: Mode,
         models: Resolved,
         stored: Option<Scenario>,
+        caps: &RunSettings,
     ) -> Result<RunPlan, ServiceError> {
         let a = app.as_ref();
         check_policy(a, &self.policy)?;
@@ -506,10 +529,13 @@ impl RunRequest {
         }
         let opts = self.assess.clone().unwrap_or_default();
         let samples = opts.samples.unwrap_or(30);
-        if !(2..=MAX_PREDICTION_SAMPLES).contains(&samples) {
+        if !(2..=caps.max_prediction_samples).contains(&samples) {
             return Err(ServiceError::field(
                 "assess.samples",
-                format!("must be between 2 and {MAX_PREDICTION_SAMPLES}, got {samples}"),
+                format!(
+                    "must be between 2 and {}, got {samples} (settings key runs.max_prediction_samples)",
+                    caps.max_prediction_samples
+                ),
             ));
         }
         let all_metrics: Vec<String> = a
@@ -570,7 +596,7 @@ impl RunRequest {
         let mut boundary = None;
         match mode {
             Mode::Condition => {
-                let n = count(self.episodes, "episodes", 10)?;
+                let n = count(self.episodes, "episodes", 10, caps)?;
                 let mut conds: Vec<(String, ScenarioRange)> = Vec::new();
                 let named = match (&self.conditions, &self.constraints) {
                     (None, None) => Some(
@@ -596,12 +622,13 @@ impl RunRequest {
                         "must name at least one condition",
                     ));
                 }
-                if (conds.len() * n) as i64 > MAX_RUN_TRAJECTORIES {
+                if (conds.len() * n) as i64 > caps.max_trajectories {
                     return Err(ServiceError::field(
                         "episodes",
                         format!(
-                            "{} conditions × {n} exceeds the cap of {MAX_RUN_TRAJECTORIES} trajectories",
-                            conds.len()
+                            "{} conditions × {n} exceeds the cap of {} trajectories (settings key runs.max_trajectories)",
+                            conds.len(),
+                            caps.max_trajectories
                         ),
                     ));
                 }
@@ -616,7 +643,7 @@ impl RunRequest {
                 }
             }
             Mode::Replication => {
-                let k = count(self.episodes, "episodes", 10)?;
+                let k = count(self.episodes, "episodes", 10, caps)?;
                 let base = match (stored, &self.scenario) {
                     (Some(s), None) => s,
                     (None, Some(p)) => {
@@ -680,7 +707,7 @@ impl RunRequest {
                 }
             }
             Mode::Range | Mode::Boundary => {
-                let n = count(self.episodes, "episodes", 10)?;
+                let n = count(self.episodes, "episodes", 10, caps)?;
                 let range = self.range.clone().unwrap_or_default();
                 check_range(a, &range, "range")?;
                 let full = a.default_range().overlay(&range);
@@ -1027,17 +1054,19 @@ fn summarise(
     })
 }
 
-/// Which expectations a trajectory met (`min_speed` when the outcome has that
-/// metric; `maintain_strategy` against its strategy label).
+/// Which expectations a trajectory met (`min_speed` against the application's
+/// [`Application::expectation_speed`] — the UAV's `min_speed` metric, the Pusher's
+/// peak ball speed; `maintain_strategy` against its strategy label).
 fn expectation_met(
+    app: &dyn Application,
     expect: &Expectations,
-    outcome: &Outcome,
+    t: &Trajectory,
     labels: &BTreeMap<String, String>,
     model: Option<&StrategyModel>,
 ) -> BTreeMap<String, bool> {
     let mut out = BTreeMap::new();
-    if let (Some(v), Some(m)) = (expect.min_speed, outcome.metrics.get("min_speed")) {
-        out.insert("min_speed".into(), *m + 1e-6 >= f64::from(v));
+    if let (Some(v), Some(m)) = (expect.min_speed, app.expectation_speed(t)) {
+        out.insert("min_speed".into(), m + 1e-6 >= f64::from(v));
     }
     if let (Some(s), Some(model)) = (&expect.strategy, model)
         && let Some(c) = crate::strategy::maintain::category_of(model, s)
@@ -1390,12 +1419,18 @@ pub fn execute(
             for (j, ((idx, cond, sc, p, made_at), t)) in todo.into_iter().zip(&trajs).enumerate() {
                 let model = plan.models.strategy.as_deref();
                 let labels = labels_of(plan, t);
-                let met = expectation_met(&expects[j], &t.outcome, &labels, model);
+                let met = expectation_met(plan.app.as_ref(), &expects[j], t, &labels, model);
                 let baseline = base.get(j).map(|b| {
                     let bl = labels_of(plan, b);
                     Baseline {
                         success: b.outcome.success,
-                        expectation_met: expectation_met(&expects[j], &b.outcome, &bl, model),
+                        expectation_met: expectation_met(
+                            plan.app.as_ref(),
+                            &expects[j],
+                            b,
+                            &bl,
+                            model,
+                        ),
                         trajectory_id: b.id.clone(),
                     }
                 });
@@ -1483,7 +1518,8 @@ pub mod status {
 /// and the job id. On a failed start the run row is removed.
 pub async fn start(services: &Services, plan: RunPlan) -> Result<(String, String), ServiceError> {
     let params = json!({"request": plan.request, "strategy_source": plan.models.source,
-                        "competency_model": plan.models.competency_model, "total": plan.total()});
+                        "competency_model": plan.models.competency_model,
+                        "competency_model_file": plan.models.shipped_file, "total": plan.total()});
     let run_id = services
         .store
         .create_run(
@@ -1590,7 +1626,7 @@ pub async fn replan(
 ) -> Result<RunPlan, ServiceError> {
     let req: RunRequest = serde_json::from_value(run.params["request"].clone())
         .map_err(|e| ServiceError::Internal(format!("stored request of run {}: {e}", run.id)))?;
-    let mut plan = req.plan(store, registry).await?;
+    let mut plan = req.plan_with(store, registry, &no_caps()).await?;
     // Keep the model the run started with.
     if let Some(id) = run.params["competency_model"].as_str() {
         plan.models =
@@ -1709,7 +1745,21 @@ pub async fn report(
     })?;
     let items = store.list_run_items(run_id).await?;
     let model = match run.params["competency_model"].as_str() {
-        Some(id) => Some(super::competency_models::load(store, &run.app, Some(id)).await?),
+        Some(id) => match super::competency_models::load(store, &run.app, Some(id)).await {
+            Ok(m) => Some(m),
+            // A shipped model (models/<app>/competency.json) is not in the store.
+            Err(ServiceError::NotFound { .. })
+                if run.params["competency_model_file"].is_string() =>
+            {
+                let path = std::path::PathBuf::from(
+                    run.params["competency_model_file"]
+                        .as_str()
+                        .unwrap_or_default(),
+                );
+                strategy_models::competency_file(&path, &run.app)?.filter(|m| m.id == id)
+            }
+            Err(e) => return Err(e),
+        },
         None => None,
     };
     let app = super::resolve_app(&run.app)?;
@@ -1753,7 +1803,8 @@ pub fn run_inline(
     sink: &dyn RunSink,
 ) -> Result<(String, Value), ServiceError> {
     let params = json!({"request": plan.request, "strategy_source": plan.models.source,
-                        "competency_model": plan.models.competency_model, "total": plan.total()});
+                        "competency_model": plan.models.competency_model,
+                        "competency_model_file": plan.models.shipped_file, "total": plan.total()});
     let run_id = rt.block_on(deps.store.create_run(
         &plan.request.app,
         &plan.request.mode,

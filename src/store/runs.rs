@@ -120,6 +120,43 @@ impl Store {
         .await?;
         rows.iter().map(row_to_run).collect()
     }
+
+    /// One page of runs, newest first (ties broken by id, descending): `limit`
+    /// runs after the cursor `after` (`(created_at µs, id)` of the previous
+    /// page's last run), and whether more follow.
+    pub async fn page_runs(
+        &self,
+        app: Option<&str>,
+        after: Option<(i64, &str)>,
+        limit: usize,
+    ) -> StoreResult<(Vec<RunRecord>, bool)> {
+        let (t, id) = after.unwrap_or((i64::MAX, ""));
+        let rows = sqlx::query(
+            "SELECT * FROM runs WHERE ($1 IS NULL OR app = $1) \
+             AND ($2 IS NULL OR created_at < $3 OR (created_at = $3 AND id < $4)) \
+             ORDER BY created_at DESC, id DESC LIMIT $5",
+        )
+        .bind(app)
+        .bind(after.map(|_| 1i64))
+        .bind(t)
+        .bind(id)
+        .bind((limit.min(i64::MAX as usize - 1) + 1) as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        let more = rows.len() > limit;
+        let out: StoreResult<Vec<RunRecord>> = rows.iter().take(limit).map(row_to_run).collect();
+        Ok((out?, more))
+    }
+
+    /// The `created_at` (µs) of a run, for [`Store::page_runs`] cursors.
+    pub async fn run_created_micros(&self, id: &str) -> StoreResult<Option<i64>> {
+        Ok(
+            sqlx::query_scalar("SELECT created_at FROM runs WHERE id = $1")
+                .bind(id)
+                .fetch_optional(&self.pool)
+                .await?,
+        )
+    }
 }
 
 #[cfg(test)]
@@ -147,6 +184,27 @@ mod tests {
         assert_eq!(store.list_run_trajectories(&id).await.unwrap().len(), 1);
         assert_eq!(store.list_runs(Some("toy"), 10).await.unwrap().len(), 1);
         assert!(store.list_runs(Some("other"), 10).await.unwrap().is_empty());
+        // Cursor paging: three more runs, pages of two, newest first, no repeats.
+        for _ in 0..3 {
+            store
+                .create_run("toy", "range", "running", &serde_json::json!({}))
+                .await
+                .unwrap();
+        }
+        let (p1, more) = store.page_runs(Some("toy"), None, 2).await.unwrap();
+        assert!(more && p1.len() == 2);
+        let last = &p1[1];
+        let t = store.run_created_micros(&last.id).await.unwrap().unwrap();
+        let (p2, more) = store
+            .page_runs(Some("toy"), Some((t, &last.id)), 2)
+            .await
+            .unwrap();
+        assert!(!more && p2.len() == 2, "{} {more}", p2.len());
+        let mut ids: Vec<&str> = p1.iter().chain(&p2).map(|r| r.id.as_str()).collect();
+        assert!(p1[0].created_at >= p1[1].created_at && p1[1].created_at >= p2[0].created_at);
+        ids.sort();
+        ids.dedup();
+        assert_eq!(ids.len(), 4);
         assert!(matches!(
             store.update_run("nope", "x", None).await,
             Err(StoreError::NotFound { .. })

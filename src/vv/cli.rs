@@ -217,7 +217,7 @@ pub fn run_vv(config: Option<PathBuf>, args: VvArgs) -> anyhow::Result<()> {
     match args.cmd {
         VvCmd::Run(a) => {
             let req = a.request()?;
-            let plan = rt.block_on(req.plan(&store, &models))?;
+            let plan = rt.block_on(req.plan_with(&store, &models, &settings.runs))?;
             let (id, doc) = runs::run_inline(&deps, &handle, plan, &Stderr)?;
             if a.json {
                 println!("{}", serde_json::json!({"run_id": id, "result": doc}));

@@ -214,6 +214,9 @@ pub struct CoverageRow {
     pub n_needed: usize,
 }
 
+/// Fewest run trajectories for a verdict on a metric mean (its normal interval).
+pub const MIN_MEAN_VERDICT: usize = 10;
+
 /// Verdict of a statement from its observed values (see [`Verdict`]).
 pub fn verdict_of(input: &CoverageInput) -> CoverageRow {
     let n = input.values.len();
@@ -237,7 +240,10 @@ pub fn verdict_of(input: &CoverageInput) -> CoverageRow {
     let w =
         ((input.claimed_hi - input.claimed_lo) / 2.0).max(if input.binary { 0.02 } else { 1e-6 });
     let n_needed = ((Z95 * spread / w).powi(2).ceil() as usize).max(10);
-    let disjoint = n > 0 && (hi < input.claimed_lo || lo > input.claimed_hi);
+    // A mean's normal interval from fewer than MIN_MEAN_VERDICT values (two
+    // timeouts at 10 s: sd 0, a point) is no evidence: such a statement waits.
+    let enough = input.binary || n >= MIN_MEAN_VERDICT;
+    let disjoint = n > 0 && enough && (hi < input.claimed_lo || lo > input.claimed_hi);
     let verdict = if disjoint {
         Verdict::Refuted
     } else if n >= n_needed {
@@ -655,5 +661,17 @@ mod tests {
         assert_eq!(v.verdict, Verdict::Refuted);
         let v = verdict_of(&mk(vec![], 0.8, 0.75, 0.85));
         assert_eq!((v.verdict, v.n), (Verdict::NotEnoughData, 0));
+        // Two timeouts (10 s each) against a claimed mean time of 6 s: sd 0, but
+        // two values refute nothing; ten of them do.
+        let mean = |vals: Vec<f64>| CoverageInput {
+            metric: "time_to_goal".into(),
+            binary: false,
+            ..mk(vals, 6.0, 5.2, 6.7)
+        };
+        assert_eq!(
+            verdict_of(&mean(vec![10.0, 10.0])).verdict,
+            Verdict::NotEnoughData
+        );
+        assert_eq!(verdict_of(&mean(vec![10.0; 10])).verdict, Verdict::Refuted);
     }
 }

@@ -13,7 +13,7 @@ use serde_json::{Value, json};
 use crate::helpers::spawn_app_in;
 
 /// Pusher scenarios with a planted outcome: success when the ball is small.
-fn planted(n: u64) -> Vec<Trajectory> {
+pub(crate) fn planted(n: u64) -> Vec<Trajectory> {
     let app = alpaca::app::get("pusher").expect("pusher is registered");
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
     (0..n)

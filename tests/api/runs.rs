@@ -10,7 +10,7 @@ use std::time::Duration;
 use rand::SeedableRng;
 use serde_json::{Value, json};
 
-use crate::helpers::{TestApp, spawn_app, spawn_app_in};
+use crate::helpers::{TestApp, spawn_app, spawn_app_in, spawn_app_with};
 
 fn first_condition(app: &str) -> String {
     alpaca::app::get(app).expect("registered").conditions()[0]
@@ -215,12 +215,31 @@ async fn report_recomputes_from_the_stored_items() {
             .sum();
         assert_eq!(total, 4);
     }
-    assert!(
-        r["notes"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .any(|n| n.as_str().unwrap().contains("coverage is empty"))
+    // Without a stored model the run checks the shipped one
+    // (models/pusher/competency.json): one coverage row per statement.
+    let shipped: Value = serde_json::from_str(
+        &std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/models/pusher/competency.json"
+        ))
+        .unwrap(),
+    )
+    .unwrap();
+    let run_doc = app
+        .client
+        .get(&format!("/api/v1/runs/{id}"))
+        .await
+        .assert_status(200)
+        .json();
+    assert_eq!(
+        run_doc["params"]["competency_model"], shipped["id"],
+        "{run_doc}"
+    );
+    assert_eq!(
+        r["metrics"]["coverage"].as_array().map(Vec::len),
+        shipped["statements"].as_array().map(Vec::len),
+        "{}",
+        r["metrics"]["coverage"]
     );
     let html = app
         .client
@@ -292,6 +311,78 @@ async fn replication_and_boundary_modes() {
     assert_eq!(wait_run(&app, &id3).await["status"], "succeeded");
     let l3 = items(&app, &id3).await;
     assert_eq!(l3.len(), 4);
+    // `GET /runs` is cursor-paged: the three runs in pages of two, newest first.
+    let p1 = app
+        .client
+        .get("/api/v1/runs?app=pusher&limit=2")
+        .await
+        .assert_status(200)
+        .json();
+    assert_eq!(p1["items"].as_array().unwrap().len(), 2);
+    assert_eq!(p1["items"][0]["id"], id3);
+    let cursor = p1["next_cursor"].as_str().expect("a second page");
+    let p2 = app
+        .client
+        .get(&format!("/api/v1/runs?app=pusher&limit=2&cursor={cursor}"))
+        .await
+        .assert_status(200)
+        .json();
+    assert_eq!(p2["items"].as_array().unwrap().len(), 1);
+    assert!(p2["next_cursor"].is_null());
+    let mut seen: Vec<String> = p1["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .chain(p2["items"].as_array().unwrap())
+        .map(|r| r["id"].as_str().unwrap().to_string())
+        .collect();
+    seen.sort();
+    let mut want = vec![id.clone(), id2.clone(), id3.clone()];
+    want.sort();
+    assert_eq!(seen, want);
+    let bad = app
+        .client
+        .get("/api/v1/runs?cursor=nope")
+        .await
+        .assert_status(422)
+        .json();
+    assert!(bad.to_string().contains("cursor"), "{bad}");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn run_caps_are_settings_keys() {
+    let app = spawn_app_with(|s| {
+        s.runs.max_per_request = 3;
+        s.runs.max_prediction_samples = 4;
+    })
+    .await;
+    for (body, field) in [
+        (
+            json!({"app": "pusher", "mode": "range", "episodes": 4}),
+            "episodes",
+        ),
+        (
+            json!({"app": "pusher", "mode": "range", "episodes": 2, "assess": {"samples": 5}}),
+            "assess.samples",
+        ),
+    ] {
+        let r = app
+            .client
+            .post("/api/v1/runs", &body)
+            .await
+            .assert_status(422)
+            .json();
+        assert!(r.to_string().contains(field), "{r}");
+        assert!(r.to_string().contains("runs.max_"), "{r}");
+    }
+    // Within the caps a run starts.
+    let id = start(
+        &app,
+        json!({"app": "pusher", "mode": "range", "episodes": 3, "assess": {"samples": 4}}),
+    )
+    .await;
+    assert_eq!(wait_run(&app, &id).await["status"], "succeeded");
     app.stop().await;
 }
 
@@ -553,5 +644,78 @@ async fn expectations_change_an_assessment() {
             .expect("ball_travel mean")
     };
     assert_ne!(mean(&slow), mean(&fast), "{slow}\n{fast}");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn a_run_checks_the_statements_of_the_stored_competency_model() {
+    let app = spawn_app().await;
+    app.state
+        .store
+        .insert_trajectories(&crate::competency_models::planted(200), None)
+        .await
+        .unwrap();
+    let started = app
+        .client
+        .post(
+            "/api/v1/apps/pusher/competency-models",
+            &json!({"strategies": false, "max_depth": 2, "min_leaf": 10, "min_n": 30}),
+        )
+        .await
+        .assert_status(202)
+        .json();
+    let model = started["id"].as_str().unwrap().to_string();
+    assert_eq!(app.wait_job(&model).await["status"], "succeeded");
+    let statements = app
+        .client
+        .get(&format!(
+            "/api/v1/apps/pusher/competency-models/{model}/statements?limit=500"
+        ))
+        .await
+        .assert_status(200)
+        .json();
+    let statements = statements["items"].as_array().unwrap().clone();
+    assert!(!statements.is_empty());
+    // No `competency_model` given: the latest stored model of the app.
+    let id = start(
+        &app,
+        json!({"app": "pusher", "mode": "range", "episodes": 6, "seed": 4,
+               "assess": {"samples": 2}}),
+    )
+    .await;
+    assert_eq!(wait_run(&app, &id).await["status"], "succeeded");
+    let run_doc = app
+        .client
+        .get(&format!("/api/v1/runs/{id}"))
+        .await
+        .assert_status(200)
+        .json();
+    assert_eq!(run_doc["params"]["competency_model"], model.as_str());
+    let r = app
+        .client
+        .get(&format!("/api/v1/runs/{id}/report"))
+        .await
+        .assert_status(200)
+        .json();
+    let cov = r["metrics"]["coverage"].as_array().unwrap();
+    assert_eq!(cov.len(), statements.len(), "{cov:?}");
+    for row in cov {
+        let st = statements
+            .iter()
+            .find(|s| s["id"] == row["id"])
+            .expect("a row per statement");
+        assert_eq!(row["claimed"][0], st["performance"]["mean"]);
+        assert!(
+            ["confirmed", "refuted", "not_enough_data"].contains(&row["verdict"].as_str().unwrap())
+        );
+        // 6 trajectories can confirm nothing at n_needed >= 6 … but the unconditional
+        // statement holds for all of them.
+        if st["condition"].as_array().unwrap().is_empty() {
+            assert_eq!(row["n"], 6, "{row}");
+        }
+    }
+    // The planted model (small balls always succeed) meets the real agent: at
+    // least one row has run trajectories in its region.
+    assert!(cov.iter().any(|c| c["n"].as_u64().unwrap() > 0));
     app.stop().await;
 }

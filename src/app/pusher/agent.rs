@@ -53,7 +53,11 @@
 //! `alpaca train-agent --app pusher`.
 //! [`expectation_bias`] is the hook for [`Expectations`] (`min_speed`): logit
 //! offsets added at each decision point ([`MlpWeights::choose_with_bias`], the one
-//! place where an option is chosen).
+//! place where an option is chosen). [`strategy_bias`] adds the maintain-strategy
+//! expectation there: each primitive's end state after a [`preview_state`] is
+//! scored with `Expectations::strategy_score` and `weight ×` [`STRATEGY_LOGIT`]
+//! `× score` joins its logit (per-step [`MlpAgent`] only; the batched
+//! [`TchPolicy`] of world-model forecasts applies `min_speed` only).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -248,6 +252,75 @@ pub fn preview(
         align,
         when,
     ]
+}
+
+/// The state at the end of a primitive's 0.5 s kinematic preview (the joint
+/// motion of [`preview`]), with a crude contact model the preview lacks: at the
+/// first step the hand reaches the ball, the ball takes the hand's velocity
+/// component along the hand→ball direction and then rolls freely (no friction,
+/// no walls) for the rest of the preview. What [`strategy_bias`] scores: the
+/// hand–ball distance, ball motion and momentum change the Pusher's strategy
+/// categories read. A simplification: no dynamics, no second contact.
+pub fn preview_state(
+    s0: &[f32],
+    target: [f32; 2],
+    c: &super::expert::Candidate,
+) -> [f32; STATE_DIM] {
+    use super::geometry::{ELBOW_LIMIT, HAND_RADIUS, forward_kinematics, wrap_angle};
+    let mut s = [0.0f32; STATE_DIM];
+    let n = s0.len().min(STATE_DIM);
+    s[..n].copy_from_slice(&s0[..n]);
+    let contact = s[S_BALL_R] + HAND_RADIUS;
+    let mut hit = false;
+    for _ in 0..PREVIEW_STEPS {
+        let w = super::expert::commanded_joint_speeds(&s, target, c);
+        let (h0x, h0y) = (s[S_HAND_X], s[S_HAND_Y]);
+        s[S_Q1] = wrap_angle(s[S_Q1] + w[0] * PREVIEW_DT);
+        s[S_Q2] = (s[S_Q2] + w[1] * PREVIEW_DT).clamp(-ELBOW_LIMIT, ELBOW_LIMIT);
+        s[S_DQ1] = w[0];
+        s[S_DQ2] = w[1];
+        let (_, h) = forward_kinematics(s[S_Q1], s[S_Q2]);
+        s[S_HAND_X] = h[0];
+        s[S_HAND_Y] = h[1];
+        s[S_BALL_X] += s[S_BALL_VX] * PREVIEW_DT;
+        s[S_BALL_Y] += s[S_BALL_VY] * PREVIEW_DT;
+        let (rx, ry) = (s[S_BALL_X] - h[0], s[S_BALL_Y] - h[1]);
+        let d = rx.hypot(ry);
+        if !hit && d < contact {
+            hit = true;
+            let (nx, ny) = (rx / d.max(1e-6), ry / d.max(1e-6));
+            let (vx, vy) = ((h[0] - h0x) / PREVIEW_DT, (h[1] - h0y) / PREVIEW_DT);
+            let along = (vx * nx + vy * ny).max(0.0);
+            s[S_BALL_VX] = along * nx;
+            s[S_BALL_VY] = along * ny;
+        }
+    }
+    s
+}
+
+/// Logits per unit of `weight` × strategy score (scores are in [−1, 1]).
+pub const STRATEGY_LOGIT: f32 = 2.0;
+
+/// Logit offsets expressing the maintain-strategy expectation: with
+/// `expect.strategy_score` set, primitive `k` gains `weight` (default 1) ×
+/// [`STRATEGY_LOGIT`] × the score of its [`preview_state`]; without it, zeros.
+pub fn strategy_bias(state: &[f32], task: &[f32], expect: &Expectations) -> [f32; N_PRIMITIVES] {
+    let mut bias = [0.0f32; N_PRIMITIVES];
+    let Some(f) = &expect.strategy_score else {
+        return bias;
+    };
+    let w = expect.weight.filter(|w| w.is_finite()).unwrap_or(1.0);
+    let target = [
+        task.first().copied().unwrap_or(0.0),
+        task.get(1).copied().unwrap_or(0.0),
+    ];
+    for (b, c) in bias.iter_mut().zip(super::expert::CANDIDATES.iter()) {
+        let v = f(&preview_state(state, target, c));
+        if v.is_finite() {
+            *b = w * STRATEGY_LOGIT * v;
+        }
+    }
+    bias
 }
 
 /// A symmetry of the square pen about the shoulder (the dihedral group of the
@@ -621,8 +694,20 @@ impl MlpWeights {
         task: &[f32],
         bias: &[f32; N_PRIMITIVES],
     ) -> [f32; 2] {
+        self.act_committed_with(st, state, task, || *bias)
+    }
+
+    /// [`MlpWeights::act_committed`] with the bias computed only at a decision
+    /// point (`bias` is not called between them).
+    pub fn act_committed_with(
+        &self,
+        st: &mut OptionState,
+        state: &[f32],
+        task: &[f32],
+        bias: impl FnOnce() -> [f32; N_PRIMITIVES],
+    ) -> [f32; 2] {
         let k = st.step(&self.commitment, state, || {
-            self.choose_with_bias(state, task, bias)
+            self.choose_with_bias(state, task, &bias())
         });
         let target = [
             task.first().copied().unwrap_or(0.0),
@@ -663,8 +748,9 @@ impl MlpWeights {
 /// Logit offsets expressing [`Expectations`] for the Pusher: with `min_speed` set, the
 /// strike primitives (which aim [`STRIKE_REACH`] or more past the ball and so send it
 /// faster) gain `weight` (default 1) × ln(1 + 10·min_speed) in log-probability, the
-/// gentle pushes lose as much. `strategy` has no Pusher-specific meaning and is
-/// ignored. No expectation → all zeros (the trained policy unchanged).
+/// gentle pushes lose as much. The maintain-strategy expectation is
+/// [`strategy_bias`] (it needs the state). No expectation → all zeros (the trained
+/// policy unchanged).
 pub fn expectation_bias(expect: &Expectations) -> [f32; N_PRIMITIVES] {
     let mut bias = [0.0f32; N_PRIMITIVES];
     if let Some(v) = expect.min_speed.filter(|v| v.is_finite() && *v > 0.0) {
@@ -730,9 +816,17 @@ impl Agent for MlpAgent {
         if obs.t == 0 {
             self.state = OptionState::default();
         }
-        let bias = expectation_bias(expect);
+        let (state, task) = (&obs.state, &obs.task);
         self.w
-            .act_committed(&mut self.state, &obs.state, &obs.task, &bias)
+            .act_committed_with(&mut self.state, state, task, || {
+                let mut bias = expectation_bias(expect);
+                if expect.strategy_score.is_some() {
+                    for (b, s) in bias.iter_mut().zip(strategy_bias(state, task, expect)) {
+                        *b += s;
+                    }
+                }
+                bias
+            })
             .to_vec()
     }
 }

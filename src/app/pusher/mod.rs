@@ -370,6 +370,17 @@ impl Application for Pusher {
         ]
     }
 
+    /// The Pusher's analogue of a minimum speed: the ball's peak speed over the
+    /// episode (m/s), i.e. how hard the agent's contacts sent it —
+    /// [`agent::expectation_bias`] turns `min_speed` into a preference for strikes.
+    fn expectation_speed(&self, t: &Trajectory) -> Option<f64> {
+        t.states
+            .iter()
+            .filter(|s| s.len() > S_BALL_VY)
+            .map(|s| f64::from(s[S_BALL_VX].hypot(s[S_BALL_VY])))
+            .reduce(f64::max)
+    }
+
     fn evaluate(&self, s: &Scenario, states: &[Vec<f32>], tasks: &[Vec<f32>]) -> Outcome {
         let fallback = Params::from_scenario(s)
             .map(|p| [p.target_x, p.target_y])

@@ -701,3 +701,60 @@ fn cartesian_pushes_move_the_hand_as_commanded_and_stay_in_bounds() {
         }
     }
 }
+
+#[test]
+fn a_strategy_score_changes_the_pusher_agents_choices() {
+    use crate::app::Expectations;
+    use std::sync::Arc;
+    let app = Pusher::new();
+    // Score: keep the hand away from the ball (the opposite of what pushing needs).
+    let away: crate::app::StrategyScore = Arc::new(|s: &[f32]| {
+        let d = (s[S_HAND_X] - s[S_BALL_X]).hypot(s[S_HAND_Y] - s[S_BALL_Y]);
+        (d / 0.2).min(1.0)
+    });
+    let expect = Expectations {
+        strategy_score: Some(away),
+        weight: Some(20.0),
+        ..Default::default()
+    };
+    // No score: no bias; a score: the bias ranks primitives by their previews.
+    let sc = sample(1, 23, false).remove(0);
+    let obs = app.initial_observation(&sc).unwrap();
+    assert!(
+        agent::strategy_bias(&obs.state, &obs.task, &Expectations::default())
+            .iter()
+            .all(|b| *b == 0.0)
+    );
+    let b = agent::strategy_bias(&obs.state, &obs.task, &expect);
+    assert!(b.iter().any(|x| (x - b[0]).abs() > 1e-3), "{b:?}");
+    let mut changed = 0;
+    let mut gap_with = 0.0;
+    let mut gap_without = 0.0;
+    for sc in sample(6, 31, false) {
+        let plain = run(&sc, "agent");
+        let biased = run_episode(
+            &app,
+            &EpisodeRequest {
+                scenario: sc.clone(),
+                policy: "agent".into(),
+                expectations: expect.clone(),
+            },
+        )
+        .unwrap();
+        if plain.actions != biased.actions {
+            changed += 1;
+        }
+        let gap = |t: &Trajectory| {
+            t.states
+                .iter()
+                .map(|s| f64::from((s[S_HAND_X] - s[S_BALL_X]).hypot(s[S_HAND_Y] - s[S_BALL_Y])))
+                .sum::<f64>()
+                / t.states.len() as f64
+        };
+        gap_without += gap(&plain);
+        gap_with += gap(&biased);
+    }
+    assert!(changed >= 5, "{changed} of 6 episodes changed");
+    // The agent follows the score: its hand stays farther from the ball.
+    assert!(gap_with > gap_without, "{gap_with} vs {gap_without}");
+}

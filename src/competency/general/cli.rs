@@ -28,6 +28,23 @@ pub enum CompetencyCmd {
     Build(BuildArgs),
     /// Check a model's statements against held-out trajectories.
     Check(CheckArgs),
+    /// Store a model document (from `build --out` or an export) in the configured
+    /// database, as `POST …/competency-models/import` does (runs then use it).
+    Import(ImportArgs),
+}
+
+/// Flags of `alpaca competency import`.
+#[derive(Debug, clap::Args)]
+pub struct ImportArgs {
+    /// The model document.
+    #[arg(long, value_name = "FILE.json")]
+    pub model: PathBuf,
+    /// Models directory (the world model a model names must be served).
+    #[arg(long, default_value = "models")]
+    pub models: PathBuf,
+    /// Configuration file (for the database).
+    #[arg(long, value_name = "FILE")]
+    pub settings: Option<PathBuf>,
 }
 
 /// Flags of `alpaca competency build`.
@@ -61,6 +78,14 @@ pub struct BuildArgs {
     /// Skip the strategy pipeline.
     #[arg(long)]
     pub no_strategies: bool,
+    /// Estimate on the same trajectories that grew the trees (the biased,
+    /// pre-honest estimate; for comparison).
+    #[arg(long)]
+    pub no_honest: bool,
+    /// Strategy model: `pipeline` (run the strategy pipeline) or `shipped`
+    /// (`<models>/<app>/strategy.json`).
+    #[arg(long, default_value = "pipeline")]
+    pub strategy_model: String,
     /// Time limit of each strategy formula search (seconds).
     #[arg(long, default_value_t = 20.0)]
     pub formula_timeout: f64,
@@ -97,7 +122,34 @@ pub fn run_competency(args: CompetencyArgs) -> anyhow::Result<()> {
     match args.command {
         CompetencyCmd::Build(a) => run_build(a),
         CompetencyCmd::Check(a) => run_check(a),
+        CompetencyCmd::Import(a) => run_import(a),
     }
+}
+
+fn run_import(a: ImportArgs) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(&a.model)
+        .with_context(|| format!("--model: cannot read {}", a.model.display()))?;
+    let model: CompetencyModel =
+        serde_json::from_str(&text).with_context(|| "--model: not a competency model document")?;
+    let settings = crate::config::Settings::load(a.settings.as_deref())?;
+    let models = ModelRegistry::new(a.models.clone());
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let summary = rt.block_on(async {
+        let store = crate::store::Store::connect(&settings)
+            .await
+            .with_context(|| format!("opening {}", settings.database_url()))?;
+        store.migrate().await?;
+        let app = model.app.clone();
+        let r = crate::service::competency_models::import(&store, &models, &app, model)
+            .await
+            .map_err(flag_error);
+        store.close().await;
+        r
+    })?;
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    Ok(())
 }
 
 fn run_build(a: BuildArgs) -> anyhow::Result<()> {
@@ -113,6 +165,8 @@ fn run_build(a: BuildArgs) -> anyhow::Result<()> {
         seed: Some(a.seed),
         strategies: Some(!a.no_strategies),
         formula_timeout_s: Some(a.formula_timeout),
+        honest: Some(!a.no_honest),
+        strategy_model: Some(a.strategy_model.clone()),
         ..Default::default()
     };
     let plan = req.plan(app.clone(), &models).map_err(flag_error)?;
