@@ -93,7 +93,7 @@ pub struct RunDocument {
 pub struct RunsPage {
     /// Runs, newest first.
     pub items: Vec<RunDocument>,
-    /// Always `null`: at most `limit` runs are listed.
+    /// The cursor of the next page (a run id); `null` on the last page.
     pub next_cursor: Option<String>,
 }
 
