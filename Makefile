@@ -15,7 +15,7 @@ TARGET_DIR := $(or $(CARGO_TARGET_DIR),target)
 
 ## run: set up, build in release, migrate the embedded SQLite DB and serve HTTPS on 127.0.0.1:8443
 run: setup
-	$(CARGO) build --release --locked --bin alpaca
+	$(CARGO) build --release --locked --bins
 	$(TARGET_DIR)/release/alpaca serve
 
 ## test: set up and run the whole test suite (release profile, shared with `make run`)
@@ -27,14 +27,14 @@ test: setup
 ## test-ui: the dashboard's browser tests (headless Chromium via Playwright against a real server; < 1 min)
 .PHONY: test-ui
 test-ui: setup
-	$(CARGO) build --release --locked --bin alpaca
+	$(CARGO) build --release --locked --bins
 	scripts/test-ui.sh
 
 ## test-contract: the API contract against a real server — schemathesis on /api/v1/openapi.json
 ## (scripts/contract.sh, every check, 0 failures) and the curl scripts (scripts/api/run-all.sh); a few minutes
 .PHONY: test-contract
 test-contract: setup
-	$(CARGO) build --release --locked --bin alpaca
+	$(CARGO) build --release --locked --bins
 	scripts/contract.sh
 	scripts/api/run-all.sh
 

@@ -13,7 +13,7 @@ WORKDIR /app
 COPY scripts/setup-libtorch.sh scripts/setup-libtorch.sh
 RUN scripts/setup-libtorch.sh
 COPY . .
-RUN cargo build --release --locked --bin alpaca && mkdir -p models
+RUN cargo build --release --locked --bins && mkdir -p models
 
 FROM debian:bookworm-slim
 RUN apt-get update && apt-get install -y --no-install-recommends ca-certificates curl libgomp1 \
@@ -22,7 +22,9 @@ RUN apt-get update && apt-get install -y --no-install-recommends ca-certificates
 WORKDIR /app
 # Same path as at build time (the binary's rpath points into it).
 COPY --from=build /app/.venv /app/.venv
-COPY --from=build /app/target/release/alpaca /usr/local/bin/alpaca
+# The light front `alpaca` and `alpaca-full` (libtorch), side by side: the front
+# hands the libtorch commands to the binary next to it.
+COPY --from=build /app/target/release/alpaca /app/target/release/alpaca-full /usr/local/bin/
 COPY --from=build /app/config /app/config
 COPY --from=build /app/models /app/models
 ENV ALPACA_ENV=production

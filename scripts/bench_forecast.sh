@@ -13,5 +13,5 @@ if ! "$VENV/bin/python" -c "import torch" >/dev/null 2>&1; then
   python3 -m venv "$VENV"
   nice -n 10 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check torch==2.15.0 numpy
 fi
-cargo build --release --bin alpaca
+cargo build --release --locked --bins
 exec nice -n "${NICE:-0}" "${CARGO_TARGET_DIR:-target}/release/alpaca" bench forecast --python "$VENV/bin/python" "$@"

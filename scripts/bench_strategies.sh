@@ -9,5 +9,5 @@ if [ ! -x .venv-dtw/bin/python ]; then
   .venv-dtw/bin/pip install -q dtaidistance numpy
 fi
 BIN="${CARGO_TARGET_DIR:-target}/release/alpaca"
-[ -x "$BIN" ] || cargo build --release --locked --bin alpaca
+[ -x "$BIN" ] || cargo build --release --locked --bins
 exec "$BIN" bench strategies --python .venv-dtw/bin/python "$@"

@@ -8,5 +8,5 @@ if [ ! -x .venv-sklearn/bin/python ]; then
   .venv-sklearn/bin/pip install -q scikit-learn numpy
 fi
 BIN="${CARGO_TARGET_DIR:-target}/release/alpaca"
-[ -x "$BIN" ] || cargo build --release --bin alpaca
+[ -x "$BIN" ] || cargo build --release --locked --bins
 exec nice -n 10 .venv-sklearn/bin/python scripts/bench_trees.py --alpaca "$BIN" "$@"

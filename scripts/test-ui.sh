@@ -2,7 +2,7 @@
 # The dashboard's browser tests (`make test-ui`, part of `make test`): installs
 # Debian's chromium and PyPI playwright if missing (scripts/setup-ui-tests.sh), then
 # runs tests/ui/test_ui.py against a real server started from the release binary
-# (build it first: `cargo build --release --locked --bin alpaca`).
+# (build it first: `cargo build --release --locked --bins`).
 #
 # Skipped — with a message saying so, never a silent pass — only when chromium
 # cannot be installed on this machine (no root / no apt-get / the install failed).

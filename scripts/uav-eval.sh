@@ -6,10 +6,11 @@
 # fraction_all_states_ge_7 is the stricter raw figure over every state of the
 # episode (reset and crash states included), printed for comparison.
 # Usage: scripts/uav-eval.sh [EPISODES=1000] [PER_CONDITION=200] [THREADS=2]
-# Set ALPACA to the binary (default: target/release/alpaca via cargo run --release).
+# Set ALPACA to the binary (default: target/release/alpaca, built here with --bins).
 set -euo pipefail
 N=${1:-1000}; M=${2:-200}; T=${3:-2}
-B=${ALPACA:-"cargo run --release --quiet --bin alpaca --"}
+if [ -z "${ALPACA:-}" ]; then cargo build --release --locked --quiet --bins; fi
+B=${ALPACA:-"${CARGO_TARGET_DIR:-target}/release/alpaca"}
 D=$(mktemp -d)
 $B simulate --app uav --episodes "$N" --seed 2026 --threads "$T" --out "$D/free.jsonl"
 $B simulate --app uav --episodes "$N" --seed 2026 --threads "$T" --expect-min-speed 7 --out "$D/speed7.jsonl"

@@ -4,7 +4,7 @@
 # when the calling script exits.
 #
 # After `start_test_server`: $ALPACA_URL (https://127.0.0.1:PORT), $ALPACA_TOKEN,
-# $ALPACA_TEST_DIR. Needs the binary built first (cargo build --release --locked --bin alpaca).
+# $ALPACA_TEST_DIR. Needs the binary built first (cargo build --release --locked --bins).
 
 ALPACA_TOKEN=${ALPACA_TOKEN:-contract-test-token-0123456789}
 ALPACA_BIN=${ALPACA_BIN:-${CARGO_TARGET_DIR:-target}/release/alpaca}
@@ -22,7 +22,7 @@ stop_test_server() {
 
 start_test_server() {
   if [ ! -x "$ALPACA_BIN" ]; then
-    echo "$ALPACA_BIN is missing (cargo build --release --locked --bin alpaca)" >&2
+    echo "$ALPACA_BIN is missing (cargo build --release --locked --bins)" >&2
     return 1
   fi
   local root port i

@@ -294,9 +294,9 @@ pub struct TrainAgentArgs {
     pub batch_policy_only: bool,
 }
 
-/// Runs `train-agent` through the application's [`Application::train_agent`] hook.
+/// Runs `train-agent` through the application's [`Learned::train_agent`](crate::app::Learned::train_agent) hook.
 pub fn run_train_agent(args: TrainAgentArgs) -> anyhow::Result<()> {
-    let app = get(&args.app)
+    let app = crate::app::learned(&args.app)
         .map_err(|e| anyhow::anyhow!("invalid app: {e} (known: {})", known_apps()))?;
     let opts = TrainOptions {
         out: args.out,

@@ -46,14 +46,28 @@ pub fn minari_episode(id: usize, t: &Trajectory) -> Value {
         "total_steps": n,
         "seed": t.scenario.seed,
         "scenario": t.scenario,
-        "observations": observations,
-        "actions": t.actions,
-        "rewards": t.rewards,
+        "observations": observations.iter().map(|r| f32s(r)).collect::<Vec<_>>(),
+        "actions": t.actions.iter().map(|r| f32s(r)).collect::<Vec<_>>(),
+        "rewards": f32s(&t.rewards),
         "terminations": terminations,
         "truncations": truncations,
         "infos": infos.iter().map(|ev| json!({"events": ev})).collect::<Vec<_>>(),
         "outcome": t.outcome,
     })
+}
+
+/// The numbers of an f32 row as JSON numbers with the f32's shortest decimal form
+/// (what the stored trajectory's JSON shows: `1.154548`, not the widened f64
+/// `1.1545480489730835` a plain `f32 → f64` conversion would print).
+fn f32s(row: &[f32]) -> Value {
+    Value::Array(
+        row.iter()
+            .map(|&x| {
+                let shortest = x.to_string().parse::<f64>().unwrap_or(f64::from(x));
+                serde_json::Number::from_f64(shortest).map_or(Value::Null, Value::Number)
+            })
+            .collect(),
+    )
 }
 
 /// The episode as JSON lines: a header (`kind: "episode"`, `id`, `app`, `policy`,

@@ -27,9 +27,9 @@ pub use episode::{EpisodeRequest, run_episode, run_episode_disturbed, run_episod
 
 pub use crate::contract::{
     Agent, AppError, Application, BatchPolicy, Dim, Disturbance, Element, Event, Expectations,
-    Geom, Interval, NamedCondition, Observable, Observation, Outcome, OutcomeMetric, Phase,
-    Scenario, ScenarioRange, Scene, Simulator, Spec, StepResult, StrategyScore, TrainOptions,
-    Trajectory,
+    Geom, Interval, Learned, NamedCondition, Observable, Observation, Outcome, OutcomeMetric,
+    Phase, Scenario, ScenarioRange, Scene, Simulator, Spec, StepResult, StrategyScore,
+    TrainOptions, Trajectory,
 };
 
 /// The process-wide registry: the listed applications sorted by id, then the
@@ -39,17 +39,36 @@ struct Registry {
     unlisted: Vec<Arc<dyn Application>>,
 }
 
+/// The one instance of each built-in application (each loads its agent lazily,
+/// once). [`get`] and [`learned`] hand out the same instance as different trait
+/// objects, so only [`learned`] links libtorch in.
+fn pusher_app() -> Arc<pusher::Pusher> {
+    static APP: OnceLock<Arc<pusher::Pusher>> = OnceLock::new();
+    APP.get_or_init(|| Arc::new(pusher::Pusher::new())).clone()
+}
+
+fn uav_app() -> Arc<uav::UavApp> {
+    static APP: OnceLock<Arc<uav::UavApp>> = OnceLock::new();
+    APP.get_or_init(|| Arc::new(uav::UavApp::new())).clone()
+}
+
+fn toy_app() -> Arc<toy::LinearGaussian> {
+    static APP: OnceLock<Arc<toy::LinearGaussian>> = OnceLock::new();
+    APP.get_or_init(|| Arc::new(toy::LinearGaussian::new()))
+        .clone()
+}
+
 fn the_registry() -> &'static Registry {
     static REGISTRY: OnceLock<Registry> = OnceLock::new();
     REGISTRY.get_or_init(|| {
         let mut listed: Vec<Arc<dyn Application>> = vec![
-            // Applications register here, one line each.
-            Arc::new(pusher::Pusher::new()),
-            Arc::new(uav::UavApp::new()),
+            // Applications register here, one line each (and once in `learned`).
+            pusher_app(),
+            uav_app(),
         ];
         listed.sort_by(|a, b| a.spec().app.cmp(&b.spec().app));
         // Test and demonstration applications: resolvable, not listed.
-        let unlisted: Vec<Arc<dyn Application>> = vec![Arc::new(toy::LinearGaussian::new())];
+        let unlisted: Vec<Arc<dyn Application>> = vec![toy_app()];
         Registry { listed, unlisted }
     })
 }
@@ -71,4 +90,23 @@ pub fn get(id: &str) -> Result<Arc<dyn Application>, AppError> {
         .find(|a| a.spec().app == id)
         .cloned()
         .ok_or_else(|| AppError::UnknownApp(id.to_string()))
+}
+
+/// The libtorch parts ([`Learned`]: batched forecast policy, agent training) of the
+/// application with this id — the same instance [`get`] returns. An unknown id is
+/// [`AppError::UnknownApp`].
+pub fn learned(id: &str) -> Result<Arc<dyn Learned>, AppError> {
+    let pusher = pusher_app();
+    if pusher.spec().app == id {
+        return Ok(pusher);
+    }
+    let uav = uav_app();
+    if uav.spec().app == id {
+        return Ok(uav);
+    }
+    let toy = toy_app();
+    if toy.spec().app == id {
+        return Ok(toy);
+    }
+    Err(AppError::UnknownApp(id.to_string()))
 }

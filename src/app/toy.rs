@@ -257,10 +257,6 @@ impl Application for LinearGaussian {
         }
     }
 
-    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
-        Some(Box::new(PdBatch))
-    }
-
     fn scene(&self, _s: &Scenario) -> Scene {
         Scene::default()
     }
@@ -310,5 +306,11 @@ impl Application for LinearGaussian {
             "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"220\" height=\"200\"><polyline fill=\"none\" stroke=\"black\" points=\"{}\"/></svg>",
             pts.join(" ")
         )
+    }
+}
+
+impl crate::contract::Learned for LinearGaussian {
+    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
+        Some(Box::new(PdBatch))
     }
 }

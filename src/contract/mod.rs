@@ -250,10 +250,6 @@ pub trait Application: Send + Sync {
     fn simulator(&self) -> Box<dyn Simulator>;
     /// A fresh agent: `agent` (the trained default) or `random`.
     fn agent(&self, policy: &str) -> Result<Box<dyn Agent>, AppError>;
-    /// The agent as a batched policy for world-model forecasting, when it has one.
-    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
-        None
-    }
     /// Geometric elements and observables at mission start (experience features).
     fn scene(&self, scenario: &Scenario) -> Scene;
     /// The outcomes an assessment can be asked about.
@@ -321,6 +317,19 @@ pub trait Application: Send + Sync {
             format!("`{}` offers no transformation `{name}`", self.spec().app),
         ))
     }
+}
+
+/// The parts of an application that run on libtorch: its agent as a batched tensor
+/// policy (closed-loop world-model forecasting) and the training of that agent.
+/// They are kept off [`Application`] on purpose: code that only simulates, renders
+/// or checks formulas then never reaches libtorch, so the `alpaca` front binary
+/// runs those commands without loading it (`src/main.rs`; libtorch's start-up costs
+/// about a third of a second). Resolved by id with `crate::app::learned`.
+pub trait Learned: Application {
+    /// The agent as a batched policy for world-model forecasting, when it has one.
+    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
+        None
+    }
     /// Retrains the application's default agent (`alpaca train-agent --app …`) and
     /// returns a short report. Default: the application has no trainable agent.
     fn train_agent(&self, _opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
@@ -331,7 +340,7 @@ pub trait Application: Send + Sync {
     }
 }
 
-/// Options of `alpaca train-agent`, passed to [`Application::train_agent`].
+/// Options of `alpaca train-agent`, passed to [`Learned::train_agent`].
 /// Applications interpret the numbers as budgets and document their defaults.
 #[derive(Clone, Debug, Default)]
 pub struct TrainOptions {

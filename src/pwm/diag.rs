@@ -166,7 +166,10 @@ pub fn diagnose(
         / n;
 
     let (mut bp_success, mut bp_steps, mut bp_mae) = (None, None, None);
-    if let Some(bp) = app.batch_policy() {
+    if let Some(bp) = crate::app::learned(&app.spec().app)
+        .ok()
+        .and_then(|l| l.batch_policy())
+    {
         let mut agent = BatchAgent(bp);
         let (mut ok, mut steps) = (0usize, 0usize);
         for sc in &scenarios {

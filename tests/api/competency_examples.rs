@@ -62,7 +62,9 @@ async fn a_statement_lists_its_leaf_trajectories_and_highlights_its_path() {
         .client
         .post(
             BASE,
-            &json!({"strategies": false, "max_depth": 2, "min_leaf": 10, "min_n": 10}),
+            // Not honest: the statements' support is then every trajectory of the leaf
+            // (an honest model counts only its estimation half; the route lists both).
+            &json!({"strategies": false, "honest": false, "max_depth": 2, "min_leaf": 10, "min_n": 10}),
         )
         .await
         .assert_status(202)

@@ -359,7 +359,7 @@ async fn run_caps_are_settings_keys() {
     .await;
     for (body, field) in [
         (
-            json!({"app": "pusher", "mode": "range", "episodes": 4}),
+            json!({"app": "pusher", "mode": "range", "episodes": 4, "assess": {"samples": 4}}),
             "episodes",
         ),
         (

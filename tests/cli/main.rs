@@ -9,6 +9,7 @@ mod conditions;
 mod logic;
 mod pusher;
 mod pwm;
+mod startup;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -302,12 +302,6 @@ impl Application for Pusher {
         }
     }
 
-    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
-        self.weights()
-            .ok()
-            .map(|w| Box::new(agent::TchPolicy::new(&w)) as Box<dyn BatchPolicy>)
-    }
-
     fn scene(&self, s: &Scenario) -> Scene {
         match Params::from_scenario(s) {
             Ok(p) => scene::scene(&p),
@@ -415,10 +409,6 @@ impl Application for Pusher {
         render::svg(t)
     }
 
-    fn train_agent(&self, opts: &crate::app::TrainOptions) -> Result<serde_json::Value, AppError> {
-        train::train(opts)
-    }
-
     fn behaviour(&self, t: &Trajectory) -> Option<String> {
         Some(contact_pattern(t).to_string())
     }
@@ -512,6 +502,18 @@ pub fn contact_pattern(t: &Trajectory) -> &'static str {
         Some((_, end)) if walls.iter().any(|&w| w >= end) => "wall bounce",
         Some((s, e)) if (e - s) as f64 >= PUSH_MIN_STEPS => "push",
         _ => "tap",
+    }
+}
+
+impl crate::contract::Learned for Pusher {
+    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
+        self.weights()
+            .ok()
+            .map(|w| Box::new(agent::TchPolicy::new(&w)) as Box<dyn BatchPolicy>)
+    }
+
+    fn train_agent(&self, opts: &crate::app::TrainOptions) -> Result<serde_json::Value, AppError> {
+        train::train(opts)
     }
 }
 

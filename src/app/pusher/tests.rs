@@ -405,7 +405,7 @@ fn batch_policy_carries_each_samples_option_like_the_per_step_agent() {
     for (w, bp) in [
         (
             shipped,
-            app.batch_policy().expect("the agent is a batch policy"),
+            crate::contract::Learned::batch_policy(&app).expect("the agent is a batch policy"),
         ),
         (
             committed.clone(),

@@ -329,20 +329,6 @@ impl Application for UavApp {
         }
     }
 
-    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
-        let p = self.model_path.with_file_name("batch_policy.json");
-        train::DistilledPolicy::load(&p)
-            .ok()
-            .map(|p| Box::new(p) as Box<dyn BatchPolicy>)
-    }
-
-    fn train_agent(&self, opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
-        if opts.batch_policy_only {
-            return train::distil_batch_policy(opts, &self.model_path);
-        }
-        train::train(opts, &self.model_path)
-    }
-
     fn abstract_features(&self) -> Vec<crate::contract::AbstractFeature> {
         features::features()
     }
@@ -596,6 +582,22 @@ impl Application for UavApp {
 
     fn render_svg_at(&self, trajectory: &Trajectory, step: usize) -> String {
         render::render_upto(trajectory, Some(step))
+    }
+}
+
+impl crate::contract::Learned for UavApp {
+    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
+        let p = self.model_path.with_file_name("batch_policy.json");
+        train::DistilledPolicy::load(&p)
+            .ok()
+            .map(|p| Box::new(p) as Box<dyn BatchPolicy>)
+    }
+
+    fn train_agent(&self, opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
+        if opts.batch_policy_only {
+            return train::distil_batch_policy(opts, &self.model_path);
+        }
+        train::train(opts, &self.model_path)
     }
 }
 

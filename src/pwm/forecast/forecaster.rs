@@ -68,7 +68,10 @@ impl Forecaster {
             )));
         }
         let rollouter = Rollouter::new(&model, spec);
-        let policy = app.batch_policy();
+        // The registry's instance of this application carries its libtorch policy.
+        let policy = crate::app::learned(&spec.app)
+            .ok()
+            .and_then(|l| l.batch_policy());
         Ok(Self {
             app,
             model,
