@@ -9,7 +9,7 @@ T=${CARGO_TARGET_DIR:-target}/release
 [ -x "$T/alpaca-full" ] || cargo build --release --locked --bins
 exec python3 - "$T" "${1:-30}" <<'PY'
 import statistics, subprocess, sys, tempfile, time, os
-t, n = sys.argv[1], int(sys.argv[2])
+t, n = os.path.abspath(sys.argv[1]), int(sys.argv[2])
 d = tempfile.mkdtemp()
 ep = os.path.join(d, "e.jsonl")
 subprocess.run([f"{t}/alpaca", "simulate", "--app", "pusher", "--episodes", "1", "--out", ep], check=True)
