@@ -200,7 +200,7 @@ impl BuildRequest {
             }
             "shipped" => {
                 let app_id = app.spec().app.clone();
-                match super::strategy_models::from_file(models, &app_id) {
+                match models.strategy_model_file(&app_id) {
                     Ok(Some(sm)) => cfg.strategy_model = Some(sm),
                     Ok(None) => {
                         return Err(ServiceError::field(

@@ -34,6 +34,30 @@ pub struct ModelRegistry {
 }
 
 impl ModelRegistry {
+    /// The strategy model file of an application, `<models>/<app>/strategy.json`
+    /// (what `alpaca strategies build --out` writes), if it exists and parses.
+    pub fn strategy_model_file(
+        &self,
+        app: &str,
+    ) -> Result<Option<crate::strategy::StrategyModel>, ServiceError> {
+        let path = self.app_dir(app).join("strategy.json");
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| ServiceError::ModelUnavailable(format!("{}: {e}", path.display())))?;
+        let m: crate::strategy::StrategyModel = serde_json::from_str(&text)
+            .map_err(|e| ServiceError::ModelUnavailable(format!("{}: {e}", path.display())))?;
+        if m.app != app {
+            return Err(ServiceError::ModelUnavailable(format!(
+                "{} is a model of `{}`",
+                path.display(),
+                m.app
+            )));
+        }
+        Ok(Some(m))
+    }
+
     /// A registry over `dir`.
     pub fn new(dir: impl Into<PathBuf>) -> Self {
         Self {

@@ -31,24 +31,10 @@ pub struct Resolved {
     pub source: String,
 }
 
-/// The strategy model file of an application, if it exists and parses.
+/// The strategy model file of an application, if it exists and parses (see
+/// [`ModelRegistry::strategy_model_file`]).
 pub fn from_file(models: &ModelRegistry, app: &str) -> Result<Option<StrategyModel>, ServiceError> {
-    let path = models.app_dir(app).join("strategy.json");
-    if !path.exists() {
-        return Ok(None);
-    }
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| ServiceError::ModelUnavailable(format!("{}: {e}", path.display())))?;
-    let m: StrategyModel = serde_json::from_str(&text)
-        .map_err(|e| ServiceError::ModelUnavailable(format!("{}: {e}", path.display())))?;
-    if m.app != app {
-        return Err(ServiceError::ModelUnavailable(format!(
-            "{} is a model of `{}`",
-            path.display(),
-            m.app
-        )));
-    }
-    Ok(Some(m))
+    models.strategy_model_file(app)
 }
 
 /// The shipped competency model of an application, `models/<app>/competency.json`
@@ -70,7 +56,7 @@ pub fn competency_file(
         return Ok(None);
     }
     let bad = |e: String| ServiceError::ModelUnavailable(format!("{}: {e}", path.display()));
-    let text = std::fs::read_to_string(&path).map_err(|e| bad(e.to_string()))?;
+    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
     let m: CompetencyModel = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
     m.validate().map_err(|e| bad(e.to_string()))?;
     if m.app != app {

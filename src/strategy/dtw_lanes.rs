@@ -68,7 +68,10 @@ pub fn pairwise_rows(
                 && table.len() >= symbols * symbols =>
         {
             let cost = match rows.and_then(|r| packed(r, table, symbols)) {
-                Some((packed, lut)) => Cost::Packed { packed, lut },
+                Some((packed, lut)) => Cost::Packed {
+                    packed,
+                    lut: Box::new(lut),
+                },
                 None => Cost::Table { table, symbols },
             };
             dtw_matrix(seqs, &cost, penalty)
@@ -142,8 +145,8 @@ enum Cost<'a> {
     Packed {
         /// Row of each symbol, four bits per feature.
         packed: Vec<u64>,
-        /// Cost of `k` differing features.
-        lut: [f64; 32],
+        /// Cost of `k` differing features (boxed: the table variant is a slice).
+        lut: Box<[f64; 32]>,
     },
 }
 
@@ -213,6 +216,8 @@ fn dtw_matrix(seqs: &[&[u32]], cost: &Cost, lambda: f64) -> Matrix {
             for q in 0..last {
                 let query = seqs[order[q]];
                 warp(query, g, cost, lambda, &mut prev, &mut cur);
+                // `l` indexes three per-lane arrays at once (members, lens, cur's rows).
+                #[allow(clippy::needless_range_loop)]
                 for l in 0..LANES {
                     let r = g.members[l];
                     // each pair once (query before lane); padding lanes repeat
