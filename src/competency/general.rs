@@ -963,6 +963,19 @@ pub fn build(
     seconds.insert("total".to_string(), t_all.elapsed().as_secs_f64());
     let statements = std::mem::take(&mut em.out);
     (em.hooks.progress)(1.0, &format!("{} statements", statements.len()));
+    if statements.is_empty() {
+        notes.push(format!(
+            "no statement: {} trajectories were too few for every tree (a tree needs a grow part of at least max(2 × min_leaf, min_n) = {} and an estimation part of at least min_n = {}; {})",
+            n_real + n_imag,
+            (2 * cfg.min_leaf).max(cfg.min_n),
+            cfg.min_n,
+            if cfg.honest {
+                "honest estimation gives each half of the data — more trajectories, smaller min_leaf/min_n, or honest: false"
+            } else {
+                "more trajectories, or smaller min_leaf/min_n"
+            }
+        ));
+    }
     if imagined.is_some() {
         notes.push(
             "imagined trajectories carry no events: they are not strategy-labelled and join only the performance trees over all trajectories"

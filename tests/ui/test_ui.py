@@ -216,8 +216,9 @@ def main():
             assert api.get(f"/api/v1/runs/{first_run}")[1]["status"] == "succeeded"
         if has_comp:
             # A small competency model of what is stored (no strategy search, to stay fast).
+            # Not honest: the seeded 10 trajectories would be halved below the trees' minimum.
             st, r = api.post("/api/v1/apps/pusher/competency-models", {
-                "strategies": False, "min_n": 4, "min_leaf": 4, "max_depth": 2, "limit": 200})
+                "strategies": False, "honest": False, "min_n": 4, "min_leaf": 4, "max_depth": 2, "limit": 200})
             assert st == 202, (st, r)
             job = r.get("job_id") or r.get("id")
             deadline = time.monotonic() + 90
