@@ -29,6 +29,7 @@ pub fn router() -> OpenApiRouter<AppState> {
 #[into_params(parameter_in = Query)]
 pub struct ImageQuery {
     /// How many member trajectories to draw over each other (1–12, default 5).
+    #[param(minimum = 1, maximum = 12)]
     pub members: Option<usize>,
 }
 

@@ -26,7 +26,7 @@ pub fn router() -> OpenApiRouter<AppState> {
     tag = "trajectories",
     params(
         ("id" = String, Path, description = "Trajectory id"),
-        ("t" = usize, Path, description = "Control step, 0 to the trajectory's number of steps"),
+        ("t" = usize, Path, description = "Control step, 0 to the trajectory's number of steps (at most 1,000,000)", minimum = 0, maximum = 1000000),
     ),
     responses(
         (status = 200, description = "SVG image", content_type = "image/svg+xml", body = String),

@@ -32,6 +32,7 @@ pub const PAGE: (usize, usize) = (20, 200);
 #[into_params(parameter_in = Query)]
 pub struct ExamplesQuery {
     /// Page size, 1–200 (default 20).
+    #[param(minimum = 1, maximum = 200)]
     pub limit: Option<usize>,
     /// `next_cursor` of the previous page (omit for the first page).
     pub cursor: Option<String>,

@@ -32,6 +32,7 @@ pub struct LiveListQuery {
     /// `interrupted`).
     pub status: Option<LiveStatus>,
     /// Page size, 1–500 (default 50).
+    #[param(minimum = 1, maximum = 500)]
     pub limit: Option<usize>,
     /// `next_cursor` of the previous page (omit for the first page).
     pub cursor: Option<String>,
@@ -46,6 +47,7 @@ pub struct LiveEventsQuery {
     /// `error`, `end`).
     pub kind: Option<String>,
     /// Page size, 1–1000 (default 200).
+    #[param(minimum = 1, maximum = 1000)]
     pub limit: Option<usize>,
     /// `next_cursor` of the previous page (omit for the first page).
     pub cursor: Option<String>,
