@@ -1081,8 +1081,25 @@ pub struct HeldOutCheck {
     /// expected if every stated value were the true one — the held-out sample's
     /// own noise alone keeps the plain check below 95%.
     pub coverage_expected_if_exact: f64,
+    /// The same coverages per kind of check: `performance` (success rates and
+    /// metric means, one per statement) and `strategy_share` (how often the
+    /// statement's strategy is followed, per strategy statement).
+    pub by_kind: std::collections::BTreeMap<String, KindCoverage>,
     /// Each check.
     pub details: Vec<CheckedStatement>,
+}
+
+/// Coverage of one kind of check ([`HeldOutCheck::by_kind`]).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct KindCoverage {
+    /// Checks of this kind.
+    pub checked: usize,
+    /// Observed value inside the stated interval.
+    pub inside: usize,
+    /// `inside / checked`.
+    pub coverage: f64,
+    /// Fraction inside the two-sample interval.
+    pub coverage_two_sample: f64,
 }
 
 /// Checks `model`'s statements against held-out real trajectories (fresh seeds):
@@ -1210,7 +1227,29 @@ pub fn check(
             details.iter().filter(|d| f(d)).count() as f64 / checked as f64
         }
     };
+    let mut by_kind = std::collections::BTreeMap::new();
+    for d in &details {
+        let e = by_kind
+            .entry(d.what.clone())
+            .or_insert((0usize, 0usize, 0usize));
+        e.0 += 1;
+        e.1 += usize::from(d.inside);
+        e.2 += usize::from(d.inside_two_sample);
+    }
+    let by_kind = by_kind
+        .into_iter()
+        .map(|(k, (n, i, t))| {
+            let c = KindCoverage {
+                checked: n,
+                inside: i,
+                coverage: i as f64 / n as f64,
+                coverage_two_sample: t as f64 / n as f64,
+            };
+            (k, c)
+        })
+        .collect();
     Ok(HeldOutCheck {
+        by_kind,
         trajectories: held_out.len(),
         min_n,
         statements: considered,

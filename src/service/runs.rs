@@ -39,7 +39,7 @@ use crate::competency::forecasters::sample_seed;
 use crate::config::RunSettings;
 use crate::contract::Outcome;
 use crate::hub::StreamHub;
-use crate::pwm::{ForecastOptions, ModelKind};
+use crate::pwm::{CalibrationMap, ForecastOptions, ModelKind};
 use crate::store::{RunItem, Store};
 use crate::strategy::StrategyModel;
 use crate::traj::Interval;
@@ -816,11 +816,15 @@ fn prediction_samples(
     scenario: &Scenario,
     expect: &Expectations,
     seed: u64,
-) -> Result<Vec<Trajectory>, ServiceError> {
+) -> Result<(Vec<Trajectory>, Option<CalibrationMap>), ServiceError> {
     let app = &plan.app;
     match plan.source {
         PredictionSource::Pwm => {
             let fc = models.forecaster(app.clone(), scenario.stochastic)?;
+            let calibration = fc
+                .lock()
+                .calibration_for(plan.kind, scenario.stochastic)
+                .cloned();
             let opts = ForecastOptions {
                 samples: plan.samples,
                 seed,
@@ -830,7 +834,10 @@ fn prediction_samples(
                 ..ForecastOptions::default()
             };
             let f = fc.lock().forecast_with(scenario, None, &opts)?;
-            Ok(forecast_trajectories(scenario, &plan.request.policy, &f))
+            Ok((
+                forecast_trajectories(scenario, &plan.request.policy, &f),
+                calibration,
+            ))
         }
         PredictionSource::Simulator => {
             let reqs: Vec<EpisodeRequest> = (0..plan.samples as u64)
@@ -845,10 +852,11 @@ fn prediction_samples(
                     }
                 })
                 .collect();
-            crate::app::run_episodes_parallel(app.as_ref(), &reqs)
+            let samples = crate::app::run_episodes_parallel(app.as_ref(), &reqs)
                 .into_iter()
                 .map(|r| r.map_err(ServiceError::from))
-                .collect()
+                .collect::<Result<Vec<_>, _>>()?;
+            Ok((samples, None))
         }
     }
 }
@@ -986,28 +994,27 @@ pub fn predict(
             weight: plan.expectations.weight,
             ..Default::default()
         };
-        Some(summarise(
-            plan,
-            &prediction_samples(models, plan, scenario, &e, seed)?,
-            &e,
-            None,
-        )?)
+        let (samples, calibration) = prediction_samples(models, plan, scenario, &e, seed)?;
+        Some(summarise(plan, &samples, calibration.as_ref(), &e, None)?)
     } else {
         None
     };
     let (expect, strategy) = agent_expectations(plan, scenario, first.as_ref())?;
-    let samples = prediction_samples(models, plan, scenario, &expect, seed)?;
-    summarise(plan, &samples, &expect, strategy)
+    let (samples, calibration) = prediction_samples(models, plan, scenario, &expect, seed)?;
+    summarise(plan, &samples, calibration.as_ref(), &expect, strategy)
 }
 
 fn summarise(
     plan: &RunPlan,
     samples: &[Trajectory],
+    calibration: Option<&CalibrationMap>,
     expect: &Expectations,
     strategy: Option<String>,
 ) -> Result<Prediction, ServiceError> {
     let n = samples.len().max(1);
-    let p_success = samples.iter().filter(|t| t.outcome.success).count() as f64 / n as f64;
+    let p_raw = samples.iter().filter(|t| t.outcome.success).count() as f64 / n as f64;
+    // The same map `POST …/assessments` applies (pwm::Forecaster::calibration_for).
+    let p_success = calibration.map_or(p_raw, |m| m.apply(p_raw));
     let mut metrics = BTreeMap::new();
     for m in &plan.metrics {
         let mut v: Vec<f64> = samples
@@ -1034,6 +1041,9 @@ fn summarise(
     };
     Ok(Prediction {
         p_success,
+        p_success_raw: Some(p_raw),
+        calibration: calibration
+            .map(|m| format!("{} ({} fit scenarios)", m.method, m.fit_scenarios)),
         strategies: intervals
             .iter()
             .map(|(c, m)| (c.clone(), m.iter().map(|(s, p)| (s.clone(), p.p)).collect()))

@@ -31,8 +31,17 @@ pub struct StrategyPrediction {
 /// The specific assessment of one scenario, made before its episode runs.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Prediction {
-    /// Predicted probability of success.
+    /// Predicted probability of success: the world model's calibrated one when it
+    /// carries a calibration map for this model kind and simulator variant (as
+    /// `POST …/assessments` answers), else the share of successful samples.
     pub p_success: f64,
+    /// The share of successful Monte-Carlo samples, before any calibration map
+    /// (null in items stored before it was recorded).
+    #[serde(default)]
+    pub p_success_raw: Option<f64>,
+    /// The calibration map applied to `p_success` (method, fit size), null: raw.
+    #[serde(default)]
+    pub calibration: Option<String>,
     /// Category → strategy → probability (empty without a strategy model).
     pub strategies: BTreeMap<String, BTreeMap<String, f64>>,
     /// Category → strategy → probability with its interval.

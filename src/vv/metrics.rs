@@ -107,6 +107,13 @@ pub struct FidelityGroup {
     pub mean_p: f64,
     /// Observed success rate.
     pub observed: Proportion,
+    /// Brier score of the uncalibrated sample shares (`p_success_raw`; equal to
+    /// `brier` when no calibration map applied).
+    #[serde(default)]
+    pub brier_raw: f64,
+    /// Mean uncalibrated sample share.
+    #[serde(default)]
+    pub mean_p_raw: f64,
 }
 
 /// Fidelity of the success predictions (1 − Brier) with its decomposition.
@@ -301,22 +308,29 @@ fn cond(it: &ItemRecord) -> String {
 }
 
 fn fidelity_group<'a>(items: impl Iterator<Item = &'a ItemRecord>) -> FidelityGroup {
-    let (mut n, mut k, mut sq, mut sp) = (0usize, 0usize, 0.0, 0.0);
+    let (mut n, mut k, mut sq, mut sp, mut sq_raw, mut sp_raw) =
+        (0usize, 0usize, 0.0, 0.0, 0.0, 0.0);
     for it in items {
         let p = it.prediction.p_success.clamp(0.0, 1.0);
+        let raw = it.prediction.p_success_raw.unwrap_or(p).clamp(0.0, 1.0);
         let y = f64::from(u8::from(it.actual.success));
         n += 1;
         k += it.actual.success as usize;
         sq += (p - y).powi(2);
         sp += p;
+        sq_raw += (raw - y).powi(2);
+        sp_raw += raw;
     }
-    let brier = if n > 0 { sq / n as f64 } else { 0.0 };
+    let mean = |x: f64| if n > 0 { x / n as f64 } else { 0.0 };
+    let brier = mean(sq);
     FidelityGroup {
         n,
         brier,
         fidelity: 1.0 - brier,
-        mean_p: if n > 0 { sp / n as f64 } else { 0.0 },
+        mean_p: mean(sp),
         observed: proportion(k, n),
+        brier_raw: mean(sq_raw),
+        mean_p_raw: mean(sp_raw),
     }
 }
 
@@ -572,6 +586,27 @@ mod tests {
             prediction,
             actual,
         }
+    }
+
+    #[test]
+    fn fidelity_scores_the_calibrated_probability_and_reports_the_raw_one() {
+        let mut a = item(0, "x", 0.7, true, "c1.s1", "c1.s1");
+        a.prediction.p_success_raw = Some(0.3);
+        let mut b = item(1, "x", 0.2, false, "c1.s1", "c1.s1");
+        b.prediction.p_success_raw = Some(0.6);
+        // An item stored before raw shares were recorded counts its p as raw.
+        let c = item(2, "x", 0.5, true, "c1.s1", "c1.s1");
+        let g = fidelity_group([a, b, c].iter());
+        assert!(
+            (g.brier - (0.09 + 0.04 + 0.25) / 3.0).abs() < 1e-12,
+            "{g:?}"
+        );
+        assert!(
+            (g.brier_raw - (0.49 + 0.36 + 0.25) / 3.0).abs() < 1e-12,
+            "{g:?}"
+        );
+        assert!((g.mean_p - (0.7 + 0.2 + 0.5) / 3.0).abs() < 1e-12);
+        assert!((g.mean_p_raw - (0.3 + 0.6 + 0.5) / 3.0).abs() < 1e-12);
     }
 
     #[test]

@@ -195,11 +195,14 @@ pub fn html(title: &str, meta: &[(String, String)], r: &Report, notes: &[String]
     let f = &r.fidelity;
     let _ = write!(
         h,
-        "<h2>Fidelity</h2><p>1 − Brier = {} (Brier {:.4}, n = {}); calibration (reliability term) {:.4}, \
+        "<h2>Fidelity</h2><p>1 − Brier = {} (Brier {:.4}, n = {}; before the world model's calibration map: \
+         Brier {:.4}, mean p {:.3}); calibration (reliability term) {:.4}, \
          resolution {:.4}, uncertainty {:.4}, refinement {:.4}.</p>",
         pct(f.overall.fidelity),
         f.overall.brier,
         f.overall.n,
+        f.overall.brier_raw,
+        f.overall.mean_p_raw,
         f.calibration,
         f.resolution,
         f.uncertainty,
