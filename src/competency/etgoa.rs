@@ -54,6 +54,9 @@ pub struct Samples {
     pub states: Vec<Vec<Vec<f32>>>,
     /// Outcome of each sample's whole episode (the observed prefix included).
     pub outcomes: Vec<Outcome>,
+    /// `[N][T′][A]` each sample's actions from `start` on (action `k` is taken in
+    /// state `k`); empty when the forecaster does not give them.
+    pub actions: Vec<Vec<Vec<f32>>>,
 }
 
 impl Samples {

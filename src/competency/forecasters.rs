@@ -81,6 +81,7 @@ impl Forecaster for PwmForecaster {
             start: f.start_step,
             states: f.samples,
             outcomes: f.outcomes,
+            actions: f.actions,
         })
     }
 }
@@ -137,15 +138,18 @@ impl Forecaster for SimulatorForecaster {
             .collect();
         let mut states = Vec::with_capacity(n);
         let mut outcomes = Vec::with_capacity(n);
+        let mut actions = Vec::with_capacity(n);
         for r in run_episodes_parallel(self.app.as_ref(), &reqs) {
             let t = r?;
             states.push(t.states);
             outcomes.push(t.outcome);
+            actions.push(t.actions);
         }
         Ok(Samples {
             start: 0,
             states,
             outcomes,
+            actions,
         })
     }
 }

@@ -158,6 +158,7 @@ impl Forecaster for DriftForecaster {
             start,
             states,
             outcomes,
+            actions: Vec::new(),
         })
     }
 }

@@ -313,13 +313,29 @@ pub fn strategy_outcomes(
     plan: &AssessPlan,
     samples: &[crate::traj::Trajectory],
 ) -> Result<Value, ServiceError> {
+    labelled_strategy_outcomes(
+        model,
+        plan.app.as_ref(),
+        samples,
+        plan.cfg.confidence,
+        plan.cfg.interval,
+    )
+}
+
+/// [`strategy_outcomes`] for any application, confidence and interval kind (live
+/// sessions label each re-assessment's forecast samples with it).
+pub fn labelled_strategy_outcomes(
+    model: &crate::strategy::StrategyModel,
+    app: &dyn crate::app::Application,
+    samples: &[crate::traj::Trajectory],
+    conf: f64,
+    kind: crate::competency::ProportionInterval,
+) -> Result<Value, ServiceError> {
     use crate::competency::stats::proportion_ci;
     let labels = model
-        .label(plan.app.as_ref(), samples)
+        .label(app, samples)
         .map_err(|e| ServiceError::Internal(format!("labelling the samples: {e}")))?;
     let n = labels.len();
-    let conf = plan.cfg.confidence;
-    let kind = plan.cfg.interval;
     let pc = |v: f64| (v * 100.0).round();
     let mut cats = Vec::new();
     for c in model.categories.iter().filter(|c| !c.strategies.is_empty()) {
@@ -344,7 +360,7 @@ pub fn strategy_outcomes(
                 Value::Null
             };
             let mut metrics = serde_json::Map::new();
-            for m in plan.app.outcome_metrics().iter().filter(|m| !m.binary) {
+            for m in app.outcome_metrics().iter().filter(|m| !m.binary) {
                 let v: Vec<f64> = members
                     .iter()
                     .filter_map(|&i| samples[i].outcome.metrics.get(&m.name).copied())

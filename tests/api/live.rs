@@ -73,6 +73,34 @@ async fn websocket_client_follows_a_simulated_episode_to_its_end() {
     assert_eq!(events[0]["data"]["t"], 0);
     assert_eq!(events[0]["data"]["outcomes"].as_array().unwrap().len(), 2);
     assert!(events[0]["data"]["outcomes"][0]["label"].is_string());
+    // Strategy outcomes of the forecast samples (report §4.7.1), labelled by the
+    // shipped strategy model: per category the shares of its strategies sum to one.
+    let so = &events[0]["data"]["strategy_outcomes"];
+    assert_eq!(so["samples"], 8, "{so}");
+    let cats = so["categories"].as_array().expect("strategy outcomes");
+    assert!(!cats.is_empty(), "{so}");
+    for c in cats {
+        let total: f64 = c["strategies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["p"].as_f64().unwrap())
+            .sum();
+        assert!((total - 1.0).abs() < 1e-9, "{c}");
+        assert!(
+            c["strategies"][0]["statement"]
+                .as_str()
+                .unwrap()
+                .contains("confident")
+        );
+    }
+    // Every re-assessment carries its own.
+    for e in events.iter().filter(|e| e["kind"] == "assessment").skip(1) {
+        assert!(
+            e["data"]["strategy_outcomes"]["categories"].is_array(),
+            "{e}"
+        );
+    }
     // Every step is observed, in order, each with its Surprise Index.
     let obs_t: Vec<u64> = events
         .iter()

@@ -22,7 +22,9 @@
 //! summary are stored.
 //!
 //! Events on `live/{id}` (`kind`, `data`): `assessment` (t, reason, GOA per outcome
-//! with label and statements; the pre-mission one has `t: 0`), `observation` (t,
+//! with label and statements, and `strategy_outcomes` — the forecast samples labelled
+//! by the application's strategy model, per category each strategy's probability with
+//! its interval and sentence, null without a model; the pre-mission one has `t: 0`), `observation` (t,
 //! state, task, action), `si` (t, Surprise Index, most surprising dimension),
 //! `trigger` (t, reason: SI ≤ δ), `error` (a message the session refused or a
 //! failed re-forecast), `end` (reason — `horizon`, `episode ended`, `max_steps`,
@@ -599,6 +601,10 @@ pub(crate) struct Plan {
     /// The application's stored spread–skill calibration, used when the request gives
     /// no `model_error` and it was measured on the loaded world model.
     calibration: Option<crate::competency::Calibration>,
+    /// The application's strategy model (`<models>/<app>/strategy.json`, as
+    /// assessments use by default): each assessment event then carries the
+    /// strategy outcomes of its forecast samples (report §4.7.1). None: no file.
+    strategy: Option<Arc<crate::strategy::StrategyModel>>,
 }
 
 fn build_plan(
@@ -732,5 +738,10 @@ fn build_plan(
         max_steps: req.max_steps,
         initial,
         calibration,
+        strategy: models
+            .strategy_model_file(&spec.app)
+            .ok()
+            .flatten()
+            .map(Arc::new),
     })
 }

@@ -39,7 +39,68 @@ pub(super) struct Worker {
     pub(super) rt: tokio::runtime::Handle,
 }
 
-fn assessment_event(t: usize, reason: &str, a: &Assessment) -> Value {
+/// Strategy outcomes of the monitor's current forecast (report §4.7.1): every
+/// sample is the observed history up to the forecast's start followed by the
+/// sample's states and actions, labelled by the plan's strategy model. Null without
+/// a strategy model; `{"error": …}` when labelling fails (the assessment stands).
+fn strategy_outcomes(plan: &Plan, monitor: &EtGoa<PwmForecaster>) -> Value {
+    let Some(model) = &plan.strategy else {
+        return Value::Null;
+    };
+    let (h, f) = (monitor.history(), monitor.forecast());
+    let keep = f.start.min(h.states.len());
+    let task = h.tasks.last().cloned().unwrap_or_default();
+    let samples: Vec<Trajectory> = f
+        .states
+        .iter()
+        .zip(&f.outcomes)
+        .enumerate()
+        .map(|(i, (s, o))| {
+            let mut states = h.states[..keep].to_vec();
+            states.extend(s.iter().cloned());
+            let steps = states.len().saturating_sub(1);
+            let mut actions = h.actions[..keep.min(h.actions.len())].to_vec();
+            if let Some(a) = f.actions.get(i) {
+                actions.extend(a.iter().cloned());
+            }
+            let width = plan.app.spec().action.len();
+            actions.resize(steps, vec![0.0; width]);
+            Trajectory {
+                id: None,
+                app: plan.scenario.app.clone(),
+                scenario: plan.scenario.clone(),
+                policy: format!("forecast:{}", plan.policy),
+                tasks: vec![task.clone(); states.len()],
+                states,
+                actions,
+                rewards: vec![0.0; steps],
+                events: Vec::new(),
+                outcome: o.clone(),
+            }
+        })
+        .collect();
+    match crate::service::assess::labelled_strategy_outcomes(
+        model,
+        plan.app.as_ref(),
+        &samples,
+        plan.cfg.assess.confidence,
+        plan.cfg.assess.interval,
+    ) {
+        Ok(v) => v,
+        Err(e) => json!({"error": e.to_string()}),
+    }
+}
+
+/// [`strategy_outcomes`] of a step that re-assessed (null otherwise).
+fn reassessment_strategies(plan: &Plan, monitor: &EtGoa<PwmForecaster>, r: &StepReport) -> Value {
+    if r.triggered && r.assessment.is_some() {
+        strategy_outcomes(plan, monitor)
+    } else {
+        Value::Null
+    }
+}
+
+fn assessment_event(t: usize, reason: &str, a: &Assessment, strategies: Value) -> Value {
     let outcomes: Vec<Value> = a
         .outcomes
         .iter()
@@ -53,7 +114,7 @@ fn assessment_event(t: usize, reason: &str, a: &Assessment) -> Value {
         .collect();
     json!({
         "t": t, "reason": reason, "n_samples": a.n_samples, "outcomes": outcomes,
-        "statements": a.statements, "assessment": a,
+        "statements": a.statements, "assessment": a, "strategy_outcomes": strategies,
     })
 }
 
@@ -174,6 +235,7 @@ impl Worker {
             }
         };
         let pre = monitor.assessment().clone();
+        let pre_strategies = strategy_outcomes(&plan, &monitor);
         {
             let mut st = self.session.state.lock();
             st.assessment = Some(pre.clone());
@@ -188,12 +250,18 @@ impl Worker {
             LiveMode::Simulated => {
                 self.wait_for_subscriber(plan.wait);
                 self.session.state.lock().status = LiveStatus::Running;
-                self.publish("assessment", assessment_event(0, "pre-mission", &pre));
+                self.publish(
+                    "assessment",
+                    assessment_event(0, "pre-mission", &pre, pre_strategies),
+                );
                 self.run_simulated(&plan, &mut monitor, &rx);
             }
             LiveMode::External => {
                 self.session.state.lock().status = LiveStatus::Running;
-                self.publish("assessment", assessment_event(0, "pre-mission", &pre));
+                self.publish(
+                    "assessment",
+                    assessment_event(0, "pre-mission", &pre, pre_strategies),
+                );
                 self.run_external(&plan, &mut monitor, &rx);
             }
         }
@@ -221,7 +289,8 @@ impl Worker {
     }
 
     /// Updates the status with a step, then stores and publishes its events.
-    fn report(&self, obs: &ObservedStep, r: &StepReport) {
+    /// `strategies`: the re-assessment's strategy outcomes (null when it did not trigger).
+    fn report(&self, obs: &ObservedStep, r: &StepReport, strategies: Value) {
         {
             let mut st = self.session.state.lock();
             st.t = r.t;
@@ -255,7 +324,12 @@ impl Worker {
             if let Some(a) = &r.assessment {
                 events.push((
                     "assessment",
-                    assessment_event(r.t, r.reason.as_deref().unwrap_or("re-assessed"), a),
+                    assessment_event(
+                        r.t,
+                        r.reason.as_deref().unwrap_or("re-assessed"),
+                        a,
+                        strategies,
+                    ),
                 ));
             }
         } else if let Some(reason) = &r.reason {
@@ -321,7 +395,10 @@ impl Worker {
                 action: Some(action),
             };
             match monitor.observe(observed.clone()) {
-                Ok(r) => self.report(&observed, &r),
+                Ok(r) => {
+                    let so = reassessment_strategies(plan, monitor, &r);
+                    self.report(&observed, &r, so)
+                }
                 Err(e) => self.publish(
                     "error",
                     json!({"t": t, "message": e.to_string(), "fatal": false}),
@@ -423,7 +500,10 @@ impl Worker {
                     last_seen = Instant::now();
                     let result = monitor.observe(obs.clone());
                     match &result {
-                        Ok(r) => self.report(&obs, r),
+                        Ok(r) => {
+                            let so = reassessment_strategies(plan, monitor, r);
+                            self.report(&obs, r, so)
+                        }
                         Err(e) => self.publish(
                             "error",
                             json!({"t": obs.t, "message": e.to_string(), "fatal": false}),
