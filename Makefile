@@ -19,22 +19,26 @@ run: setup
 	$(TARGET_DIR)/release/alpaca serve
 
 ## test: set up and run the whole test suite (release profile, shared with `make run`)
+# `cargo test --all-targets` has just built both binaries (with the dev-dependencies'
+# features unified in, as integration tests need): the browser and contract tests use
+# those (BINS_BUILT=1) instead of a `cargo build --bins`, which without those features
+# would compile the crate once more for nothing.
 test: setup
 	$(CARGO) test --release --locked --all-targets
-	$(MAKE) test-ui
-	$(MAKE) test-contract
+	$(MAKE) test-ui BINS_BUILT=1
+	$(MAKE) test-contract BINS_BUILT=1
 
 ## test-ui: the dashboard's browser tests (headless Chromium via Playwright against a real server; < 1 min)
 .PHONY: test-ui
 test-ui: setup
-	$(CARGO) build --release --locked --bins
+	$(if $(BINS_BUILT),,$(CARGO) build --release --locked --bins)
 	scripts/test-ui.sh
 
 ## test-contract: the API contract against a real server — schemathesis on /api/v1/openapi.json
 ## (scripts/contract.sh, every check, 0 failures) and the curl scripts (scripts/api/run-all.sh); a few minutes
 .PHONY: test-contract
 test-contract: setup
-	$(CARGO) build --release --locked --bins
+	$(if $(BINS_BUILT),,$(CARGO) build --release --locked --bins)
 	scripts/contract.sh
 	scripts/api/run-all.sh
 
