@@ -164,6 +164,10 @@ function treePath(tree, leaf) {
   const py = (n) => 10 + n.depth * (BH + GY);
   const svg = s("svg", { viewBox: `0 0 ${W} ${H}`, class: "chart tree-svg", role: "img", "aria-label": `Tree ${tree.label}: the path to leaf ${leaf} is drawn with thick borders and marked ▶` },
     s("title", {}, `Decision tree for ${tree.label}; path root → leaf ${leaf} highlighted`));
+  // A long split label is squeezed into its box (and cut with "…" past 30
+  // characters); the box's tooltip holds the whole label.
+  const shorten = (t, m) => (t.length > m ? t.slice(0, m - 1) + "…" : t);
+  const fitBox = (t) => (t.length > 18 ? { textLength: BW - 12, lengthAdjust: "spacingAndGlyphs" } : {});
   const label = (n) => (n.split ? (n.split.binary ? n.split.name : `${n.split.name} < ${num(n.split.threshold, 3)}${n.split.unit ? " " + n.split.unit : ""}`) : `leaf ${n.id}`);
   for (const n of nodes) {
     if (!n.split) continue;
@@ -179,7 +183,7 @@ function treePath(tree, leaf) {
     const hot = onPath.has(n.id);
     svg.append(s("g", { class: hot ? "tree-node on-path" : "tree-node", dataset: { node: n.id } },
       s("rect", { x: px(n.id), y: py(n), width: BW, height: BH, rx: 4, fill: hot ? "#fff6d6" : "#fff", stroke: hot ? "#111" : "#999", "stroke-width": hot ? 3 : 1 }),
-      s("text", { x: px(n.id) + 6, y: py(n) + 16 }, (hot ? "▶ " : "") + label(n).slice(0, 28)),
+      s("text", { x: px(n.id) + 6, y: py(n) + 16, ...fitBox((hot ? "▶ " : "") + shorten(label(n), 30)) }, (hot ? "▶ " : "") + shorten(label(n), 30)),
       s("text", { x: px(n.id) + 6, y: py(n) + 32 }, `n=${n.n} · ${String(n.prediction).slice(0, 16)}`),
       s("title", {}, `${label(n)} — n=${n.n}, prediction ${n.prediction}${hot ? " (on the statement's path)" : ""}`)));
   }
