@@ -63,6 +63,12 @@ impl CalibrationMap {
     pub fn apply(&self, p: f64) -> f64 {
         interpolate(&self.x, &self.y, p)
     }
+
+    /// The map in words, as forecasts and V&V predictions report it
+    /// (`isotonic (200 fit scenarios)`).
+    pub fn describe(&self) -> String {
+        format!("{} ({} fit scenarios)", self.method, self.fit_scenarios)
+    }
 }
 
 /// Linear interpolation through `(x, y)` knots, flat outside; `p` when empty.

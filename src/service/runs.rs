@@ -821,10 +821,6 @@ fn prediction_samples(
     match plan.source {
         PredictionSource::Pwm => {
             let fc = models.forecaster(app.clone(), scenario.stochastic)?;
-            let calibration = fc
-                .lock()
-                .calibration_for(plan.kind, scenario.stochastic)
-                .cloned();
             let opts = ForecastOptions {
                 samples: plan.samples,
                 seed,
@@ -833,7 +829,14 @@ fn prediction_samples(
                 expectations: (!expect.is_empty()).then(|| expect.clone()),
                 ..ForecastOptions::default()
             };
-            let f = fc.lock().forecast_with(scenario, None, &opts)?;
+            let (f, calibration) = {
+                let fc = fc.lock();
+                let f = fc.forecast_with(scenario, None, &opts)?;
+                (
+                    f,
+                    fc.calibration_for(plan.kind, scenario.stochastic).cloned(),
+                )
+            };
             Ok((
                 forecast_trajectories(scenario, &plan.request.policy, &f),
                 calibration,
@@ -1042,8 +1045,7 @@ fn summarise(
     Ok(Prediction {
         p_success,
         p_success_raw: Some(p_raw),
-        calibration: calibration
-            .map(|m| format!("{} ({} fit scenarios)", m.method, m.fit_scenarios)),
+        calibration: calibration.map(CalibrationMap::describe),
         strategies: intervals
             .iter()
             .map(|(c, m)| (c.clone(), m.iter().map(|(s, p)| (s.clone(), p.p)).collect()))

@@ -343,7 +343,7 @@ impl Forecaster {
             outcome_statistics(self.app.as_ref(), &outcomes, &opts.thresholds);
         let map = self.calibration_for(opts.kind, scenario.stochastic);
         let p_success = map.map_or(p_success_raw, |m| m.apply(p_success_raw));
-        let calibration = map.map(|m| format!("{} ({} fit scenarios)", m.method, m.fit_scenarios));
+        let calibration = map.map(|m| m.describe());
         Ok(Forecast {
             app: self.app.spec().app.clone(),
             model_version: self.model.meta.version.clone(),
