@@ -51,6 +51,13 @@ pub struct OneClassConfig {
     pub ops: Option<OpSet>,
     /// Memory budget in 64-bit words.
     pub memory_words: usize,
+    /// Groups of variables of which exactly one holds at every step (the
+    /// one-hot levels of one categorical feature). A probe mutates such a group
+    /// as a whole — another level of the feature — instead of flipping its bits
+    /// one by one, so probes stay possible traces and the chain does not end in
+    /// the encoding's own tautologies ("never two levels at once"). Empty:
+    /// every variable is flipped on its own.
+    pub exclusive: Vec<Vec<usize>>,
 }
 
 impl Default for OneClassConfig {
@@ -63,6 +70,7 @@ impl Default for OneClassConfig {
             seed: 1,
             ops: None,
             memory_words: 1 << 24,
+            exclusive: Vec::new(),
         }
     }
 }
@@ -103,7 +111,44 @@ pub struct OneClassResult {
     pub universe_traces: Vec<Trace>,
 }
 
-fn mutate(t: &Trace, rate: f64, rng: &mut StdRng) -> Trace {
+/// `t` with each step's variables mutated at `rate`: a variable of an
+/// `exclusive` group by moving the group's one true variable to another member,
+/// any other variable by a bit flip.
+fn mutate(t: &Trace, rate: f64, exclusive: &[Vec<usize>], rng: &mut StdRng) -> Trace {
+    if !exclusive.is_empty() {
+        let mut grouped = vec![false; t.steps.first().map_or(0, Vec::len)];
+        for g in exclusive {
+            for &v in g {
+                if let Some(x) = grouped.get_mut(v) {
+                    *x = true;
+                }
+            }
+        }
+        let steps = t
+            .steps
+            .iter()
+            .map(|s| {
+                let mut o = s.clone();
+                for (v, x) in o.iter_mut().enumerate() {
+                    if !grouped[v] && rng.random::<f64>() < rate {
+                        *x = 1.0 - *x;
+                    }
+                }
+                for g in exclusive.iter().filter(|g| g.len() >= 2) {
+                    if rng.random::<f64>() < rate {
+                        let to = g[rng.random_range(0..g.len())];
+                        for &v in g {
+                            if let Some(x) = o.get_mut(v) {
+                                *x = f64::from(u8::from(v == to));
+                            }
+                        }
+                    }
+                }
+                o
+            })
+            .collect();
+        return Trace { steps };
+    }
     Trace {
         steps: t
             .steps
@@ -163,9 +208,9 @@ pub fn learn_one_class(
         let base = &pos[attempts % pos.len()];
         let k = attempts / pos.len();
         let p = if k % 5 == 4 {
-            mutate(base, 0.5, &mut rng)
+            mutate(base, 0.5, &cfg.exclusive, &mut rng)
         } else {
-            mutate(base, rates[k % 4], &mut rng)
+            mutate(base, rates[k % 4], &cfg.exclusive, &mut rng)
         };
         if !pos.contains(&p) && !probes.contains(&p) {
             probes.push(p);

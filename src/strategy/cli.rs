@@ -148,6 +148,9 @@ pub fn build_config(a: &BuildArgs) -> anyhow::Result<BuildConfig> {
 }
 
 fn run_build(a: BuildArgs) -> anyhow::Result<()> {
+    // the discriminator and the MI estimator are small networks: one libtorch
+    // thread (more only spin against the rayon pool on a busy machine)
+    tch::set_num_threads(1);
     let cfg = build_config(&a)?;
     let application = app::get(&a.app).with_context(|| "--app")?;
     let ts = app::cli::read_trajectories(&a.episodes).with_context(|| "--episodes")?;
@@ -247,17 +250,47 @@ pub fn summary(m: &StrategyModel) -> String {
             c.support_ok,
             c.classifier_agreement
         );
+        if let Some(u) = &c.unsupervised {
+            let _ = writeln!(
+                s,
+                "  unsupervised fallback (k = {}, {} unique): homogeneity gain {:.3}, mean accuracy {:.3} against SLTL {:.3}: {}{} ({:.1} s)",
+                u.k,
+                u.traces,
+                u.homogeneity_gain,
+                u.mean_accuracy,
+                u.sltl_mean_accuracy,
+                if u.kept { "kept" } else { "not kept" },
+                u.note.as_ref().map_or(String::new(), |n| format!(", {n}")),
+                u.seconds
+            );
+        }
         for st in &c.strategies {
             let _ = writeln!(
                 s,
-                "  {} support {:.3} ({}), members {:.3}, non-members {:.3}: {}\n      {}",
+                "  {} support {:.3} ({}), members {:.3}, non-members {:.3} [{}]: {}\n      {}",
                 st.id,
                 st.support,
                 st.count,
                 st.member_accuracy,
                 st.non_member_accuracy,
+                st.learner,
                 st.formula,
                 st.english
+            );
+        }
+        if let Some(u) = &c.unconditional {
+            let _ = writeln!(
+                s,
+                "  unconditional (one-class, holds on {:.3} of all, probe acceptance {:.3}, chain {}): {}\n      {}",
+                u.accuracy,
+                u.probe_acceptance,
+                u.chain
+                    .iter()
+                    .map(|l| l.formula.as_str())
+                    .collect::<Vec<_>>()
+                    .join(" ⊇ "),
+                u.formula,
+                u.english
             );
         }
     }
@@ -292,6 +325,7 @@ pub struct BenchStrategiesArgs {
 
 /// Runs `alpaca bench strategies` (see [`super::bench`]).
 pub fn run_bench_strategies(a: BenchStrategiesArgs) -> anyhow::Result<()> {
+    tch::set_num_threads(1);
     let application = app::get(&a.app).with_context(|| "--app")?;
     let ts = app::cli::read_trajectories(&a.episodes).with_context(|| "--episodes")?;
     let opts = super::bench::BenchOptions {

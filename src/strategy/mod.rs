@@ -29,8 +29,13 @@
 //!   time-reversal control) and the *relevant* score (invariance of each
 //!   feature's levels under the detected symmetries);
 //!
-//! **Not built** (issue 16): the unsupervised and one-class LTL fallbacks for
-//! unclear clusters. [`bench`] is `alpaca bench strategies`.
+//! Beyond the SLTL formulas (the cluster against the rest), [`model`] uses the
+//! logic library's two other learners as the report's Table 1 does: the
+//! *unsupervised* learner (simultaneous clustering and inference) when a
+//! category's clusters are unclear and its formulas fall short, and the
+//! *one-class* learner for each category's *unconditional* behaviour — the most
+//! specific formula that holds on (nearly) all its trajectories.
+//! [`bench`] is `alpaca bench strategies`.
 
 pub mod abstraction;
 pub mod bench;

@@ -29,7 +29,28 @@
 //!    members is dropped), keeping the partition with the highest mean over
 //!    strategies of `min(member, non-member accuracy)`. The
 //!    reported clusters are the kept partition (so a trajectory's label may
-//!    differ from its plain k-medoids cluster).
+//!    differ from its plain k-medoids cluster);
+//! 8. unclear clusters (silhouette below [`BuildConfig::clear_silhouette`])
+//!    whose formulas fall short of [`BuildConfig::target_accuracy`]: the logic
+//!    library's unsupervised learner (simultaneous clustering and inference,
+//!    homogeneity gain) clusters the most frequent unique abstract trajectories
+//!    with the same k and distance; every trajectory joins the cluster whose
+//!    formula alone holds, else the nearest cluster medoid; its partition and
+//!    formulas replace the SLTL ones when their mean min(member, non-member
+//!    accuracy) over all build trajectories is higher (reported either way in
+//!    [`Category::unsupervised`]; each strategy names its `learner`);
+//! 9. per category, the one-class learner describes all trajectories (its most
+//!    frequent unique ones): the chain from `true` to the most specific formula
+//!    that holds on them, each link's accuracy measured on every build
+//!    trajectory, the chain cut after its most specific link holding on at
+//!    least [`BuildConfig::target_accuracy`] of them — the category's
+//!    [`Unconditional`] behaviour (report §4.4.3).
+//!
+//! Categories are processed in parallel on the rayon pool (each is
+//! independent of the others). Simplification: the unsupervised and one-class
+//! learners see the most frequent unique trajectories unweighted
+//! ([`BuildConfig::unsupervised_traces`], [`BuildConfig::one_class_traces`]),
+//! to bound their pairwise distance matrices and enumeration time.
 //!
 //! The classifier ([`StrategyModel::label`]): per category, the strategy whose
 //! formula alone holds on the trajectory; when several or none hold, the
@@ -53,8 +74,9 @@ use super::scores::{deliberate, initial_states, token};
 use super::symmetry::{self, SymmetryConfig, SymmetryResult};
 use crate::contract::{AbstractFeature, AppError, Application, Trajectory};
 use crate::logic::{
-    Descriptions, Formula, LearnConfig, Op, OpSet, Sample, Syntax, Trace, VarKind, Variable, check,
-    english, learn_signal, parse_formula,
+    Descriptions, Formula, LearnConfig, OneClassConfig, Op, OpSet, Sample, Syntax, Trace,
+    UnsupervisedConfig, VarKind, Variable, check, english, learn_one_class, learn_signal,
+    learn_unsupervised, parse_formula,
 };
 
 /// Errors of the strategy pipeline; `field` names the offending input.
@@ -116,6 +138,25 @@ pub struct BuildConfig {
     /// ([`super::mi`], default) rather than the leave-one-out k-NN estimate
     /// ([`super::scores::deliberate`]).
     pub neural_mi: bool,
+    /// Try the unsupervised learner (simultaneous clustering and inference) on
+    /// categories whose clusters are unclear (silhouette below
+    /// [`BuildConfig::clear_silhouette`]) and whose formulas fall short of
+    /// [`BuildConfig::target_accuracy`]; its partition is kept when its mean
+    /// over strategies of min(member, non-member accuracy) is higher.
+    pub unsupervised: bool,
+    /// Silhouette from which a k-medoids partition counts as clear (0.5:
+    /// "reasonable structure" in Kaufman and Rousseeuw's reading).
+    pub clear_silhouette: f64,
+    /// Member and non-member accuracy every strategy formula should reach.
+    pub target_accuracy: f64,
+    /// At most this many unique abstract trajectories (the most frequent) go
+    /// into the unsupervised learner; the others join by formula or medoid.
+    pub unsupervised_traces: usize,
+    /// At most this many unique abstract trajectories (the most frequent) are
+    /// described by the one-class learner (0: no unconditional descriptions).
+    pub one_class_traces: usize,
+    /// Time limit of each category's one-class enumeration.
+    pub one_class_timeout: Duration,
 }
 
 impl Default for BuildConfig {
@@ -136,6 +177,12 @@ impl Default for BuildConfig {
             symmetry: SymmetryConfig::default(),
             min_relevance: 0.0,
             neural_mi: true,
+            unsupervised: true,
+            clear_silhouette: 0.5,
+            target_accuracy: 0.95,
+            unsupervised_traces: 300,
+            one_class_traces: 200,
+            one_class_timeout: Duration::from_secs(5),
         }
     }
 }
@@ -172,6 +219,14 @@ impl BuildConfig {
         }
         if !(0.5..=1.0).contains(&sy.max_accuracy) {
             return Err(invalid("symmetry.max_accuracy", "must be in [0.5, 1]"));
+        }
+        if !(0.0..=1.0).contains(&self.target_accuracy)
+            || !(-1.0..=1.0).contains(&self.clear_silhouette)
+        {
+            return Err(invalid(
+                "target_accuracy",
+                "target_accuracy in [0, 1] and clear_silhouette in [-1, 1]",
+            ));
         }
         if self.max_size == 0 || self.max_unique < 2 {
             return Err(invalid("max_size", "max_size ≥ 1 and max_unique ≥ 2"));
@@ -262,6 +317,79 @@ pub struct Strategy {
     pub non_member_accuracy: f64,
     /// The medoid.
     pub medoid_trajectory: MedoidTrajectory,
+    /// Which learner found the formula: `sltl` (the binary SLTL learner, the
+    /// cluster against the rest) or `unsupervised` (simultaneous clustering and
+    /// inference, for unclear clusters).
+    #[serde(default = "sltl")]
+    pub learner: String,
+}
+
+fn sltl() -> String {
+    "sltl".into()
+}
+
+/// What the unsupervised fallback did in a category.
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct UnsupervisedReport {
+    /// Clusters asked for (the k-medoids partition's k).
+    pub k: usize,
+    /// Unique abstract trajectories it clustered (the most frequent).
+    pub traces: usize,
+    /// Its objective: mean normalised homogeneity gain of its formulas (0–1).
+    pub homogeneity_gain: f64,
+    /// Mean over its strategies of min(member, non-member accuracy), on every
+    /// build trajectory (0 when it did not produce two clusters).
+    pub mean_accuracy: f64,
+    /// The same for the SLTL partition it was compared with.
+    pub sltl_mean_accuracy: f64,
+    /// Whether its partition replaced the SLTL one.
+    pub kept: bool,
+    /// Wall-clock seconds.
+    pub seconds: f64,
+    /// Why it produced nothing, when it did not.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
+}
+
+/// One formula of a one-class chain.
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ChainFormula {
+    /// Formula (infix).
+    pub formula: String,
+    /// Its size.
+    pub formula_size: usize,
+    /// English.
+    pub english: String,
+    /// Fraction of all build trajectories of the category on which it holds.
+    pub accuracy: f64,
+    /// Fraction of the learner's probe traces (mutations of the described
+    /// trajectories) it accepts: lower is more specific.
+    pub probe_acceptance: f64,
+}
+
+/// A category's unconditional behaviour (report §4.4.3, one-class LTL): the
+/// most specific formula of the one-class chain, which holds on (nearly) every
+/// trajectory whatever its strategy ("the UAV always glides or never glides").
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Unconditional {
+    /// Formula (infix).
+    pub formula: String,
+    /// Its size.
+    pub formula_size: usize,
+    /// English.
+    pub english: String,
+    /// Fraction of all build trajectories on which it holds.
+    pub accuracy: f64,
+    /// Fraction of probe traces it accepts (lower = more specific).
+    pub probe_acceptance: f64,
+    /// Unique abstract trajectories the learner described (the most frequent).
+    pub described: usize,
+    /// Share of the build trajectories those account for.
+    pub described_share: f64,
+    /// The chain from `true` to this formula, each strictly more specific.
+    pub chain: Vec<ChainFormula>,
+    /// Whether the enumeration stopped at its time limit.
+    pub timed_out: bool,
 }
 
 /// One strategy category.
@@ -291,6 +419,16 @@ pub struct Category {
     pub classifier_agreement: f64,
     /// Refinement rounds run.
     pub refine_rounds: usize,
+    /// Learner of the kept strategy formulas (`sltl` or `unsupervised`; empty
+    /// when the category has no strategies).
+    #[serde(default)]
+    pub learner: String,
+    /// The unsupervised fallback, when it ran.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unsupervised: Option<UnsupervisedReport>,
+    /// The unconditional (one-class) description, when it found one beyond `true`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unconditional: Option<Unconditional>,
 }
 
 /// One trajectory's labels.
@@ -695,9 +833,9 @@ fn build_levels_with(
         t2.elapsed().as_secs_f64(),
     );
 
-    // Per category.
+    // Per category (categories run in parallel on the rayon pool; each one's
+    // result does not depend on the others).
     let n = levels.len();
-    let mut categories = Vec::new();
     let mut labels: Vec<Labelled> = ids
         .iter()
         .enumerate()
@@ -708,188 +846,43 @@ fn build_levels_with(
             by: BTreeMap::new(),
         })
         .collect();
+    let outs: Vec<Result<CategoryOut, StrategyError>> = {
+        use rayon::prelude::*;
+        groups
+            .par_iter()
+            .enumerate()
+            .map(|(gi, group)| {
+                let feats: Vec<&AbstractFeature> =
+                    group.iter().map(|&c| &features[kept[c]]).collect();
+                let seqs: Vec<Vec<Vec<u8>>> = coarse
+                    .iter()
+                    .map(|r| collapse(&project(r, group)))
+                    .collect();
+                build_category(&format!("c{}", gi + 1), &feats, &seqs, ids, cfg)
+            })
+            .collect()
+    };
+    let mut categories = Vec::new();
     let mut t_cluster = 0.0;
     let mut t_formula = 0.0;
-    for (gi, group) in groups.iter().enumerate() {
-        let cid = format!("c{}", gi + 1);
-        let feats: Vec<&AbstractFeature> = group.iter().map(|&c| &features[kept[c]]).collect();
-        let seqs: Vec<Vec<Vec<u8>>> = coarse
-            .iter()
-            .map(|r| collapse(&project(r, group)))
-            .collect();
-        let folded = fold(&seqs);
-        let mean_length = seqs.iter().map(Vec::len).sum::<usize>() as f64 / n as f64;
-        let props = propositions(&feats, &folded.unique);
-        let mut cat = Category {
-            id: cid.clone(),
-            features: feats.iter().map(|f| f.name.clone()).collect(),
-            unique_trajectories: folded.unique.len(),
-            mean_length,
-            k: 0,
-            silhouette: 0.0,
-            support_ok: false,
-            k_checks: Vec::new(),
-            propositions: props.clone(),
-            strategies: Vec::new(),
-            classifier_agreement: 0.0,
-            refine_rounds: 0,
-        };
-        if folded.unique.len() < 2 || props.is_empty() {
-            categories.push(cat);
-            continue;
-        }
-        let tc = Instant::now();
-        // The most frequent unique trajectories are clustered.
-        let mut order: Vec<usize> = (0..folded.unique.len()).collect();
-        order.sort_by(|a, b| folded.counts[*b].cmp(&folded.counts[*a]).then(a.cmp(b)));
-        order.truncate(cfg.max_unique);
-        let sym = symbolise(&folded.unique);
-        let ns = sym.rows.len();
-        let dist = cfg.distance;
-        let picked: Vec<&[u32]> = order.iter().map(|&u| sym.seqs[u].as_slice()).collect();
-        let m = super::dtw_lanes::pairwise_rows(&picked, Some(&sym.rows), &sym.table, ns, dist);
-        let w: Vec<f64> = order.iter().map(|&u| folded.counts[u] as f64).collect();
-        let Some((clustering, checks)) = choose_k(&m, &w, cfg.k_max, cfg.min_support) else {
-            categories.push(cat);
-            continue;
-        };
-        let medoids: Vec<usize> = clustering.medoids.iter().map(|&i| order[i]).collect();
-        // Cluster of every unique trajectory (unclustered ones: nearest medoid).
-        let mut ulabel = vec![usize::MAX; folded.unique.len()];
-        for (i, &u) in order.iter().enumerate() {
-            ulabel[u] = clustering.labels[i];
-        }
-        for (u, l) in ulabel.iter_mut().enumerate() {
-            if *l == usize::MAX {
-                let mut best = (0, f64::INFINITY);
-                for (c, &md) in medoids.iter().enumerate() {
-                    let d = dist.with_cutoff(&sym.seqs[u], &sym.seqs[md], &sym.table, ns, best.1);
-                    if d < best.1 {
-                        best = (c, d);
-                    }
-                }
-                *l = best.0;
+    let mut t_one_class = 0.0;
+    for out in outs {
+        let out = out?;
+        t_cluster += out.seconds[0];
+        t_formula += out.seconds[1];
+        t_one_class += out.seconds[2];
+        if let Some(tlabel) = &out.tlabel {
+            for (t, l) in labels.iter_mut().enumerate() {
+                l.labels
+                    .insert(out.cat.id.clone(), out.cat.strategies[tlabel[t]].id.clone());
+                l.by.insert(out.cat.id.clone(), "cluster".into());
             }
         }
-        t_cluster += tc.elapsed().as_secs_f64();
-
-        // Formulas, then refinement.
-        let tf = Instant::now();
-        let traces: Vec<Trace> = seqs.iter().map(|s| one_hot(s, &props)).collect();
-        let ctx = FormulaCtx {
-            cid: &cid,
-            props: &props,
-            traces: &traces,
-            folded: &folded,
-            feats: &feats,
-            ids,
-            cfg,
-        };
-        let mut medoids = medoids;
-        let mut strategies = ctx.strategies(&ulabel, &medoids)?;
-        let mut best_score = mean_accuracy(&strategies);
-        let mut rounds_run = 0;
-        // The partition the next round starts from (the best one is kept aside).
-        let mut cur = (ulabel.clone(), medoids.clone(), strategies.clone());
-        for _ in 0..cfg.refine_rounds {
-            if best_score >= 1.0 {
-                break;
-            }
-            let probe = Category {
-                strategies: cur.2.clone(),
-                ..cat.clone()
-            };
-            let parsed = parse_strategies(&probe)?;
-            let relabel: Vec<usize> = (0..folded.unique.len())
-                .map(|u| classify(&probe, &parsed, &folded.unique[u], dist).0)
-                .collect();
-            // Keep only non-empty clusters, renumbered.
-            let k_old = medoids.len();
-            let mut keep: Vec<usize> = (0..k_old).filter(|c| relabel.contains(c)).collect();
-            keep.sort_unstable();
-            if keep.len() < 2 {
-                break;
-            }
-            let remap = |c: usize| keep.iter().position(|k| *k == c).unwrap_or(0);
-            let new_label: Vec<usize> = relabel.iter().map(|&c| remap(c)).collect();
-            if new_label == cur.0 {
-                break;
-            }
-            let new_medoids: Vec<usize> = (0..keep.len())
-                .map(|c| {
-                    let members: Vec<usize> = (0..folded.unique.len())
-                        .filter(|&u| new_label[u] == c)
-                        .collect();
-                    *members
-                        .iter()
-                        .min_by(|&&x, &&y| {
-                            let cost = |m: usize| -> f64 {
-                                members
-                                    .iter()
-                                    .map(|&u| {
-                                        folded.counts[u] as f64
-                                            * dist.between(
-                                                &sym.seqs[u],
-                                                &sym.seqs[m],
-                                                &sym.table,
-                                                ns,
-                                            )
-                                    })
-                                    .sum()
-                            };
-                            cost(x).total_cmp(&cost(y))
-                        })
-                        .unwrap_or(&members[0])
-                })
-                .collect();
-            let cand = ctx.strategies(&new_label, &new_medoids)?;
-            rounds_run += 1;
-            let score = mean_accuracy(&cand);
-            if score > best_score {
-                best_score = score;
-                strategies = cand.clone();
-                ulabel = new_label.clone();
-                medoids = new_medoids.clone();
-            }
-            cur = (new_label, new_medoids, cand);
-        }
-        let tlabel: Vec<usize> = folded.index_of.iter().map(|&u| ulabel[u]).collect();
-        let k = medoids.len();
-        let total_w: f64 = folded.counts.iter().sum::<usize>() as f64;
-        let smallest = (0..k)
-            .map(|c| {
-                (0..folded.unique.len())
-                    .filter(|&u| ulabel[u] == c)
-                    .map(|u| folded.counts[u])
-                    .sum::<usize>() as f64
-                    / total_w
-            })
-            .fold(f64::INFINITY, f64::min);
-        t_formula += tf.elapsed().as_secs_f64();
-        for (t, l) in labels.iter_mut().enumerate() {
-            l.labels
-                .insert(cid.clone(), strategies[tlabel[t]].id.clone());
-            l.by.insert(cid.clone(), "cluster".into());
-        }
-        cat.k = k;
-        cat.silhouette = clustering.silhouette;
-        cat.support_ok = smallest + 1e-12 >= cfg.min_support;
-        cat.refine_rounds = rounds_run;
-        cat.k_checks = checks;
-        cat.strategies = strategies;
-        // Classifier agreement on the build set (per unique trajectory, weighted).
-        let parsed = parse_strategies(&cat)?;
-        let agree: usize = (0..folded.unique.len())
-            .map(|u| {
-                let (s, _) = classify(&cat, &parsed, &folded.unique[u], dist);
-                if s == ulabel[u] { folded.counts[u] } else { 0 }
-            })
-            .sum();
-        cat.classifier_agreement = agree as f64 / n as f64;
-        categories.push(cat);
+        categories.push(out.cat);
     }
     seconds.insert("clustering".into(), t_cluster);
     seconds.insert("formulas".into(), t_formula);
+    seconds.insert("one_class".into(), t_one_class);
     Ok(StrategyModel {
         app: app_id.to_string(),
         distance: cfg.distance,
@@ -903,6 +896,446 @@ fn build_levels_with(
         notes,
         seconds,
     })
+}
+
+/// One category's result in [`build_levels`]: the category, every build
+/// trajectory's strategy index (`None` when the category has no strategies) and
+/// the seconds spent clustering, on formulas and on the one-class description.
+struct CategoryOut {
+    cat: Category,
+    tlabel: Option<Vec<usize>>,
+    seconds: [f64; 3],
+}
+
+/// Clusters, describes and refines one category: `seqs[i]` is build trajectory
+/// `i` projected on the category's features and collapsed.
+fn build_category(
+    cid: &str,
+    feats: &[&AbstractFeature],
+    seqs: &[Vec<Vec<u8>>],
+    ids: &[Option<String>],
+    cfg: &BuildConfig,
+) -> Result<CategoryOut, StrategyError> {
+    let n = seqs.len();
+    let folded = fold(seqs);
+    let mean_length = seqs.iter().map(Vec::len).sum::<usize>() as f64 / n.max(1) as f64;
+    let props = propositions(feats, &folded.unique);
+    let mut cat = Category {
+        id: cid.to_string(),
+        features: feats.iter().map(|f| f.name.clone()).collect(),
+        unique_trajectories: folded.unique.len(),
+        mean_length,
+        k: 0,
+        silhouette: 0.0,
+        support_ok: false,
+        k_checks: Vec::new(),
+        propositions: props.clone(),
+        strategies: Vec::new(),
+        classifier_agreement: 0.0,
+        refine_rounds: 0,
+        learner: String::new(),
+        unsupervised: None,
+        unconditional: None,
+    };
+    let mut seconds = [0.0; 3];
+    if props.is_empty() {
+        return Ok(CategoryOut {
+            cat,
+            tlabel: None,
+            seconds,
+        });
+    }
+    let traces: Vec<Trace> = seqs.iter().map(|s| one_hot(s, &props)).collect();
+    // Unconditional behaviour: the one-class description of all trajectories.
+    let to = Instant::now();
+    cat.unconditional = unconditional(&props, &folded, &traces, cfg)?;
+    seconds[2] = to.elapsed().as_secs_f64();
+    if folded.unique.len() < 2 {
+        return Ok(CategoryOut {
+            cat,
+            tlabel: None,
+            seconds,
+        });
+    }
+    let tc = Instant::now();
+    // The most frequent unique trajectories are clustered.
+    let mut order: Vec<usize> = (0..folded.unique.len()).collect();
+    order.sort_by(|a, b| folded.counts[*b].cmp(&folded.counts[*a]).then(a.cmp(b)));
+    order.truncate(cfg.max_unique);
+    let sym = symbolise(&folded.unique);
+    let ns = sym.rows.len();
+    let dist = cfg.distance;
+    let picked: Vec<&[u32]> = order.iter().map(|&u| sym.seqs[u].as_slice()).collect();
+    let m = super::dtw_lanes::pairwise_rows(&picked, Some(&sym.rows), &sym.table, ns, dist);
+    let w: Vec<f64> = order.iter().map(|&u| folded.counts[u] as f64).collect();
+    let Some((clustering, checks)) = choose_k(&m, &w, cfg.k_max, cfg.min_support) else {
+        seconds[0] = tc.elapsed().as_secs_f64();
+        return Ok(CategoryOut {
+            cat,
+            tlabel: None,
+            seconds,
+        });
+    };
+    let medoids: Vec<usize> = clustering.medoids.iter().map(|&i| order[i]).collect();
+    // Cluster of every unique trajectory (unclustered ones: nearest medoid).
+    let mut ulabel = vec![usize::MAX; folded.unique.len()];
+    for (i, &u) in order.iter().enumerate() {
+        ulabel[u] = clustering.labels[i];
+    }
+    let nearest = |u: usize, among: &[usize]| -> usize {
+        let mut best = (0, f64::INFINITY);
+        for (c, &md) in among.iter().enumerate() {
+            let d = dist.with_cutoff(&sym.seqs[u], &sym.seqs[md], &sym.table, ns, best.1);
+            if d < best.1 {
+                best = (c, d);
+            }
+        }
+        best.0
+    };
+    for (u, l) in ulabel.iter_mut().enumerate() {
+        if *l == usize::MAX {
+            *l = nearest(u, &medoids);
+        }
+    }
+    // The member of each cluster with the least weighted distance to the others.
+    let medoid_of = |label: &[usize], k: usize| -> Vec<usize> {
+        (0..k)
+            .map(|c| {
+                let members: Vec<usize> = (0..folded.unique.len())
+                    .filter(|&u| label[u] == c)
+                    .collect();
+                let cost = |m: usize| -> f64 {
+                    members
+                        .iter()
+                        .map(|&u| {
+                            folded.counts[u] as f64
+                                * dist.between(&sym.seqs[u], &sym.seqs[m], &sym.table, ns)
+                        })
+                        .sum()
+                };
+                members
+                    .iter()
+                    .copied()
+                    .min_by(|&x, &y| cost(x).total_cmp(&cost(y)))
+                    .unwrap_or(0)
+            })
+            .collect()
+    };
+    seconds[0] = tc.elapsed().as_secs_f64();
+
+    // Formulas, then refinement.
+    let tf = Instant::now();
+    let ctx = FormulaCtx {
+        cid,
+        props: &props,
+        traces: &traces,
+        folded: &folded,
+        feats,
+        ids,
+        cfg,
+    };
+    let mut medoids = medoids;
+    let mut strategies = ctx.strategies(&ulabel, &medoids, None)?;
+    let mut best_score = mean_accuracy(&strategies);
+    let mut rounds_run = 0;
+    // The partition the next round starts from (the best one is kept aside).
+    let mut cur = (ulabel.clone(), medoids.clone(), strategies.clone());
+    for _ in 0..cfg.refine_rounds {
+        if best_score >= 1.0 {
+            break;
+        }
+        let probe = Category {
+            strategies: cur.2.clone(),
+            ..cat.clone()
+        };
+        let parsed = parse_strategies(&probe)?;
+        let relabel: Vec<usize> = (0..folded.unique.len())
+            .map(|u| classify(&probe, &parsed, &folded.unique[u], dist).0)
+            .collect();
+        // Keep only non-empty clusters, renumbered.
+        let k_old = cur.1.len();
+        let keep: Vec<usize> = (0..k_old).filter(|c| relabel.contains(c)).collect();
+        if keep.len() < 2 {
+            break;
+        }
+        let remap = |c: usize| keep.iter().position(|k| *k == c).unwrap_or(0);
+        let new_label: Vec<usize> = relabel.iter().map(|&c| remap(c)).collect();
+        if new_label == cur.0 {
+            break;
+        }
+        let new_medoids = medoid_of(&new_label, keep.len());
+        let cand = ctx.strategies(&new_label, &new_medoids, None)?;
+        rounds_run += 1;
+        let score = mean_accuracy(&cand);
+        if score > best_score {
+            best_score = score;
+            strategies = cand.clone();
+            ulabel = new_label.clone();
+            medoids = new_medoids.clone();
+        }
+        cur = (new_label, new_medoids, cand);
+    }
+    cat.learner = "sltl".into();
+    // Unclear clusters whose formulas fall short: simultaneous clustering and
+    // inference (the logic library's unsupervised learner), kept when better.
+    let weakest = strategies
+        .iter()
+        .map(|s| s.member_accuracy.min(s.non_member_accuracy))
+        .fold(f64::INFINITY, f64::min);
+    if cfg.unsupervised
+        && clustering.silhouette < cfg.clear_silhouette
+        && weakest < cfg.target_accuracy
+    {
+        let tu = Instant::now();
+        let sub: Vec<usize> = order
+            .iter()
+            .copied()
+            .take(cfg.unsupervised_traces)
+            .collect();
+        let mut sample = sample_of(&props);
+        sample.positives = sub
+            .iter()
+            .map(|&u| one_hot(&folded.unique[u], &props))
+            .collect();
+        let k = medoids.len().clamp(2, sub.len().max(2));
+        let ucfg = UnsupervisedConfig {
+            k,
+            max_size: cfg.max_size,
+            max_error: cfg.max_error.max(0.05),
+            rounds: 6,
+            timeout: cfg.formula_timeout,
+            seed: 1,
+            restarts: 3,
+            ops: Some(strategy_ops()),
+        };
+        let mut report = UnsupervisedReport {
+            k,
+            traces: sub.len(),
+            homogeneity_gain: 0.0,
+            mean_accuracy: 0.0,
+            sltl_mean_accuracy: best_score,
+            kept: false,
+            seconds: 0.0,
+            note: None,
+        };
+        match (sub.len() > k)
+            .then(|| learn_unsupervised(&sample, &ucfg, &dist))
+            .transpose()
+        {
+            Ok(Some(r)) => {
+                report.homogeneity_gain = r.score;
+                let formulas: Vec<Formula> = r.clusters.iter().map(|c| c.formula.clone()).collect();
+                let probe_sample = sample_of(&props);
+                // every unique trajectory: the cluster whose formula alone
+                // holds, else the nearest cluster medoid (among those that hold)
+                let sub_label: Vec<usize> = r.labels.clone();
+                let sub_medoids: Vec<usize> = (0..r.clusters.len())
+                    .map(|c| {
+                        let members: Vec<usize> = (0..sub.len())
+                            .filter(|&i| sub_label[i] == c)
+                            .map(|i| sub[i])
+                            .collect();
+                        members
+                            .iter()
+                            .copied()
+                            .min_by(|&x, &y| {
+                                let cost = |m: usize| -> f64 {
+                                    members
+                                        .iter()
+                                        .map(|&u| {
+                                            folded.counts[u] as f64
+                                                * dist.between(
+                                                    &sym.seqs[u],
+                                                    &sym.seqs[m],
+                                                    &sym.table,
+                                                    ns,
+                                                )
+                                        })
+                                        .sum()
+                                };
+                                cost(x).total_cmp(&cost(y))
+                            })
+                            .unwrap_or(sub[0])
+                    })
+                    .collect();
+                let label: Vec<usize> = (0..folded.unique.len())
+                    .map(|u| {
+                        let mut s = probe_sample.clone();
+                        s.positives.push(one_hot(&folded.unique[u], &props));
+                        let holding: Vec<usize> = formulas
+                            .iter()
+                            .enumerate()
+                            .filter(|(_, f)| check(&s, f).is_ok_and(|h| h.first() == Some(&true)))
+                            .map(|(i, _)| i)
+                            .collect();
+                        if holding.len() == 1 {
+                            holding[0]
+                        } else if holding.is_empty() {
+                            nearest(u, &sub_medoids)
+                        } else {
+                            let among: Vec<usize> =
+                                holding.iter().map(|&c| sub_medoids[c]).collect();
+                            holding[nearest(u, &among)]
+                        }
+                    })
+                    .collect();
+                let used: Vec<usize> = (0..formulas.len()).filter(|c| label.contains(c)).collect();
+                if used.len() >= 2 {
+                    let remap = |c: usize| used.iter().position(|k| *k == c).unwrap_or(0);
+                    let label: Vec<usize> = label.iter().map(|&c| remap(c)).collect();
+                    let given: Vec<(Formula, usize, String)> = used
+                        .iter()
+                        .map(|&c| {
+                            let cl = &r.clusters[c];
+                            (cl.formula.clone(), cl.size, cl.english.clone())
+                        })
+                        .collect();
+                    let meds: Vec<usize> = used.iter().map(|&c| sub_medoids[c]).collect();
+                    let cand = ctx.strategies(&label, &meds, Some(&given))?;
+                    report.mean_accuracy = mean_accuracy(&cand);
+                    if report.mean_accuracy > best_score {
+                        report.kept = true;
+                        strategies = cand;
+                        ulabel = label;
+                        medoids = meds;
+                        cat.learner = "unsupervised".into();
+                    }
+                } else {
+                    report.note = Some("its formulas put every trajectory in one cluster".into());
+                }
+            }
+            Ok(None) => report.note = Some("too few unique trajectories".into()),
+            Err(e) => report.note = Some(format!("unsupervised learner: {e}")),
+        }
+        report.seconds = tu.elapsed().as_secs_f64();
+        cat.unsupervised = Some(report);
+    }
+    let tlabel: Vec<usize> = folded.index_of.iter().map(|&u| ulabel[u]).collect();
+    let k = medoids.len();
+    let total_w: f64 = folded.counts.iter().sum::<usize>() as f64;
+    let smallest = (0..k)
+        .map(|c| {
+            (0..folded.unique.len())
+                .filter(|&u| ulabel[u] == c)
+                .map(|u| folded.counts[u])
+                .sum::<usize>() as f64
+                / total_w
+        })
+        .fold(f64::INFINITY, f64::min);
+    seconds[1] = tf.elapsed().as_secs_f64();
+    cat.k = k;
+    cat.silhouette = clustering.silhouette;
+    cat.support_ok = smallest + 1e-12 >= cfg.min_support;
+    cat.refine_rounds = rounds_run;
+    cat.k_checks = checks;
+    cat.strategies = strategies;
+    // Classifier agreement on the build set (per unique trajectory, weighted).
+    let parsed = parse_strategies(&cat)?;
+    let agree: usize = (0..folded.unique.len())
+        .map(|u| {
+            let (s, _) = classify(&cat, &parsed, &folded.unique[u], dist);
+            if s == ulabel[u] { folded.counts[u] } else { 0 }
+        })
+        .sum();
+    cat.classifier_agreement = agree as f64 / n as f64;
+    Ok(CategoryOut {
+        cat,
+        tlabel: Some(tlabel),
+        seconds,
+    })
+}
+
+/// The propositions of each non-binary feature: exactly one of them holds at
+/// every abstract step (the feature's used levels).
+fn exclusive_groups(props: &[Proposition]) -> Vec<Vec<usize>> {
+    let mut groups: Vec<(usize, Vec<usize>)> = Vec::new();
+    for (i, p) in props.iter().enumerate() {
+        match groups.iter_mut().find(|g| g.0 == p.column) {
+            Some(g) => g.1.push(i),
+            None => groups.push((p.column, vec![i])),
+        }
+    }
+    groups
+        .into_iter()
+        .map(|g| g.1)
+        .filter(|g| g.len() >= 2)
+        .collect()
+}
+
+/// The one-class description of a category's trajectories (report §4.4.3):
+/// the chain from `true` to the most specific formula that holds on the most
+/// frequent unique trajectories, each link's accuracy measured on every build
+/// trajectory, cut after the most specific link that holds on at least
+/// [`BuildConfig::target_accuracy`] of them. `None` when nothing beyond `true`
+/// is left.
+fn unconditional(
+    props: &[Proposition],
+    folded: &super::abstraction::Folded,
+    traces: &[Trace],
+    cfg: &BuildConfig,
+) -> Result<Option<Unconditional>, StrategyError> {
+    if cfg.one_class_traces == 0 {
+        return Ok(None);
+    }
+    let mut order: Vec<usize> = (0..folded.unique.len()).collect();
+    order.sort_by(|a, b| folded.counts[*b].cmp(&folded.counts[*a]).then(a.cmp(b)));
+    order.truncate(cfg.one_class_traces);
+    let covered: usize = order.iter().map(|&u| folded.counts[u]).sum();
+    let mut sample = sample_of(props);
+    sample.positives = order
+        .iter()
+        .map(|&u| one_hot(&folded.unique[u], props))
+        .collect();
+    let ocfg = OneClassConfig {
+        max_size: cfg.max_size.min(7),
+        max_error: cfg.max_error,
+        timeout: cfg.one_class_timeout,
+        probes_per_trace: 8,
+        seed: 1,
+        ops: Some(strategy_ops()),
+        memory_words: 1 << 24,
+        exclusive: exclusive_groups(props),
+    };
+    let r = learn_one_class(&sample, &ocfg, &cfg.distance)
+        .map_err(|e| StrategyError::Internal(format!("one-class learner: {e}")))?;
+    let mut all = sample_of(props);
+    all.positives = traces.to_vec();
+    let n = traces.len().max(1) as f64;
+    let mut chain = Vec::new();
+    for link in &r.chain {
+        let holds = check(&all, &link.formula)
+            .map_err(|e| StrategyError::Internal(format!("one-class check: {e}")))?;
+        chain.push(ChainFormula {
+            formula: link.formula.to_syntax(Syntax::Infix),
+            formula_size: link.size,
+            english: link.english.clone(),
+            accuracy: holds.iter().filter(|h| **h).count() as f64 / n,
+            probe_acceptance: link.probe_acceptance,
+        });
+    }
+    // the most specific link that holds on nearly all build trajectories (the
+    // learner saw only the most frequent ones)
+    let Some(at) = chain
+        .iter()
+        .rposition(|c| c.accuracy + 1e-12 >= cfg.target_accuracy)
+    else {
+        return Ok(None);
+    };
+    chain.truncate(at + 1);
+    let Some(last) = chain.last().filter(|c| c.formula != "true").cloned() else {
+        return Ok(None);
+    };
+    Ok(Some(Unconditional {
+        formula: last.formula,
+        formula_size: last.formula_size,
+        english: last.english,
+        accuracy: last.accuracy,
+        probe_acceptance: last.probe_acceptance,
+        described: order.len(),
+        described_share: covered as f64 / n,
+        chain,
+        timed_out: r.timed_out,
+    }))
 }
 
 /// Mean over strategies of `min(member, non-member accuracy)`.
@@ -939,10 +1372,13 @@ struct FormulaCtx<'a> {
 
 impl FormulaCtx<'_> {
     /// One strategy per cluster of a partition of the unique trajectories.
+    /// With `given`, cluster `c` keeps the formula `given[c]` (formula, size,
+    /// English: the unsupervised learner's) instead of learning one.
     fn strategies(
         &self,
         ulabel: &[usize],
         medoids: &[usize],
+        given: Option<&[(Formula, usize, String)]>,
     ) -> Result<Vec<Strategy>, StrategyError> {
         let n = self.traces.len();
         let tlabel: Vec<usize> = self.folded.index_of.iter().map(|&u| ulabel[u]).collect();
@@ -964,10 +1400,16 @@ impl FormulaCtx<'_> {
                 ops: Some(strategy_ops()),
                 ..LearnConfig::default()
             };
-            let learned = learn_signal(&sample, &lcfg).map_err(|e| {
-                StrategyError::Internal(format!("{}: formula learner: {e}", self.cid))
-            })?;
-            let holds = check(&sample, &learned.formula).map_err(|e| {
+            let (formula, size, english, learner) = match given.and_then(|g| g.get(c)) {
+                Some((f, size, english)) => (f.clone(), *size, english.clone(), "unsupervised"),
+                None => {
+                    let learned = learn_signal(&sample, &lcfg).map_err(|e| {
+                        StrategyError::Internal(format!("{}: formula learner: {e}", self.cid))
+                    })?;
+                    (learned.formula, learned.size, learned.english, "sltl")
+                }
+            };
+            let holds = check(&sample, &formula).map_err(|e| {
                 StrategyError::Internal(format!("{}: formula check: {e}", self.cid))
             })?;
             let member_ok = holds[..np].iter().filter(|h| **h).count();
@@ -981,9 +1423,10 @@ impl FormulaCtx<'_> {
             let med_rows = self.folded.unique[md].clone();
             out.push(Strategy {
                 id: format!("{}.s{}", self.cid, c + 1),
-                formula: learned.formula.to_syntax(Syntax::Infix),
-                formula_size: learned.size,
-                english: learned.english.clone(),
+                formula: formula.to_syntax(Syntax::Infix),
+                formula_size: size,
+                english,
+                learner: learner.into(),
                 support: np as f64 / n as f64,
                 count: np,
                 member_accuracy: member_ok as f64 / np.max(1) as f64,

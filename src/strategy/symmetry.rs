@@ -22,7 +22,10 @@
 //! detected symmetry the score is undefined (null).
 //!
 //! Simplifications, stated: the discriminator reads fixed-length windows
-//! (`window` states at a stride, with tasks and actions; periodic dimensions as
+//! (`window` states at a stride — a few local windows per trajectory at random
+//! start times plus one overview window of `window` states evenly spaced from
+//! the first state to the last, so that how a trajectory ends, e.g. on the
+//! ground, is seen — with tasks and actions; periodic dimensions as
 //! sine and cosine; along the axes the application names in
 //! `Application::symmetry_relative_dims` — the UAV's x and y — positions are
 //! read relative to the trajectory's start, so that a translation along an
@@ -54,7 +57,8 @@ pub struct SymmetryConfig {
     pub window: usize,
     /// Control steps between window states.
     pub stride: usize,
-    /// Windows drawn per trajectory.
+    /// Local windows drawn per trajectory (at random start times; one
+    /// overview window over the whole trajectory is added to them).
     pub windows_per_trajectory: usize,
     /// Largest held-out discriminator accuracy of a symmetry.
     pub max_accuracy: f64,
@@ -81,7 +85,7 @@ impl Default for SymmetryConfig {
             max_accuracy: 0.6,
             epochs: 80,
             relevance_trajectories: 200,
-            max_trajectories: 600,
+            max_trajectories: 2000,
             min_trajectories: 100,
             seed: 17,
         }
@@ -114,12 +118,36 @@ fn wilson(p: f64, n: usize) -> [f64; 2] {
     [lo, hi]
 }
 
+/// Which states of a trajectory a discriminator window reads.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Window {
+    /// `window` states `stride` control steps apart from this one.
+    Local(usize),
+    /// `window` states evenly spaced from the first to the last: the whole
+    /// flight or push at a glance, its end (landing, ground contact, the ball
+    /// at rest) included.
+    Overview,
+}
+
+impl Window {
+    /// The state index of the window's `j`-th state (`last` = the last index).
+    fn index(self, j: usize, cfg: &SymmetryConfig, last: usize) -> usize {
+        match self {
+            Window::Local(start) => (start + j * cfg.stride).min(last),
+            Window::Overview => {
+                let w = cfg.window.max(2) - 1;
+                (j * last).div_ceil(w).min(last)
+            }
+        }
+    }
+}
+
 /// A window's input vector: `window` states (periodic dimensions as sin, cos),
 /// their tasks and actions (the last action repeated past the end).
 fn window_vector(
     spec: &Spec,
     t: &Trajectory,
-    start: usize,
+    window: &Window,
     cfg: &SymmetryConfig,
     relative: &[(usize, Vec<usize>)],
 ) -> Vec<f32> {
@@ -137,7 +165,7 @@ fn window_vector(
             .and_then(|r| origin(r.0))
     };
     for j in 0..cfg.window {
-        let i = (start + j * cfg.stride).min(last);
+        let i = window.index(j, cfg, last);
         if let Some(s) = t.states.get(i) {
             for (k, (d, x)) in spec.state.iter().zip(s).enumerate() {
                 if d.is_periodic() {
@@ -299,15 +327,18 @@ pub fn detect(
     let (orig, other) = idx.split_at(idx.len() / 2);
     let [o_tr, o_va, o_te] = split3(orig);
     let [t_tr, t_va, t_te] = split3(other);
-    // window start times, fixed per trajectory so every candidate sees the same ones
-    let starts: Vec<Vec<usize>> = trajectories
+    // windows, fixed per trajectory so every candidate sees the same ones: local
+    // windows at random start times and one overview of the whole trajectory
+    let starts: Vec<Vec<Window>> = trajectories
         .iter()
         .map(|t| {
             let span = (cfg.window.saturating_sub(1)) * cfg.stride;
             let hi = t.states.len().saturating_sub(span).max(1);
-            (0..cfg.windows_per_trajectory)
-                .map(|_| rng.random_range(0..hi))
-                .collect()
+            let mut w: Vec<Window> = (0..cfg.windows_per_trajectory)
+                .map(|_| Window::Local(rng.random_range(0..hi)))
+                .collect();
+            w.push(Window::Overview);
+            w
         })
         .collect();
     let windows = |ids: &[usize], f: &dyn Fn(&Trajectory) -> Option<Trajectory>| {
@@ -316,7 +347,7 @@ pub fn detect(
             let Some(t) = f(&trajectories[i]) else {
                 continue;
             };
-            for &s in &starts[i] {
+            for s in &starts[i] {
                 out.push(window_vector(spec, &t, s, cfg, &relative));
             }
         }
@@ -451,6 +482,23 @@ mod tests {
     use crate::app::{EpisodeRequest, Expectations, run_episode};
 
     #[test]
+    fn the_overview_window_spans_the_whole_trajectory_and_local_ones_their_stride() {
+        let cfg = SymmetryConfig::default();
+        let last = 97;
+        let ix =
+            |w: Window| -> Vec<usize> { (0..cfg.window).map(|j| w.index(j, &cfg, last)).collect() };
+        let o = ix(Window::Overview);
+        assert_eq!(o.first(), Some(&0));
+        assert_eq!(o.last(), Some(&last));
+        assert!(o.windows(2).all(|p| p[0] < p[1]), "{o:?}");
+        let l = ix(Window::Local(10));
+        assert_eq!(l[0], 10);
+        assert!(l.windows(2).all(|p| p[1] - p[0] == cfg.stride), "{l:?}");
+        // near the end, local windows stop at the last state
+        assert_eq!(ix(Window::Local(95)).last(), Some(&last));
+    }
+
+    #[test]
     fn the_uav_discriminator_reads_horizontal_position_from_the_start_and_altitude_as_it_is() {
         let app = crate::app::uav::UavApp::new();
         let mut rng = ChaCha8Rng::seed_from_u64(4);
@@ -470,7 +518,7 @@ mod tests {
         let rel = app.symmetry_relative_dims();
         assert!(!rel.is_empty());
         let w = |t: &Trajectory, rel: &[(usize, Vec<usize>)]| {
-            window_vector(app.spec(), t, 3, &cfg, rel)
+            window_vector(app.spec(), t, &Window::Local(3), &cfg, rel)
         };
         let close = |a: &[f32], b: &[f32]| {
             a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-3)

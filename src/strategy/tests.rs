@@ -366,3 +366,87 @@ fn symmetry_detection_accepts_the_pens_rotations_and_rejects_time_reversal() {
             .all(Option::is_none)
     );
 }
+
+#[test]
+fn clear_planted_categories_get_an_unconditional_description_and_no_fallback() {
+    let (levels, s0, _) = planted(300, 5);
+    let ids = vec![None; levels.len()];
+    let m = build_levels(
+        "toy",
+        0.1,
+        &features(),
+        &levels,
+        &s0,
+        &ids,
+        &BuildConfig::default(),
+    )
+    .unwrap();
+    let c = &m.categories[0];
+    // exact formulas on clear clusters: the unsupervised fallback does not run
+    assert!(c.unsupervised.is_none(), "{:?}", c.unsupervised);
+    assert_eq!(c.learner, "sltl");
+    assert!(c.strategies.iter().all(|s| s.learner == "sltl"));
+    // the lamp and the fan always go together: an unconditional formula beyond
+    // `true` that holds on every trajectory, at the end of a chain from `true`
+    let u = c
+        .unconditional
+        .as_ref()
+        .expect("an unconditional description");
+    assert_ne!(u.formula, "true");
+    assert_eq!(u.accuracy, 1.0, "{}", u.formula);
+    // (the chain's first link accepts every probe: `true`, or what is `true` on them)
+    assert_eq!(u.chain.first().map(|l| l.probe_acceptance), Some(1.0));
+    assert_eq!(
+        u.chain.last().map(|l| l.formula.as_str()),
+        Some(u.formula.as_str())
+    );
+    assert!(u.probe_acceptance < 1.0, "{}", u.probe_acceptance);
+    assert!(!u.english.is_empty());
+    // it holds whatever the strategy: on members of every strategy
+    assert!(c.strategies.len() >= 2);
+}
+
+#[test]
+fn formulas_that_fall_short_on_unclear_clusters_call_the_unsupervised_learner() {
+    let (mut levels, s0, group) = planted(300, 5);
+    // every other "on, then off" trajectory switches on a second time: the
+    // clusters are no longer sets of identical abstract trajectories
+    for (i, rows) in levels.iter_mut().enumerate() {
+        if group[i] == 0 && i % 2 == 0 {
+            let last_on = rows.iter().rposition(|r| r[0] == 1).unwrap_or(0);
+            for t in (last_on + 3)..(last_on + 5).min(rows.len() - 1) {
+                rows[t][0] = 1;
+                rows[t][2] = 1;
+            }
+        }
+    }
+    let ids = vec![None; levels.len()];
+    // formulas of one atom cannot separate "on later" from "never on" (both are
+    // off at the first step), so the SLTL formulas fall short; every partition
+    // counts as unclear
+    let cfg = BuildConfig {
+        max_size: 1,
+        clear_silhouette: 1.0,
+        target_accuracy: 1.0,
+        formula_timeout: std::time::Duration::from_secs(5),
+        ..BuildConfig::default()
+    };
+    let m = build_levels("toy", 0.1, &features(), &levels, &s0, &ids, &cfg).unwrap();
+    let c = &m.categories[0];
+    let u = c.unsupervised.as_ref().expect("the fallback ran");
+    assert!(u.sltl_mean_accuracy < 1.0, "{u:?}");
+    assert!(u.traces >= u.k && u.k >= 2, "{u:?}");
+    assert!((0.0..=1.0).contains(&u.mean_accuracy), "{u:?}");
+    if u.kept {
+        assert!(u.mean_accuracy > u.sltl_mean_accuracy, "{u:?}");
+        assert_eq!(c.learner, "unsupervised");
+        assert!(c.strategies.iter().all(|s| s.learner == "unsupervised"));
+    } else {
+        assert_eq!(c.learner, "sltl");
+        assert!(c.strategies.iter().all(|s| s.learner == "sltl"));
+    }
+    // the labels are the kept partition's, every trajectory labelled
+    let total: usize = c.strategies.iter().map(|s| s.count).sum();
+    assert_eq!(total, levels.len());
+    assert!(m.trajectories.iter().all(|t| t.labels.contains_key("c1")));
+}
