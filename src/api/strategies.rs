@@ -37,7 +37,10 @@ pub struct ImageQuery {
 /// (newest first, up to `limit`) or exactly the listed `trajectory_ids`:
 /// abstraction, feature scores (contextual, relevant via symmetry detection,
 /// deliberate), categories, clustering under the chosen distance, formulas with
-/// English and their member / non-member accuracy. The request and the
+/// English and their member / non-member accuracy (binary SLTL, cluster against
+/// the rest; for unclear clusters whose formulas fall short, the unsupervised
+/// learner's partition when it scores better), and each category's
+/// unconditional one-class description. The request and the
 /// trajectories are checked at once (422 naming the field: an unknown
 /// `distance`, `k_max` below 2, fewer than 20 trajectories, an id that is not
 /// stored or belongs to another application — `trajectory_ids[i]`); then a job
@@ -71,8 +74,10 @@ async fn start_build(
 /// One strategy build: its settings, its status (`building`, then `ready`),
 /// the links of its strategy pictures and, once ready, the whole model (feature
 /// table with contextual / relevant / deliberate scores, symmetry results,
-/// granularity, categories and strategies with formulas, English, support and
-/// member / non-member accuracy, and the build trajectories' labels).
+/// granularity, categories and strategies with formulas, English, support,
+/// member / non-member accuracy and the learner that found them, the
+/// unsupervised fallback's report where it ran, each category's unconditional
+/// one-class description, and the build trajectories' labels).
 #[utoipa::path(
     get,
     path = "/apps/{app}/strategies/{id}",
