@@ -83,9 +83,13 @@ pub struct StepResult {
     pub done: Option<Outcome>,
 }
 
-/// A scoring callback over a predicted state: higher is better. Used for the
-/// operator's "follow this strategy" expectation (the reliability mechanism).
-pub type StrategyScore = Arc<dyn Fn(&[f32]) -> f32 + Send + Sync>;
+/// A scoring callback over one predicted control step — `(from, action, to)`:
+/// the state the step starts in, the action applied (an empty slice when the
+/// caller has none), the predicted state one control step later — higher is
+/// better. Used for the operator's "follow this strategy" expectation (the
+/// reliability mechanism): a step, not a lone state, so that features of change
+/// (rotation, momentum change, climbing, gliding) read what the step does.
+pub type StrategyScore = Arc<dyn Fn(&[f32], &[f32], &[f32]) -> f32 + Send + Sync>;
 
 /// Operator expectations passed to the agent (the report's reliability mechanism).
 #[derive(Clone, Default, Serialize, Deserialize, utoipa::ToSchema)]

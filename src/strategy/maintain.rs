@@ -1,16 +1,20 @@
-//! "Maintain strategy" (report §4.8): a per-state score of how much a predicted
-//! state looks like a strategy, for planners that score candidate action sequences
-//! over predicted states (the UAV planner's `Expectations::strategy_score`).
+//! "Maintain strategy" (report §4.8): a per-step score of how much a predicted
+//! control step looks like a strategy, for planners that score candidate action
+//! sequences over predicted states (the UAV planner's rollouts, the Pusher
+//! agent's primitive previews; `Expectations::strategy_score`).
 //!
-//! The classifier's nearest-medoid rule applied to one predicted state: the state
-//! becomes a one-step trajectory (the state twice, the action bounds' midpoint), its
-//! abstract levels are projected on the strategy's category, and the score is
+//! The classifier's nearest-medoid rule applied to one predicted step: the step
+//! `(from, action, to)` becomes a one-step trajectory (the two states, the action
+//! or, when the caller has none, the action bounds' midpoint), its abstract
+//! levels are projected on the strategy's category, and the score is
 //! `d_other − d_target`, the Hamming distance to the nearest row of any other
 //! strategy's medoid minus that to the nearest row of the target's medoid (in
-//! [−1, 1]; positive when the state is closer to the target strategy). Features
-//! that need more than one state or the real action (changes of roll/yaw, gliding)
-//! read as "no change" / "throttle at mid" — a simplification: the formula-based
-//! part of the classifier needs whole traces and is not used per state.
+//! [−1, 1]; positive when the step is closer to the target strategy). Because
+//! the trajectory has two real states, features of change (rotation, momentum
+//! change, climbing, gliding) read what the step does. Simplification: the
+//! formula-based part of the classifier needs whole traces and is not used per
+//! step, and segment features that need a longer history (contact length) see
+//! one step only.
 
 use std::sync::Arc;
 
@@ -35,7 +39,7 @@ pub fn category_of<'a>(model: &'a StrategyModel, strategy: &str) -> Option<&'a s
         .map(|c| c.id.as_str())
 }
 
-/// The per-state score of `strategy` (see the module docs) for the scenario whose
+/// The per-step score of `strategy` (see the module docs) for the scenario whose
 /// task vector is `task` (held constant, as the world models do).
 pub fn state_score(
     model: &StrategyModel,
@@ -97,15 +101,19 @@ pub fn state_score(
         .map(|d| 0.5 * (d.low + d.high))
         .collect();
     let scenario = scenario.clone();
-    Ok(Arc::new(move |state: &[f32]| {
+    Ok(Arc::new(move |from: &[f32], act: &[f32], to: &[f32]| {
         let t = Trajectory {
             id: None,
             app: scenario.app.clone(),
             scenario: scenario.clone(),
             policy: "forecast".into(),
-            states: vec![state.to_vec(), state.to_vec()],
+            states: vec![from.to_vec(), to.to_vec()],
             tasks: vec![task.clone(), task.clone()],
-            actions: vec![action.clone()],
+            actions: vec![if act.len() == action.len() {
+                act.to_vec()
+            } else {
+                action.clone()
+            }],
             rewards: vec![0.0],
             events: Vec::new(),
             outcome: Outcome {

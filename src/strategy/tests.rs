@@ -450,3 +450,55 @@ fn formulas_that_fall_short_on_unclear_clusters_call_the_unsupervised_learner() 
     assert_eq!(total, levels.len());
     assert!(m.trajectories.iter().all(|t| t.labels.contains_key("c1")));
 }
+
+#[test]
+fn the_maintain_score_of_a_strategys_steps_is_higher_on_trajectories_that_follow_it() {
+    // The shipped Pusher strategy model, real agent episodes labelled by it: the
+    // per-step score for each strategy of category c1, summed over a trajectory's
+    // steps, must be higher on the trajectories the classifier gives that
+    // strategy than on the others (a score that ignores the steps, such as the
+    // old per-state one on the Pusher, gives 0 everywhere and fails).
+    use std::sync::Arc;
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/models/pusher/strategy.json");
+    let model: StrategyModel =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let app: Arc<dyn Application> = Arc::new(crate::app::pusher::Pusher::new());
+    let trajs = simulate(app.as_ref(), "agent", 60, 4711);
+    let labels = model.label(app.as_ref(), &trajs).unwrap();
+    let cat = &model.categories[0];
+    let mut checked = 0;
+    for s in &cat.strategies {
+        let (mut on, mut off) = (Vec::new(), Vec::new());
+        for (t, l) in trajs.iter().zip(&labels) {
+            let task = t.tasks[0].clone();
+            let f = maintain::state_score(&model, app.clone(), &t.scenario, &s.id, task).unwrap();
+            let total: f32 = (0..t.actions.len())
+                .map(|i| f(&t.states[i], &t.actions[i], &t.states[i + 1]))
+                .sum();
+            if l.labels[&cat.id] == s.id {
+                on.push(total);
+            } else {
+                off.push(total);
+            }
+        }
+        if on.len() < 5 || off.len() < 5 {
+            continue;
+        }
+        let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+        eprintln!(
+            "{}: mean summed step score {:.2} on its {} trajectories, {:.2} on the {} others",
+            s.id,
+            mean(&on),
+            on.len(),
+            mean(&off),
+            off.len()
+        );
+        assert!(mean(&on) > mean(&off), "{}: {on:?} vs {off:?}", s.id);
+        checked += 1;
+    }
+    assert!(
+        checked >= 2,
+        "{checked} strategies of {} had data on both sides",
+        cat.id
+    );
+}

@@ -54,7 +54,7 @@
 //! [`expectation_bias`] is the hook for [`Expectations`] (`min_speed`): logit
 //! offsets added at each decision point ([`MlpWeights::choose_with_bias`], the one
 //! place where an option is chosen). [`strategy_bias`] adds the maintain-strategy
-//! expectation there: each primitive's end state after a [`preview_state`] is
+//! expectation there: each step of a primitive's [`preview_path`] is
 //! scored with `Expectations::strategy_score` and `weight ×` [`STRATEGY_LOGIT`]
 //! `× score` joins its logit (per-step [`MlpAgent`] only; the batched
 //! [`TchPolicy`] of world-model forecasts applies `min_speed` only).
@@ -254,48 +254,54 @@ pub fn preview(
     ]
 }
 
-/// The state at the end of a primitive's 0.5 s kinematic preview (the joint
-/// motion of [`preview`]), with a crude contact model the preview lacks: at the
-/// first step the hand reaches the ball, the ball takes the hand's velocity
-/// component along the hand→ball direction and then rolls freely (no friction,
-/// no walls) for the rest of the preview. What [`strategy_bias`] scores: the
-/// hand–ball distance, ball motion and momentum change the Pusher's strategy
-/// categories read. A simplification: no dynamics, no second contact.
-pub fn preview_state(
+/// The states of a primitive's 0.5 s kinematic preview (the joint motion of
+/// [`preview`]) at the simulator's control step [`DT`](super::geometry::DT):
+/// `0.5 / DT + 1` states, the first a copy of `s0`. A crude contact model the
+/// preview lacks: at the first step the hand reaches the ball, the ball takes
+/// the hand's velocity component along the hand→ball direction and then rolls
+/// freely (no friction, no walls) for the rest of the preview. What
+/// [`strategy_bias`] scores, step by step: the contacts, hand–ball distance,
+/// rotation, ball motion and momentum change the Pusher's strategy categories
+/// read. A simplification: no dynamics, no second contact.
+pub fn preview_path(
     s0: &[f32],
     target: [f32; 2],
     c: &super::expert::Candidate,
-) -> [f32; STATE_DIM] {
-    use super::geometry::{ELBOW_LIMIT, HAND_RADIUS, forward_kinematics, wrap_angle};
+) -> Vec<[f32; STATE_DIM]> {
+    use super::geometry::{DT, ELBOW_LIMIT, HAND_RADIUS, forward_kinematics, wrap_angle};
+    let steps = (PREVIEW_STEPS as f32 * PREVIEW_DT / DT).round() as usize;
     let mut s = [0.0f32; STATE_DIM];
     let n = s0.len().min(STATE_DIM);
     s[..n].copy_from_slice(&s0[..n]);
+    let mut path = Vec::with_capacity(steps + 1);
+    path.push(s);
     let contact = s[S_BALL_R] + HAND_RADIUS;
     let mut hit = false;
-    for _ in 0..PREVIEW_STEPS {
+    for _ in 0..steps {
         let w = super::expert::commanded_joint_speeds(&s, target, c);
         let (h0x, h0y) = (s[S_HAND_X], s[S_HAND_Y]);
-        s[S_Q1] = wrap_angle(s[S_Q1] + w[0] * PREVIEW_DT);
-        s[S_Q2] = (s[S_Q2] + w[1] * PREVIEW_DT).clamp(-ELBOW_LIMIT, ELBOW_LIMIT);
+        s[S_Q1] = wrap_angle(s[S_Q1] + w[0] * DT);
+        s[S_Q2] = (s[S_Q2] + w[1] * DT).clamp(-ELBOW_LIMIT, ELBOW_LIMIT);
         s[S_DQ1] = w[0];
         s[S_DQ2] = w[1];
         let (_, h) = forward_kinematics(s[S_Q1], s[S_Q2]);
         s[S_HAND_X] = h[0];
         s[S_HAND_Y] = h[1];
-        s[S_BALL_X] += s[S_BALL_VX] * PREVIEW_DT;
-        s[S_BALL_Y] += s[S_BALL_VY] * PREVIEW_DT;
+        s[S_BALL_X] += s[S_BALL_VX] * DT;
+        s[S_BALL_Y] += s[S_BALL_VY] * DT;
         let (rx, ry) = (s[S_BALL_X] - h[0], s[S_BALL_Y] - h[1]);
         let d = rx.hypot(ry);
         if !hit && d < contact {
             hit = true;
             let (nx, ny) = (rx / d.max(1e-6), ry / d.max(1e-6));
-            let (vx, vy) = ((h[0] - h0x) / PREVIEW_DT, (h[1] - h0y) / PREVIEW_DT);
+            let (vx, vy) = ((h[0] - h0x) / DT, (h[1] - h0y) / DT);
             let along = (vx * nx + vy * ny).max(0.0);
             s[S_BALL_VX] = along * nx;
             s[S_BALL_VY] = along * ny;
         }
+        path.push(s);
     }
-    s
+    path
 }
 
 /// Logits per unit of `weight` × strategy score (scores are in [−1, 1]).
@@ -303,7 +309,11 @@ pub const STRATEGY_LOGIT: f32 = 2.0;
 
 /// Logit offsets expressing the maintain-strategy expectation: with
 /// `expect.strategy_score` set, primitive `k` gains `weight` (default 1) ×
-/// [`STRATEGY_LOGIT`] × the score of its [`preview_state`]; without it, zeros.
+/// [`STRATEGY_LOGIT`] × the mean score of the steps of its [`preview_path`],
+/// divided by the largest such mean in absolute value over the primitives (so
+/// the primitive whose preview looks most like the strategy gains the whole
+/// offset however small the step scores are: a match of one feature in one
+/// step of ten is a small mean); without it, or when no preview scores, zeros.
 pub fn strategy_bias(state: &[f32], task: &[f32], expect: &Expectations) -> [f32; N_PRIMITIVES] {
     let mut bias = [0.0f32; N_PRIMITIVES];
     let Some(f) = &expect.strategy_score else {
@@ -315,10 +325,20 @@ pub fn strategy_bias(state: &[f32], task: &[f32], expect: &Expectations) -> [f32
         task.get(1).copied().unwrap_or(0.0),
     ];
     for (b, c) in bias.iter_mut().zip(super::expert::CANDIDATES.iter()) {
-        let v = f(&preview_state(state, target, c));
-        if v.is_finite() {
-            *b = w * STRATEGY_LOGIT * v;
-        }
+        let path = preview_path(state, target, c);
+        let scores: Vec<f32> = path
+            .windows(2)
+            .map(|w| f(&w[0], &[], &w[1]))
+            .filter(|v| v.is_finite())
+            .collect();
+        *b = scores.iter().sum::<f32>() / scores.len().max(1) as f32;
+    }
+    let top = bias.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    if top <= 1e-6 {
+        return [0.0; N_PRIMITIVES];
+    }
+    for b in &mut bias {
+        *b *= w * STRATEGY_LOGIT / top;
     }
     bias
 }

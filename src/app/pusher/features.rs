@@ -7,13 +7,27 @@
 //! Row `t` describes control step `t`, from state `t` to state `t + 1`. A contact
 //! that starts at step `s` (first touching state `s`) and ends at step `e` (first
 //! free state `e`) covers rows `s − 1 … e − 2`.
+//!
+//! World-model forecasts (policy `forecast` or `forecast:…`) predict states
+//! only, never events: for them (and only when they carry no contact event)
+//! contacts are read from the geometry of the states instead —
+//! [`touching_by_geometry`]: the ball within [`GEOMETRIC_CONTACT_TOL`] of an arm
+//! part's capsule or a wall's inner face — so that their contact features, and
+//! the strategies built on them, mean what they mean on simulated trajectories.
+//! Simplification: the simulator records a contact at any of its substeps; the
+//! geometry sees the states at the two ends of a step only, so a bounce that is
+//! over within a step can be missed, and a near miss can count (agreement with
+//! the recorded events is measured in a test).
 
 use crate::contract::{AbstractFeature, Phase, Trajectory};
 
-use super::sim::PARTS;
+use super::geometry::{
+    HAND_RADIUS, LINK_RADIUS, PEN_HALF, forward_kinematics, point_segment_distance,
+};
+use super::sim::{N_PARTS, PARTS};
 use super::{
-    PUSH_MIN_STEPS, S_BALL_M, S_BALL_VX, S_BALL_VY, S_BALL_X, S_BALL_Y, S_HAND_X, S_HAND_Y, S_Q1,
-    S_Q2,
+    PUSH_MIN_STEPS, S_BALL_M, S_BALL_R, S_BALL_VX, S_BALL_VY, S_BALL_X, S_BALL_Y, S_HAND_X,
+    S_HAND_Y, S_Q1, S_Q2,
 };
 
 /// Mean angular speed (rad/s) above which a joint counts as rotating.
@@ -191,11 +205,56 @@ fn rotation(w: f64) -> f64 {
     }
 }
 
+/// Largest gap (m) between the ball and a part at which the geometry counts a
+/// contact. Chosen on 30 agent episodes (seed 812): at rows the simulator
+/// records as arm contact the smaller of the two states' gaps has median 6 mm
+/// and 90th percentile 18 mm (the ball is knocked ahead between substeps); at
+/// other rows 2% of gaps are below 17 mm.
+pub const GEOMETRIC_CONTACT_TOL: f32 = 0.015;
+
+/// Per part (in [`PARTS`] order), whether the ball of state `s` is within
+/// [`GEOMETRIC_CONTACT_TOL`] of it: of the upper arm's or forearm's capsule, of
+/// the hand's disc, or of a wall's inner face.
+pub fn touching_by_geometry(s: &[f32]) -> [bool; N_PARTS] {
+    let mut out = [false; N_PARTS];
+    let g = |i: usize| s.get(i).copied().unwrap_or(0.0);
+    let ball = [g(S_BALL_X), g(S_BALL_Y)];
+    let r = g(S_BALL_R).max(0.0) + GEOMETRIC_CONTACT_TOL;
+    let (elbow, hand) = forward_kinematics(g(S_Q1), g(S_Q2));
+    out[0] = point_segment_distance(ball, [0.0, 0.0], elbow) <= r + LINK_RADIUS;
+    out[1] = point_segment_distance(ball, elbow, hand) <= r + LINK_RADIUS;
+    let dh = ((ball[0] - hand[0]).powi(2) + (ball[1] - hand[1]).powi(2)).sqrt();
+    out[2] = dh <= r + HAND_RADIUS;
+    out[3] = ball[0] >= PEN_HALF - r;
+    out[4] = ball[0] <= -PEN_HALF + r;
+    out[5] = ball[1] >= PEN_HALF - r;
+    out[6] = ball[1] <= -PEN_HALF + r;
+    out
+}
+
+/// Whether `t` is a world-model forecast whose contacts come from geometry.
+fn geometric(t: &Trajectory) -> bool {
+    (t.policy == "forecast" || t.policy.starts_with("forecast:"))
+        && !t.events.iter().any(|e| e.kind == "contact")
+}
+
 /// Per-part contact rows: `touch[p][t]` is true when part `p` touches the ball
-/// during row `t`.
+/// during row `t` (from the recorded events, or for a forecast from the
+/// geometry of states `t` and `t + 1`).
 fn contact_rows(t: &Trajectory) -> Vec<Vec<bool>> {
     let n = t.actions.len();
     let mut touch = vec![vec![false; n]; PARTS.len()];
+    if geometric(t) {
+        // row r: touching at either end of the step
+        for r in 0..n {
+            let at = |i: usize| t.states.get(i).map(|s| touching_by_geometry(s));
+            let (a, b) = (at(r), at(r + 1));
+            for (p, row) in touch.iter_mut().enumerate() {
+                row[r] = a.is_some_and(|x| x[p]) || b.is_some_and(|x| x[p]);
+            }
+        }
+        return touch;
+    }
     let mut open: Vec<Option<usize>> = vec![None; PARTS.len()];
     let mark = |p: usize, s: usize, e: usize, touch: &mut Vec<Vec<bool>>| {
         // States s..e-1 touch; rows s-1..e-2.

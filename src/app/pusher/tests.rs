@@ -708,7 +708,7 @@ fn a_strategy_score_changes_the_pusher_agents_choices() {
     use std::sync::Arc;
     let app = Pusher::new();
     // Score: keep the hand away from the ball (the opposite of what pushing needs).
-    let away: crate::app::StrategyScore = Arc::new(|s: &[f32]| {
+    let away: crate::app::StrategyScore = Arc::new(|_: &[f32], _: &[f32], s: &[f32]| {
         let d = (s[S_HAND_X] - s[S_BALL_X]).hypot(s[S_HAND_Y] - s[S_BALL_Y]);
         (d / 0.2).min(1.0)
     });
@@ -757,4 +757,45 @@ fn a_strategy_score_changes_the_pusher_agents_choices() {
     assert!(changed >= 5, "{changed} of 6 episodes changed");
     // The agent follows the score: its hand stays farther from the ball.
     assert!(gap_with > gap_without, "{gap_with} vs {gap_without}");
+}
+
+#[test]
+fn forecast_contacts_read_from_the_geometry_agree_with_the_recorded_events() {
+    // agent episodes; the same states as a forecast (no events) must give the
+    // same contact features from the geometry alone, mostly: the simulator sees
+    // every substep, the geometry two states a step apart (measured at seed 812:
+    // row agreement 0.989 / 0.931 / 0.936 / 0.977 for upper arm, forearm, hand,
+    // walls; 81% of the rows with arm contact found)
+    let dt = Pusher::new().spec().dt as f64;
+    let (mut rows, mut same) = ([0usize; 4], [0usize; 4]);
+    let (mut touching, mut found) = (0usize, 0usize);
+    for s in sample(30, 812, false) {
+        let t = run(&s, "agent");
+        let mut f = t.clone();
+        f.policy = "forecast:agent".into();
+        f.events.clear();
+        let a = features::values(&t, dt);
+        let b = features::values(&f, dt);
+        assert_eq!(a.len(), b.len());
+        for (ra, rb) in a.iter().zip(&b) {
+            // touch_link1, touch_link2, touch_hand, wall_contact
+            for c in 0..4 {
+                rows[c] += 1;
+                same[c] += usize::from(ra[c] == rb[c]);
+            }
+            let arm = |r: &Vec<f64>| r[0] + r[1] + r[2] > 0.0;
+            if arm(ra) {
+                touching += 1;
+                found += usize::from(arm(rb));
+            }
+        }
+    }
+    let agree: Vec<f64> = (0..4).map(|c| same[c] as f64 / rows[c] as f64).collect();
+    let recall = found as f64 / touching.max(1) as f64;
+    eprintln!(
+        "geometric contacts: per-column row agreement {agree:?}, arm-contact rows found {recall:.3} of {touching}"
+    );
+    assert!(touching > 50, "the agent touches the ball: {touching} rows");
+    assert!(agree.iter().all(|&x| x >= 0.9), "{agree:?}");
+    assert!(recall >= 0.8, "{recall} of {touching}");
 }

@@ -37,7 +37,7 @@
 //!   ground speed), over the predicted states when `min_speed` is set (a hinge on
 //!   the predicted ground speed; the margin covers gusts and model error, the
 //!   linear part keeps small shortfalls from being negligible), plus
-//!   weight × `strategy_weight` × Σ score(predicted state) when a
+//!   weight × `strategy_weight` × Σ score(predicted step) when a
 //!   `strategy_score` callback is given. The outcome metric `min_speed` that
 //!   judges the expectation is measured over the same kind of states (after the
 //!   1-s launch transient, without the impact state; see `eval::flight_window`).
@@ -208,19 +208,20 @@ impl PlannerAgent {
         }
         let mut gh = [0.0f32; 3 * MAX_HIDDEN];
         for k in 0..cfg.horizon {
+            let a = if k == 0 || k < cfg.hold {
+                *cand
+            } else {
+                [0.0, cand[1], 0.0, cand[3]]
+            };
             if k == 0 {
                 gru.update(&gi, gh0, &mut h[..hs]);
                 first_h[..hs].copy_from_slice(&h[..hs]);
             } else {
-                let a = if k < cfg.hold {
-                    *cand
-                } else {
-                    [0.0, cand[1], 0.0, cand[3]]
-                };
                 gru.input_gates(&features(&s, &a), &mut gi);
                 gru.hidden_gates(&h[..hs], &mut gh);
                 gru.update(&gi, &gh, &mut h[..hs]);
             }
+            let prev = s;
             let d = gru.readout(&h[..hs]);
             apply(&mut s, &d);
             let z = s[idx::Z];
@@ -244,7 +245,7 @@ impl PlannerAgent {
                 reward -= w_exp * cfg.speed_weight * (short + short * short);
             }
             if let Some(f) = &expect.strategy_score {
-                reward += w_exp * cfg.strategy_weight * f(&s);
+                reward += w_exp * cfg.strategy_weight * f(&prev, &a, &s);
             }
         }
         let t = cfg.lookahead;

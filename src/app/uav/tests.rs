@@ -479,7 +479,8 @@ fn strategy_hook_keep_altitude_change_small_is_followed() {
     s.params.insert("goal1_alt".into(), 110.0);
     s.params.insert("start_alt".into(), 45.0);
     let free = fly_agent(&s, &Expectations::default(), 40);
-    let strategy: crate::app::StrategyScore = Arc::new(|st: &[f32]| -st[idx::VZ].abs());
+    let strategy: crate::app::StrategyScore =
+        Arc::new(|_: &[f32], _: &[f32], st: &[f32]| -st[idx::VZ].abs());
     let keep = Expectations {
         strategy: Some("keep altitude change small".into()),
         strategy_score: Some(strategy),
