@@ -8,7 +8,7 @@ Reads what `alpaca vv run --json` prints (`{"run_id", "result": {...}}`) or what
 
 Per run: success with its 95% interval, fidelity (1 − Brier) with the base-rate
 Brier ō(1 − ō) beside it and the calibration/resolution split, correctness per
-category with its confusion matrix (rows predicted, columns actual), per-condition
+category beside the majority-strategy base rate, with its confusion matrix (rows actual, columns predicted), per-condition
 lines, reliability (expectation conformity and success with and without), the
 coverage verdicts and the metric-interval hit rates.
 """
@@ -43,9 +43,13 @@ def summary(path):
         f"resolution {f['resolution']:.4f}"
     )
     for c in m["correctness"]:
+        # the base rate: always predicting the most frequent actual strategy
+        rows = [sum(r) for r in c["confusion"]]
+        base = max(rows) / max(sum(rows), 1)
         out.append(
-            f"- correctness {c['category']}: {pct(c['overall'])}; labels {c['labels']} "
-            f"confusion (rows predicted, columns actual) {c['confusion']}"
+            f"- correctness {c['category']}: {pct(c['overall'])} (majority-strategy base rate "
+            f"{100 * base:.1f}%); labels {c['labels']} "
+            f"confusion (rows actual, columns predicted) {c['confusion']}"
         )
     by_cond = f.get("by_condition", {})
     if len(m["conditions"]) > 1:
@@ -78,4 +82,7 @@ if __name__ == "__main__":
     if len(sys.argv) < 2:
         sys.exit("usage: vv-summary.py REPORT.json [REPORT.json ...]")
     for p in sys.argv[1:]:
-        print(summary(p))
+        try:
+            print(summary(p))
+        except (OSError, ValueError, KeyError) as e:
+            print(f"### {p}: not a finished run report ({type(e).__name__}: {e})")

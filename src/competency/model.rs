@@ -426,7 +426,13 @@ impl CompetencyModel {
         scenario: &Scenario,
     ) -> Result<Vec<&GeneralStatement>, CompetencyError> {
         let values = self.scenario_features(app, scenario)?;
-        let lookup = |name: &str| values.iter().find(|(n, _)| n == name).map(|(_, v)| *v);
+        // a map, not a scan: a model has hundreds of features and a thousand
+        // statements of a few splits each (a V&V report matches every trajectory)
+        let mut map: std::collections::HashMap<&str, f64> = Default::default();
+        for (n, v) in &values {
+            map.entry(n.as_str()).or_insert(*v); // the first of a name, as a scan finds
+        }
+        let lookup = |name: &str| map.get(name).copied();
         let mut out = Vec::new();
         for s in &self.statements {
             if s.holds(&lookup)? {

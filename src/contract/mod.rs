@@ -288,7 +288,10 @@ pub trait Application: Send + Sync {
     }
     /// Raw values of [`Application::abstract_features`] for every control step of
     /// `trajectory` (one row per action, one value per feature; see
-    /// [`abstract_values`] for the levels). Default: no features, empty rows.
+    /// [`abstract_values`] for the levels). Values read the trajectory's
+    /// states, tasks, actions and events, never its scenario parameters
+    /// (`strategy::maintain` scores predicted steps in trajectories without
+    /// them). Default: no features, empty rows.
     fn feature_values(&self, trajectory: &Trajectory) -> Result<Vec<Vec<f64>>, AppError> {
         Ok(vec![Vec::new(); trajectory.actions.len()])
     }

@@ -18,7 +18,7 @@
 
 use std::sync::Arc;
 
-use super::abstraction::{hamming, levels_of, project};
+use super::abstraction::levels_of;
 use super::model::{StrategyError, StrategyModel, app_features};
 use crate::contract::{Application, Outcome, StrategyScore, Trajectory};
 use crate::traj::Scenario;
@@ -100,11 +100,21 @@ pub fn state_score(
         .iter()
         .map(|d| 0.5 * (d.low + d.high))
         .collect();
-    let scenario = scenario.clone();
+    // The category's columns among all the application's features.
+    let sel: Vec<usize> = cols.iter().map(|&c| kept[c]).collect();
+    // The step's trajectory carries the scenario without its parameters (feature
+    // values read states, tasks, actions and events only: see
+    // `Application::feature_values`), so that a call clones no parameter map —
+    // planners call this for every candidate at every predicted step.
+    let scenario = Scenario {
+        params: Default::default(),
+        hidden: Vec::new(),
+        ..scenario.clone()
+    };
     Ok(Arc::new(move |from: &[f32], act: &[f32], to: &[f32]| {
         let t = Trajectory {
             id: None,
-            app: scenario.app.clone(),
+            app: String::new(),
             scenario: scenario.clone(),
             policy: "forecast".into(),
             states: vec![from.to_vec(), to.to_vec()],
@@ -128,11 +138,17 @@ pub fn state_score(
         let Ok(lv) = levels_of(app.as_ref(), &features, &t) else {
             return 0.0;
         };
-        let row = project(&project(&lv, &kept), &cols);
-        let Some(r) = row.first() else { return 0.0 };
+        let Some(full) = lv.first() else { return 0.0 };
+        let w = sel.len().max(1) as f64;
         let near = |rows: &[Vec<u8>]| {
             rows.iter()
-                .map(|m| hamming(r, m))
+                .map(|m| {
+                    sel.iter()
+                        .zip(m)
+                        .filter(|&(&i, l)| full.get(i) != Some(l))
+                        .count() as f64
+                        / w
+                })
                 .fold(f64::INFINITY, f64::min)
         };
         let (dt, mut d_o) = (near(&target), near(&others));
