@@ -22,6 +22,12 @@ run: setup
 test: setup
 	$(CARGO) test --release --locked --all-targets
 	$(MAKE) test-ui
+	$(MAKE) test-pg
+
+## test-pg: the store and cluster tests on a throwaway Postgres (initdb in a temp dir, random port; issue 23)
+.PHONY: test-pg
+test-pg: setup
+	CARGO="$(CARGO)" scripts/pg-test.sh
 
 ## test-ui: the dashboard's browser tests (headless Chromium via Playwright against a real server; < 1 min)
 .PHONY: test-ui

@@ -57,6 +57,8 @@ pub enum Command {
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// A worker node: claim queued V&V run chunks from the shared (Postgres) database.
+    Worker(crate::service::cluster::cli::WorkerArgs),
     /// The V&V harness: runs (condition, replication, range, boundary) and reports.
     Vv(crate::vv::cli::VvArgs),
 }
@@ -96,6 +98,8 @@ pub enum BenchCmd {
     Etgoa(competency::cli::BenchEtgoaArgs),
     /// Strategy pipeline: abstraction, pairwise DTW against dtaidistance, the whole build.
     Strategies(strategy::cli::BenchStrategiesArgs),
+    /// Scale-out: assessed-episode throughput with 1 and 2 worker processes, queue overhead per chunk.
+    Cluster(crate::service::cluster::cli::BenchClusterArgs),
 }
 
 /// Parses the command line and runs it.
@@ -127,5 +131,9 @@ pub fn main() -> anyhow::Result<()> {
         Command::Bench(BenchCmd::Etgoa(a)) => competency::cli::run_bench_etgoa(a),
         Command::Bench(BenchCmd::Strategies(a)) => strategy::cli::run_bench_strategies(a),
         Command::Vv(a) => crate::vv::cli::run_vv(config, a),
+        Command::Worker(a) => crate::service::cluster::cli::run_worker_cmd(config, a),
+        Command::Bench(BenchCmd::Cluster(a)) => {
+            crate::service::cluster::cli::run_bench_cluster(config, a)
+        }
     }
 }

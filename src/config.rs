@@ -79,6 +79,42 @@ pub struct Settings {
     pub compute: ComputeSettings,
     /// Trained artefacts.
     pub models: ModelsSettings,
+    /// Scale-out: this node's role and the work queue (issue 23).
+    #[serde(default)]
+    pub cluster: ClusterSettings,
+}
+
+/// `[cluster]`: what this node does when several share one Postgres database.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClusterSettings {
+    /// `all` (today's single process: API and in-process jobs), `api` (V&V runs
+    /// are queued as chunks for worker nodes) or `worker` (claims chunks, no HTTP).
+    pub role: String,
+    /// Trajectory slots per queued chunk.
+    pub chunk: usize,
+    /// A claimed chunk's lease, in seconds: a worker silent for this long has its
+    /// chunk claimed again.
+    pub lease_secs: u64,
+    /// How often a worker renews its lease, in seconds (well under `lease_secs`).
+    pub heartbeat_secs: u64,
+    /// How often an idle worker looks for work, in milliseconds.
+    pub poll_ms: u64,
+    /// Chunks a worker works on at once.
+    pub concurrency: usize,
+}
+
+impl Default for ClusterSettings {
+    fn default() -> Self {
+        ClusterSettings {
+            role: "all".into(),
+            chunk: 10,
+            lease_secs: 30,
+            heartbeat_secs: 5,
+            poll_ms: 500,
+            concurrency: 1,
+        }
+    }
 }
 
 /// `[models]`.
@@ -344,6 +380,29 @@ impl Settings {
         };
         if self.server.host.trim().is_empty() {
             return Err(bad("server.host", "must not be empty".into()));
+        }
+        if !["all", "api", "worker"].contains(&self.cluster.role.as_str()) {
+            return Err(bad(
+                "cluster.role",
+                format!("`{}` is not one of all, api, worker", self.cluster.role),
+            ));
+        }
+        if self.cluster.chunk == 0 || self.cluster.concurrency == 0 {
+            return Err(bad(
+                "cluster.chunk",
+                "cluster.chunk and cluster.concurrency must be at least 1".into(),
+            ));
+        }
+        if self.cluster.heartbeat_secs == 0
+            || self.cluster.heartbeat_secs >= self.cluster.lease_secs
+        {
+            return Err(bad(
+                "cluster.heartbeat_secs",
+                format!(
+                    "must be at least 1 and below cluster.lease_secs ({})",
+                    self.cluster.lease_secs
+                ),
+            ));
         }
         if format!("{}:{}", self.server.host, self.server.port)
             .parse::<std::net::SocketAddr>()

@@ -34,6 +34,10 @@ pub struct ServeArgs {
     /// Listen on this port instead of `server.port` (0 = any free port).
     #[arg(long, value_name = "PORT")]
     pub port: Option<u16>,
+    /// This node's role instead of `cluster.role`: `all` (API + in-process jobs),
+    /// `api` (V&V runs queued for workers), `worker` (claims chunks, no HTTP).
+    #[arg(long, value_name = "ROLE")]
+    pub role: Option<String>,
 }
 
 /// A built server, bound and ready to run.
@@ -61,6 +65,15 @@ impl Server {
         listener.set_nonblocking(true)?;
         let local_addr = listener.local_addr()?;
         let state = AppState::new(settings, tokens).await?;
+        if state.settings.cluster.role == "api" {
+            // Workers' events (shared event log) reach this node's websocket clients.
+            tokio::spawn(crate::service::cluster::events::relay(
+                state.store.clone(),
+                state.hub.clone(),
+                std::time::Duration::from_millis(state.settings.cluster.poll_ms.max(10)),
+                state.hub.closing(),
+            ));
+        }
         Ok(Server {
             state,
             listener,
@@ -207,6 +220,16 @@ pub fn run_serve(config: Option<PathBuf>, args: ServeArgs) -> anyhow::Result<()>
     }
     if let Some(p) = args.port {
         settings.server.port = p;
+    }
+    if let Some(r) = args.role {
+        anyhow::ensure!(
+            ["all", "api", "worker"].contains(&r.as_str()),
+            "--role: `{r}` is not one of all, api, worker"
+        );
+        settings.cluster.role = r;
+    }
+    if settings.cluster.role == "worker" {
+        return crate::service::cluster::cli::run_worker_with(settings, Default::default());
     }
     crate::telemetry::init(&settings.log);
     configure_torch(&settings);

@@ -26,12 +26,14 @@
 //! it and never `api` or a `cli` module.
 
 pub mod assess;
+pub mod cluster;
 pub mod competency_models;
 pub mod conditions;
 pub mod episodes;
 pub mod forecast;
 pub mod live;
 pub mod models;
+pub mod run_queue;
 pub mod runs;
 pub mod strategy_models;
 pub mod trajectories;

@@ -25,10 +25,15 @@ use crate::traj::Spec;
 /// live sessions): `tch` tensors are `!Sync`, so one forecast runs at a time.
 pub type SharedForecaster = Arc<Mutex<Forecaster>>;
 
+/// Modification times of a served artefact's two files.
+type ServedStamp = (Option<std::time::SystemTime>, Option<std::time::SystemTime>);
+
 /// Trained artefacts: directory, loaded world models, calibration, installs.
 pub struct ModelRegistry {
     dir: PathBuf,
     forecasters: Mutex<HashMap<(String, bool), SharedForecaster>>,
+    /// The served files' stamps when each cached model was loaded.
+    stamps: Mutex<HashMap<(String, bool), ServedStamp>>,
     /// The trainings in progress (one per application and variant).
     pub training: Arc<TrainingSlots>,
 }
@@ -39,6 +44,7 @@ impl ModelRegistry {
         Self {
             dir: dir.into(),
             forecasters: Mutex::new(HashMap::new()),
+            stamps: Mutex::new(HashMap::new()),
             training: Arc::default(),
         }
     }
@@ -67,9 +73,16 @@ impl ModelRegistry {
         stochastic: bool,
     ) -> Result<SharedForecaster, ServiceError> {
         let key = (app.spec().app.clone(), stochastic);
+        // Many nodes, one shared models directory (issue 23): a version another
+        // node installed replaced the served files, so their stamp changed and
+        // the cached copy is dropped here.
+        let stamp = self.served_stamp(&key.0, stochastic);
         let mut map = self.forecasters.lock();
         if let Some(f) = map.get(&key) {
-            return Ok(f.clone());
+            if self.stamps.lock().get(&key) == Some(&stamp) {
+                return Ok(f.clone());
+            }
+            map.remove(&key);
         }
         let f = Forecaster::load_default(app, &self.dir, stochastic).map_err(|e| match e {
             PwmError::Invalid(..) | PwmError::Model(_) => {
@@ -78,8 +91,17 @@ impl ModelRegistry {
             other => other.into(),
         })?;
         let f = Arc::new(Mutex::new(f));
+        self.stamps.lock().insert(key.clone(), stamp);
         map.insert(key, f.clone());
         Ok(f)
+    }
+
+    /// The served artefact's modification times (weights, metadata), `None` where
+    /// a file is missing: what identifies the served version on disk.
+    fn served_stamp(&self, app: &str, stochastic: bool) -> ServedStamp {
+        let (w, j) = artefact_paths(&self.app_dir(app), crate::pwm::artefact_name(stochastic));
+        let m = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+        (m(&w), m(&j))
     }
 
     /// Drops the loaded model of `(app, stochastic)` (a new version was installed):

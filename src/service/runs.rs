@@ -900,7 +900,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 /// The expectations given to the agent for one scenario: `predicted` resolved to
 /// the strategy of `top` (the most likely strategy of the category), and the
 /// maintain-strategy score built from the strategy model.
-fn agent_expectations(
+pub(super) fn agent_expectations(
     plan: &RunPlan,
     scenario: &Scenario,
     top: Option<&Prediction>,
@@ -1029,7 +1029,7 @@ fn summarise(
 
 /// Which expectations a trajectory met (`min_speed` when the outcome has that
 /// metric; `maintain_strategy` against its strategy label).
-fn expectation_met(
+pub(super) fn expectation_met(
     expect: &Expectations,
     outcome: &Outcome,
     labels: &BTreeMap<String, String>,
@@ -1047,7 +1047,7 @@ fn expectation_met(
     out
 }
 
-fn labels_of(plan: &RunPlan, t: &Trajectory) -> BTreeMap<String, String> {
+pub(super) fn labels_of(plan: &RunPlan, t: &Trajectory) -> BTreeMap<String, String> {
     plan.models
         .strategy
         .as_deref()
@@ -1507,6 +1507,18 @@ async fn spawn_job(
     run_id: &str,
     plan: RunPlan,
 ) -> Result<String, ServiceError> {
+    // A cluster API node queues the run's chunks for the workers (issue 23).
+    if let Some(job) = super::run_queue::dispatch(
+        services,
+        run_id,
+        &plan.request.app,
+        plan.total(),
+        plan.boundary.is_some(),
+    )
+    .await?
+    {
+        return Ok(job);
+    }
     let s = services.clone();
     let id = run_id.to_string();
     let app = plan.request.app.clone();

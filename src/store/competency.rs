@@ -7,6 +7,7 @@
 
 use serde_json::Value;
 
+use super::backend::Affected;
 use super::{Store, StoreError, StoreResult, now_micros};
 
 impl Store {
@@ -15,7 +16,8 @@ impl Store {
     pub async fn publish_competency_model(&self, id: &str, data: &Value) -> StoreResult<()> {
         let data = serde_json::to_string(data)?;
         let now = now_micros();
-        let mut tx = self.pool.begin().await?;
+        with_pool!(self, p => {
+        let mut tx = p.begin().await?;
         let done = sqlx::query(
             "UPDATE competency_models SET status = 'ready', data = $1, updated_at = $2 WHERE id = $3",
         )
@@ -36,17 +38,17 @@ impl Store {
             .execute(&mut *tx)
             .await?;
         tx.commit().await?;
+        });
         Ok(())
     }
 
     /// Deletes a model that is still `building` (and its statements). Returns
     /// whether a row was deleted; a `ready` model is left alone.
     pub async fn discard_competency_model(&self, id: &str) -> StoreResult<bool> {
-        let done =
-            sqlx::query("DELETE FROM competency_models WHERE id = $1 AND status = 'building'")
+        let done = with_pool!(self, p => Affected::from(sqlx::query("DELETE FROM competency_models WHERE id = $1 AND status = 'building'")
                 .bind(id)
-                .execute(&self.pool)
-                .await?;
+                .execute(p)
+                .await?));
         Ok(done.rows_affected() > 0)
     }
 }

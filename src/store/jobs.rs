@@ -2,10 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use sqlx::Row;
-use sqlx::sqlite::SqliteRow;
 
-use super::{Store, StoreError, StoreResult, now_micros, parse_json_opt, rfc3339};
+use super::backend::Affected;
+use super::{DbRow, Store, StoreError, StoreResult, now_micros, parse_json_opt, rfc3339};
 
 /// Life cycle of a job.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -101,7 +100,7 @@ pub struct JobRecord {
     pub finished_at: Option<String>,
 }
 
-fn row_to_job(r: &SqliteRow) -> StoreResult<JobRecord> {
+fn row_to_job(r: &DbRow) -> StoreResult<JobRecord> {
     let status: String = r.try_get("status")?;
     Ok(JobRecord {
         id: r.try_get("id")?,
@@ -129,7 +128,7 @@ impl Store {
         params: &Value,
     ) -> StoreResult<()> {
         let now = now_micros();
-        sqlx::query(
+        with_pool!(self, p => Affected::from(sqlx::query(
             "INSERT INTO jobs (id, kind, app, status, progress, message, params, created_at, updated_at) \
              VALUES ($1, $2, $3, 'queued', 0, '', $4, $5, $5)",
         )
@@ -138,21 +137,21 @@ impl Store {
         .bind(app)
         .bind(serde_json::to_string(params)?)
         .bind(now)
-        .execute(&self.pool)
-        .await?;
+        .execute(p)
+        .await?));
         Ok(())
     }
 
     /// Marks a queued job running.
     pub async fn set_job_running(&self, id: &str) -> StoreResult<()> {
         let now = now_micros();
-        sqlx::query(
+        with_pool!(self, p => Affected::from(sqlx::query(
             "UPDATE jobs SET status = 'running', started_at = $1, updated_at = $1 WHERE id = $2",
         )
         .bind(now)
         .bind(id)
-        .execute(&self.pool)
-        .await?;
+        .execute(p)
+        .await?));
         Ok(())
     }
 
@@ -163,15 +162,15 @@ impl Store {
         progress: f64,
         message: &str,
     ) -> StoreResult<()> {
-        sqlx::query(
+        with_pool!(self, p => Affected::from(sqlx::query(
             "UPDATE jobs SET progress = $1, message = $2, updated_at = $3 WHERE id = $4 AND status = 'running'",
         )
         .bind(progress)
         .bind(message)
         .bind(now_micros())
         .bind(id)
-        .execute(&self.pool)
-        .await?;
+        .execute(p)
+        .await?));
         Ok(())
     }
 
@@ -191,7 +190,7 @@ impl Store {
         } else {
             None
         };
-        sqlx::query(
+        with_pool!(self, p => Affected::from(sqlx::query(
             "UPDATE jobs SET status = $1, result = $2, error = $3, finished_at = $4, updated_at = $4, \
              progress = COALESCE($5, progress) WHERE id = $6 AND status IN ('queued', 'running')",
         )
@@ -201,21 +200,21 @@ impl Store {
         .bind(now)
         .bind(progress_done)
         .bind(id)
-        .execute(&self.pool)
-        .await?;
+        .execute(p)
+        .await?));
         Ok(())
     }
 
     /// One job, or NotFound.
     pub async fn get_job(&self, id: &str) -> StoreResult<JobRecord> {
-        let row = sqlx::query("SELECT * FROM jobs WHERE id = $1")
+        let row = with_pool!(self, p => sqlx::query("SELECT * FROM jobs WHERE id = $1")
             .bind(id)
-            .fetch_optional(&self.pool)
-            .await?
-            .ok_or_else(|| StoreError::NotFound {
-                what: "job",
-                id: id.into(),
-            })?;
+            .fetch_optional(p)
+            .await?.map(DbRow::from))
+        .ok_or_else(|| StoreError::NotFound {
+            what: "job",
+            id: id.into(),
+        })?;
         row_to_job(&row)
     }
 
@@ -226,38 +225,41 @@ impl Store {
         app: Option<&str>,
         limit: usize,
     ) -> StoreResult<Vec<JobRecord>> {
-        let rows = sqlx::query(
+        let rows = with_pool!(self, p => sqlx::query(
             "SELECT * FROM jobs WHERE ($1 IS NULL OR status = $1) AND ($2 IS NULL OR app = $2) \
              ORDER BY created_at DESC LIMIT $3",
         )
         .bind(status.map(JobStatus::as_str))
         .bind(app)
         .bind(limit.min(i64::MAX as usize) as i64)
-        .fetch_all(&self.pool)
-        .await?;
+        .fetch_all(p)
+        .await?.into_iter().map(DbRow::from).collect::<Vec<_>>());
         rows.iter().map(row_to_job).collect()
     }
 
     /// Marks every queued or running job `interrupted` (start-up after a crash, or
-    /// shutdown with jobs still running); returns how many.
+    /// shutdown with jobs still running); returns how many. Jobs queued for the
+    /// cluster's workers (rows in `cluster_tasks`) are left alone: no single node
+    /// owns them, so an API node's restart does not disturb them.
     pub async fn interrupt_unfinished_jobs(&self, reason: &str) -> StoreResult<u64> {
         let now = now_micros();
-        let done = sqlx::query(
+        let done = with_pool!(self, p => Affected::from(sqlx::query(
             "UPDATE jobs SET status = 'interrupted', error = $1, finished_at = $2, updated_at = $2 \
-             WHERE status IN ('queued', 'running')",
+             WHERE status IN ('queued', 'running') \
+             AND id NOT IN (SELECT job_id FROM cluster_tasks)",
         )
         .bind(reason)
         .bind(now)
-        .execute(&self.pool)
-        .await?;
+        .execute(p)
+        .await?));
         Ok(done.rows_affected())
     }
 
     /// Number of jobs per status (every status listed, zeros included).
     pub async fn job_counts(&self) -> StoreResult<Vec<(JobStatus, i64)>> {
-        let rows = sqlx::query("SELECT status, COUNT(*) AS n FROM jobs GROUP BY status")
-            .fetch_all(&self.pool)
-            .await?;
+        let rows = with_pool!(self, p => sqlx::query("SELECT status, COUNT(*) AS n FROM jobs GROUP BY status")
+            .fetch_all(p)
+            .await?.into_iter().map(DbRow::from).collect::<Vec<_>>());
         let mut counts: Vec<(JobStatus, i64)> = JobStatus::ALL.iter().map(|s| (*s, 0)).collect();
         for r in rows {
             let s: String = r.try_get("status")?;

@@ -17,6 +17,10 @@
 //! - `competency.rs` — atomic visibility of competency models:
 //!   [`Store::publish_competency_model`], [`Store::discard_competency_model`].
 //! - `jobs.rs` — background job rows ([`JobRecord`]), used by [`crate::jobs`].
+//! - `queue.rs` — the cluster's work queue ([`ClusterTask`]: claim with leases,
+//!   heartbeats, fenced exactly-once slot writes; issue 23).
+//! - `events.rs` — the cluster's event log ([`ClusterEvent`], `NOTIFY` on Postgres).
+//! - `backend.rs` — SQLite or Postgres behind the same API ([`Pool`], `with_pool!`).
 //!
 //! Connection: WAL journal, foreign keys on, a busy timeout, the database file and
 //! its directory created when missing; [`Store::migrate`] applies the migrations
@@ -24,8 +28,12 @@
 //! and portable SQL so a Postgres backend can follow. Missing rows are
 //! [`StoreError::NotFound`], which the API turns into a 404.
 
+#[macro_use]
+mod backend;
 mod competency;
+mod events;
 mod jobs;
+mod queue;
 mod records;
 mod run_items;
 mod runs;
@@ -35,11 +43,15 @@ use std::str::FromStr;
 use std::sync::atomic::{AtomicI64, Ordering};
 use std::time::Duration;
 
+use sqlx::postgres::{PgConnectOptions, PgPool};
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
 };
 
+pub(crate) use backend::DbRow;
+pub use events::{ClusterEvent, EVENTS_CHANNEL};
 pub use jobs::{JobRecord, JobStatus};
+pub use queue::{ClusterTask, TaskCounts};
 pub use records::{JsonRecord, NewRecord, RecordFilter, RecordKind};
 pub use run_items::RunItem;
 pub use runs::RunRecord;
@@ -76,10 +88,19 @@ pub enum StoreError {
 /// Result of store operations.
 pub type StoreResult<T> = Result<T, StoreError>;
 
-/// The repository: a SQLite connection pool. Cheap to clone.
+/// The repository: a SQLite or a Postgres connection pool. Cheap to clone.
 #[derive(Clone, Debug)]
 pub struct Store {
-    pool: SqlitePool,
+    pool: Pool,
+}
+
+/// The two backends' pools (see `backend.rs` for why an enum rather than sqlx `Any`).
+#[derive(Clone, Debug)]
+pub enum Pool {
+    /// The embedded default (`sqlite://…`).
+    Sqlite(SqlitePool),
+    /// The shared store of a cluster (`postgres://…`).
+    Postgres(PgPool),
 }
 
 impl Store {
@@ -93,12 +114,21 @@ impl Store {
         .await
     }
 
-    /// Connects to a SQLite URL (`sqlite://path/to/file.db`).
+    /// Connects to a SQLite URL (`sqlite://path/to/file.db`) or, for a URL starting
+    /// with `postgres://` / `postgresql://`, to Postgres (see `backend.rs`).
     pub async fn connect_url(
         url: &str,
         max_connections: u32,
         busy_timeout: Duration,
     ) -> StoreResult<Store> {
+        if backend::is_postgres_url(url) {
+            return backend::connect_postgres(
+                PgConnectOptions::from_str(url)?,
+                max_connections,
+                busy_timeout,
+            )
+            .await;
+        }
         let opts = SqliteConnectOptions::from_str(url)?
             .create_if_missing(true)
             .journal_mode(SqliteJournalMode::Wal)
@@ -115,29 +145,50 @@ impl Store {
             .acquire_timeout(busy_timeout.max(Duration::from_secs(5)))
             .connect_with(opts)
             .await?;
-        Ok(Store { pool })
+        Ok(Store {
+            pool: Pool::Sqlite(pool),
+        })
     }
 
-    /// Applies the embedded migrations (idempotent).
+    /// Applies the embedded migrations (idempotent): `migrations/` on SQLite,
+    /// `migrations/postgres/` on Postgres (sqlx takes an advisory lock there, so
+    /// nodes starting together migrate once).
     pub async fn migrate(&self) -> StoreResult<()> {
-        sqlx::migrate!("./migrations").run(&self.pool).await?;
+        match &self.pool {
+            Pool::Sqlite(p) => sqlx::migrate!("./migrations").run(p).await?,
+            Pool::Postgres(p) => sqlx::migrate!("./migrations/postgres").run(p).await?,
+        }
         Ok(())
     }
 
-    /// The pool, for queries this module does not offer yet.
+    /// The SQLite pool, for queries this module does not offer yet (tests). Panics
+    /// on a Postgres store: use [`Store::backend_pool`] where both can occur.
     pub fn pool(&self) -> &SqlitePool {
+        match &self.pool {
+            Pool::Sqlite(p) => p,
+            Pool::Postgres(_) => panic!("Store::pool() is SQLite-only; this store is Postgres"),
+        }
+    }
+
+    /// The backend's pool.
+    pub fn backend_pool(&self) -> &Pool {
         &self.pool
+    }
+
+    /// True on the Postgres backend.
+    pub fn is_postgres(&self) -> bool {
+        matches!(self.pool, Pool::Postgres(_))
     }
 
     /// Checks the database answers (readiness).
     pub async fn ping(&self) -> StoreResult<()> {
-        sqlx::query("SELECT 1").execute(&self.pool).await?;
+        with_pool!(self, p => sqlx::query("SELECT 1").execute(p).await.map(|_| ())?);
         Ok(())
     }
 
     /// Closes the pool (waits for connections in use to be returned).
     pub async fn close(&self) {
-        self.pool.close().await;
+        with_pool!(self, p => p.close().await);
     }
 }
 
@@ -199,9 +250,16 @@ fn parse_json_opt(s: Option<String>) -> StoreResult<Option<serde_json::Value>> {
 pub(crate) mod test_support {
     use super::*;
 
-    /// A migrated store in a fresh temp directory (kept alive by the returned guard).
+    /// A migrated store in a fresh temp directory (kept alive by the returned guard);
+    /// with `ALPACA_TEST_POSTGRES_URL` set (`scripts/pg-test.sh`), a fresh schema of
+    /// that Postgres database instead, so the same store tests run on both backends.
     pub async fn temp_store() -> (Store, tempfile::TempDir) {
         let dir = tempfile::tempdir().unwrap();
+        if let Some(url) = backend::test_postgres_url() {
+            let store = backend::temp_postgres_store(&url).await;
+            store.migrate().await.unwrap();
+            return (store, dir);
+        }
         let url = format!("sqlite://{}", dir.path().join("t.db").display());
         let store = Store::connect_url(&url, 2, Duration::from_secs(5))
             .await
@@ -264,6 +322,27 @@ mod tests {
     }
 
     #[test]
+    fn every_migration_has_a_postgres_copy() {
+        let names = |dir: &str| {
+            let mut v: Vec<String> =
+                std::fs::read_dir(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(dir))
+                    .unwrap()
+                    .filter_map(|e| e.ok())
+                    .filter(|e| e.path().is_file())
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.ends_with(".sql"))
+                    .collect();
+            v.sort();
+            v
+        };
+        assert_eq!(
+            names("migrations"),
+            names("migrations/postgres"),
+            "each migrations/*.sql needs its Postgres copy in migrations/postgres/ (BLOB -> BYTEA …)"
+        );
+    }
+
+    #[test]
     fn timestamps_strictly_increase() {
         let a = now_micros();
         let b = now_micros();
@@ -274,6 +353,11 @@ mod tests {
     async fn connection_has_wal_and_foreign_keys_and_migrations_are_idempotent() {
         let (store, _dir) = test_support::temp_store().await;
         store.migrate().await.unwrap();
+        store.ping().await.unwrap();
+        if store.is_postgres() {
+            // The pragmas below are SQLite's; Postgres enforces foreign keys always.
+            return;
+        }
         let mode: String = sqlx::query_scalar("PRAGMA journal_mode")
             .fetch_one(store.pool())
             .await

@@ -11,10 +11,9 @@
 
 use serde::Serialize;
 use serde_json::Value;
-use sqlx::Row;
-use sqlx::sqlite::SqliteRow;
 
-use super::{Store, StoreError, StoreResult, new_id, now_micros, rfc3339};
+use super::backend::Affected;
+use super::{DbRow, Store, StoreError, StoreResult, new_id, now_micros, rfc3339};
 
 /// Which table a record lives in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -172,7 +171,7 @@ impl<'a> RecordFilter<'a> {
     }
 }
 
-fn row_to_record(r: &SqliteRow) -> StoreResult<JsonRecord> {
+fn row_to_record(r: &DbRow) -> StoreResult<JsonRecord> {
     Ok(JsonRecord {
         id: r.try_get("id")?,
         app: r.try_get("app")?,
@@ -202,8 +201,9 @@ impl Store {
         kind: RecordKind,
         recs: &[NewRecord<'_>],
     ) -> StoreResult<Vec<String>> {
-        let mut tx = self.pool.begin().await?;
         let mut ids = Vec::with_capacity(recs.len());
+        with_pool!(self, p => {
+        let mut tx = p.begin().await?;
         for rec in recs {
             let id = rec.id.map(str::to_string).unwrap_or_else(new_id);
             let now = now_micros();
@@ -225,6 +225,7 @@ impl Store {
             ids.push(id);
         }
         tx.commit().await?;
+        });
         Ok(ids)
     }
 
@@ -237,7 +238,7 @@ impl Store {
         data: Option<&Value>,
     ) -> StoreResult<()> {
         let data = data.map(serde_json::to_string).transpose()?;
-        let done = sqlx::query(&format!(
+        let done = with_pool!(self, p => Affected::from(sqlx::query(&format!(
             "UPDATE {} SET status = COALESCE($1, status), data = COALESCE($2, data), updated_at = $3 WHERE id = $4",
             kind.table()
         ))
@@ -245,8 +246,8 @@ impl Store {
         .bind(data)
         .bind(now_micros())
         .bind(id)
-        .execute(&self.pool)
-        .await?;
+        .execute(p)
+        .await?));
         if done.rows_affected() == 0 {
             return Err(StoreError::NotFound {
                 what: kind.what(),
@@ -258,10 +259,10 @@ impl Store {
 
     /// One record, or NotFound.
     pub async fn get_record(&self, kind: RecordKind, id: &str) -> StoreResult<JsonRecord> {
-        let row = sqlx::query(&format!("SELECT * FROM {} WHERE id = $1", kind.table()))
+        let row = with_pool!(self, p => sqlx::query(&format!("SELECT * FROM {} WHERE id = $1", kind.table()))
             .bind(id)
-            .fetch_optional(&self.pool)
-            .await?
+            .fetch_optional(p)
+            .await?.map(DbRow::from))
             .ok_or_else(|| StoreError::NotFound {
                 what: kind.what(),
                 id: id.into(),
@@ -276,7 +277,7 @@ impl Store {
         filter: &RecordFilter<'_>,
         limit: usize,
     ) -> StoreResult<Vec<JsonRecord>> {
-        let rows = sqlx::query(&format!(
+        let rows = with_pool!(self, p => sqlx::query(&format!(
             "SELECT * FROM {} WHERE ($1 IS NULL OR app = $1) AND ($2 IS NULL OR model_id = $2) \
              AND ($3 IS NULL OR run_id = $3) AND ($4 IS NULL OR trajectory_id = $4) \
              AND ($5 IS NULL OR status = $5) ORDER BY created_at DESC LIMIT $6",
@@ -288,8 +289,8 @@ impl Store {
         .bind(filter.trajectory_id)
         .bind(filter.status)
         .bind(limit.min(i64::MAX as usize) as i64)
-        .fetch_all(&self.pool)
-        .await?;
+        .fetch_all(p)
+        .await?.into_iter().map(DbRow::from).collect::<Vec<_>>());
         rows.iter().map(row_to_record).collect()
     }
 
@@ -304,10 +305,10 @@ impl Store {
 
     /// Deletes a record (and, through foreign keys, what depends on it).
     pub async fn delete_record(&self, kind: RecordKind, id: &str) -> StoreResult<()> {
-        let done = sqlx::query(&format!("DELETE FROM {} WHERE id = $1", kind.table()))
+        let done = with_pool!(self, p => Affected::from(sqlx::query(&format!("DELETE FROM {} WHERE id = $1", kind.table()))
             .bind(id)
-            .execute(&self.pool)
-            .await?;
+            .execute(p)
+            .await?));
         if done.rows_affected() == 0 {
             return Err(StoreError::NotFound {
                 what: kind.what(),

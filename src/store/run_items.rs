@@ -4,10 +4,9 @@
 
 use serde::Serialize;
 use serde_json::Value;
-use sqlx::Row;
-use sqlx::sqlite::SqliteRow;
 
-use super::{Store, StoreError, StoreResult, now_micros, parse_json_opt, rfc3339};
+use super::backend::Affected;
+use super::{DbRow, Store, StoreError, StoreResult, now_micros, parse_json_opt, rfc3339};
 
 /// One stored run item.
 #[derive(Clone, Debug, Serialize)]
@@ -39,7 +38,7 @@ impl RunItem {
     }
 }
 
-fn row_to_item(r: &SqliteRow) -> StoreResult<RunItem> {
+fn row_to_item(r: &DbRow) -> StoreResult<RunItem> {
     Ok(RunItem {
         run_id: r.try_get("run_id")?,
         idx: r.try_get("idx")?,
@@ -65,7 +64,7 @@ impl Store {
         prediction: &Value,
     ) -> StoreResult<i64> {
         let now = now_micros();
-        sqlx::query(
+        with_pool!(self, p => Affected::from(sqlx::query(
             "INSERT INTO run_items (run_id, idx, condition, scenario, prediction, made_at) \
              VALUES ($1, $2, $3, $4, $5, $6)",
         )
@@ -75,8 +74,8 @@ impl Store {
         .bind(serde_json::to_string(scenario)?)
         .bind(serde_json::to_string(prediction)?)
         .bind(now)
-        .execute(&self.pool)
-        .await?;
+        .execute(p)
+        .await?));
         Ok(now)
     }
 
@@ -89,7 +88,7 @@ impl Store {
         actual: &Value,
     ) -> StoreResult<i64> {
         let now = now_micros();
-        let done = sqlx::query(
+        let done = with_pool!(self, p => Affected::from(sqlx::query(
             "UPDATE run_items SET trajectory_id = $1, actual = $2, completed_at = $3 \
              WHERE run_id = $4 AND idx = $5",
         )
@@ -98,8 +97,8 @@ impl Store {
         .bind(now)
         .bind(run_id)
         .bind(idx)
-        .execute(&self.pool)
-        .await?;
+        .execute(p)
+        .await?));
         if done.rows_affected() == 0 {
             return Err(StoreError::NotFound {
                 what: "run item",
@@ -111,10 +110,10 @@ impl Store {
 
     /// Every item of a run, in order.
     pub async fn list_run_items(&self, run_id: &str) -> StoreResult<Vec<RunItem>> {
-        let rows = sqlx::query("SELECT * FROM run_items WHERE run_id = $1 ORDER BY idx")
+        let rows = with_pool!(self, p => sqlx::query("SELECT * FROM run_items WHERE run_id = $1 ORDER BY idx")
             .bind(run_id)
-            .fetch_all(&self.pool)
-            .await?;
+            .fetch_all(p)
+            .await?.into_iter().map(DbRow::from).collect::<Vec<_>>());
         rows.iter().map(row_to_item).collect()
     }
 
@@ -127,15 +126,15 @@ impl Store {
         limit: usize,
     ) -> StoreResult<(Vec<RunItem>, bool)> {
         let limit = limit.clamp(1, 10_000);
-        let rows = sqlx::query(
+        let rows = with_pool!(self, p => sqlx::query(
             "SELECT * FROM run_items WHERE run_id = $1 AND ($2 IS NULL OR idx > $2) \
              ORDER BY idx LIMIT $3",
         )
         .bind(run_id)
         .bind(after)
         .bind((limit + 1) as i64)
-        .fetch_all(&self.pool)
-        .await?;
+        .fetch_all(p)
+        .await?.into_iter().map(DbRow::from).collect::<Vec<_>>());
         let more = rows.len() > limit;
         let items = rows
             .iter()
@@ -147,45 +146,45 @@ impl Store {
 
     /// Counts of a run's items: (predicted, completed).
     pub async fn count_run_items(&self, run_id: &str) -> StoreResult<(i64, i64)> {
-        let r = sqlx::query(
+        let r = with_pool!(self, p => DbRow::from(sqlx::query(
             "SELECT COUNT(*) AS n, COUNT(actual) AS done FROM run_items WHERE run_id = $1",
         )
         .bind(run_id)
-        .fetch_one(&self.pool)
-        .await?;
+        .fetch_one(p)
+        .await?));
         Ok((r.try_get("n")?, r.try_get("done")?))
     }
 
     /// Records the job that works on a run.
     pub async fn set_run_job(&self, run_id: &str, job_id: &str) -> StoreResult<()> {
-        sqlx::query("UPDATE runs SET job_id = $1 WHERE id = $2")
+        with_pool!(self, p => Affected::from(sqlx::query("UPDATE runs SET job_id = $1 WHERE id = $2")
             .bind(job_id)
             .bind(run_id)
-            .execute(&self.pool)
-            .await?;
+            .execute(p)
+            .await?));
         Ok(())
     }
 
     /// The job that last worked on a run, if any.
     pub async fn run_job(&self, run_id: &str) -> StoreResult<Option<String>> {
-        let r = sqlx::query("SELECT job_id FROM runs WHERE id = $1")
+        let r = with_pool!(self, p => sqlx::query("SELECT job_id FROM runs WHERE id = $1")
             .bind(run_id)
-            .fetch_optional(&self.pool)
-            .await?
-            .ok_or_else(|| StoreError::NotFound {
-                what: "run",
-                id: run_id.into(),
-            })?;
+            .fetch_optional(p)
+            .await?.map(DbRow::from))
+        .ok_or_else(|| StoreError::NotFound {
+            what: "run",
+            id: run_id.into(),
+        })?;
         Ok(r.try_get("job_id")?)
     }
 
     /// Deletes a run (and, by cascade, its items and trajectories): used when a run
     /// could not start, so none is left half-started.
     pub async fn delete_run(&self, run_id: &str) -> StoreResult<()> {
-        sqlx::query("DELETE FROM runs WHERE id = $1")
+        with_pool!(self, p => Affected::from(sqlx::query("DELETE FROM runs WHERE id = $1")
             .bind(run_id)
-            .execute(&self.pool)
-            .await?;
+            .execute(p)
+            .await?));
         Ok(())
     }
 }

@@ -3,10 +3,9 @@
 
 use serde::Serialize;
 use serde_json::Value;
-use sqlx::Row;
-use sqlx::sqlite::SqliteRow;
 
-use super::{Store, StoreError, StoreResult, new_id, now_micros, parse_json_opt, rfc3339};
+use super::backend::Affected;
+use super::{DbRow, Store, StoreError, StoreResult, new_id, now_micros, parse_json_opt, rfc3339};
 
 /// One stored run.
 #[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
@@ -31,7 +30,7 @@ pub struct RunRecord {
     pub updated_at: String,
 }
 
-fn row_to_run(r: &SqliteRow) -> StoreResult<RunRecord> {
+fn row_to_run(r: &DbRow) -> StoreResult<RunRecord> {
     Ok(RunRecord {
         id: r.try_get("id")?,
         app: r.try_get("app")?,
@@ -55,7 +54,7 @@ impl Store {
     ) -> StoreResult<String> {
         let id = new_id();
         let now = now_micros();
-        sqlx::query(
+        with_pool!(self, p => Affected::from(sqlx::query(
             "INSERT INTO runs (id, app, mode, status, params, result, created_at, updated_at) \
              VALUES ($1, $2, $3, $4, $5, NULL, $6, $6)",
         )
@@ -65,8 +64,8 @@ impl Store {
         .bind(status)
         .bind(serde_json::to_string(params)?)
         .bind(now)
-        .execute(&self.pool)
-        .await?;
+        .execute(p)
+        .await?));
         Ok(id)
     }
 
@@ -78,15 +77,15 @@ impl Store {
         result: Option<&Value>,
     ) -> StoreResult<()> {
         let result = result.map(serde_json::to_string).transpose()?;
-        let done = sqlx::query(
+        let done = with_pool!(self, p => Affected::from(sqlx::query(
             "UPDATE runs SET status = $1, result = COALESCE($2, result), updated_at = $3 WHERE id = $4",
         )
         .bind(status)
         .bind(result)
         .bind(now_micros())
         .bind(id)
-        .execute(&self.pool)
-        .await?;
+        .execute(p)
+        .await?));
         if done.rows_affected() == 0 {
             return Err(StoreError::NotFound {
                 what: "run",
@@ -98,26 +97,26 @@ impl Store {
 
     /// One run, or NotFound.
     pub async fn get_run(&self, id: &str) -> StoreResult<RunRecord> {
-        let row = sqlx::query("SELECT * FROM runs WHERE id = $1")
+        let row = with_pool!(self, p => sqlx::query("SELECT * FROM runs WHERE id = $1")
             .bind(id)
-            .fetch_optional(&self.pool)
-            .await?
-            .ok_or_else(|| StoreError::NotFound {
-                what: "run",
-                id: id.into(),
-            })?;
+            .fetch_optional(p)
+            .await?.map(DbRow::from))
+        .ok_or_else(|| StoreError::NotFound {
+            what: "run",
+            id: id.into(),
+        })?;
         row_to_run(&row)
     }
 
     /// The `limit` most recent runs, newest first (`app` filters when given).
     pub async fn list_runs(&self, app: Option<&str>, limit: usize) -> StoreResult<Vec<RunRecord>> {
-        let rows = sqlx::query(
+        let rows = with_pool!(self, p => sqlx::query(
             "SELECT * FROM runs WHERE ($1 IS NULL OR app = $1) ORDER BY created_at DESC LIMIT $2",
         )
         .bind(app)
         .bind(limit.min(i64::MAX as usize) as i64)
-        .fetch_all(&self.pool)
-        .await?;
+        .fetch_all(p)
+        .await?.into_iter().map(DbRow::from).collect::<Vec<_>>());
         rows.iter().map(row_to_run).collect()
     }
 }
@@ -152,11 +151,11 @@ mod tests {
             Err(StoreError::NotFound { .. })
         ));
         // Deleting the run cascades to its trajectories.
-        sqlx::query("DELETE FROM runs WHERE id = $1")
+        with_pool!(store, p => sqlx::query("DELETE FROM runs WHERE id = $1")
             .bind(&id)
-            .execute(store.pool())
+            .execute(p)
             .await
-            .unwrap();
+            .unwrap());
         assert_eq!(store.count_trajectories("toy").await.unwrap(), 0);
     }
 }

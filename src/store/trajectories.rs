@@ -2,10 +2,8 @@
 //! payload (`Trajectory::payload_bytes`).
 
 use serde::Serialize;
-use sqlx::Row;
-use sqlx::sqlite::SqliteRow;
 
-use super::{Store, StoreError, StoreResult, new_id, now_micros, rfc3339};
+use super::{DbRow, Store, StoreError, StoreResult, new_id, now_micros, rfc3339};
 use crate::traj::{Outcome, Scenario, Trajectory};
 
 /// A trajectory without its matrices (for listings).
@@ -70,7 +68,35 @@ impl TrajectoryCursor {
 
 const FULL_COLUMNS: &str = "id, run_id, app, policy, scenario, outcome, payload";
 
-fn row_to_trajectory(row: &SqliteRow) -> StoreResult<Trajectory> {
+/// Inserts one trajectory through `$conn` (a pool or a transaction, either
+/// backend) and evaluates to its id (`?` on errors).
+macro_rules! insert_one {
+    ($conn:expr, $t:expr, $run_id:expr) => {{
+        let t: &Trajectory = $t;
+        let id = t.id.clone().unwrap_or_else(new_id);
+        sqlx::query(
+            "INSERT INTO trajectories (id, run_id, app, policy, seed, stochastic, success, steps, \
+             scenario, outcome, payload, created_at) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12)",
+        )
+        .bind(&id)
+        .bind($run_id)
+        .bind(&t.app)
+        .bind(&t.policy)
+        .bind(t.scenario.seed as i64)
+        .bind(t.scenario.stochastic)
+        .bind(t.outcome.success)
+        .bind(t.outcome.steps as i64)
+        .bind(serde_json::to_string(&t.scenario)?)
+        .bind(serde_json::to_string(&t.outcome)?)
+        .bind(t.payload_bytes())
+        .bind(now_micros())
+        .execute($conn)
+        .await?;
+        id
+    }};
+}
+
+fn row_to_trajectory(row: &DbRow) -> StoreResult<Trajectory> {
     let id: String = row.try_get("id")?;
     let scenario: Scenario = serde_json::from_str(&row.try_get::<String, _>("scenario")?)?;
     let outcome: Outcome = serde_json::from_str(&row.try_get::<String, _>("outcome")?)?;
@@ -93,8 +119,7 @@ impl Store {
         t: &Trajectory,
         run_id: Option<&str>,
     ) -> StoreResult<String> {
-        let mut conn = self.pool.acquire().await?;
-        insert_one(&mut conn, t, run_id).await
+        with_pool!(self, p => Ok(insert_one!(p, t, run_id)))
     }
 
     /// Stores many trajectories in one transaction (all or none); ids in order.
@@ -104,23 +129,25 @@ impl Store {
         ts: &[Trajectory],
         run_id: Option<&str>,
     ) -> StoreResult<Vec<String>> {
-        let mut tx = self.pool.begin().await?;
-        let mut ids = Vec::with_capacity(ts.len());
-        for t in ts {
-            ids.push(insert_one(&mut tx, t, run_id).await?);
-        }
-        tx.commit().await?;
-        Ok(ids)
+        with_pool!(self, p => {
+            let mut tx = p.begin().await?;
+            let mut ids = Vec::with_capacity(ts.len());
+            for t in ts {
+                ids.push(insert_one!(&mut *tx, t, run_id));
+            }
+            tx.commit().await?;
+            Ok(ids)
+        })
     }
 
     /// One trajectory, or [`StoreError::NotFound`].
     pub async fn get_trajectory(&self, id: &str) -> StoreResult<Trajectory> {
-        let row = sqlx::query(&format!(
+        let row = with_pool!(self, p => sqlx::query(&format!(
             "SELECT {FULL_COLUMNS} FROM trajectories WHERE id = $1"
         ))
         .bind(id)
-        .fetch_optional(&self.pool)
-        .await?
+        .fetch_optional(p)
+        .await?.map(DbRow::from))
         .ok_or_else(|| StoreError::NotFound {
             what: "trajectory",
             id: id.into(),
@@ -130,10 +157,11 @@ impl Store {
 
     /// The run a trajectory belongs to (`None` when it has none), or NotFound.
     pub async fn trajectory_run_id(&self, id: &str) -> StoreResult<Option<String>> {
-        let row = sqlx::query("SELECT run_id FROM trajectories WHERE id = $1")
+        let row =
+            with_pool!(self, p => sqlx::query("SELECT run_id FROM trajectories WHERE id = $1")
             .bind(id)
-            .fetch_optional(&self.pool)
-            .await?
+            .fetch_optional(p)
+            .await?.map(DbRow::from))
             .ok_or_else(|| StoreError::NotFound {
                 what: "trajectory",
                 id: id.into(),
@@ -143,25 +171,25 @@ impl Store {
 
     /// The `limit` most recent trajectories of an application, oldest first.
     pub async fn list_trajectories(&self, app: &str, limit: usize) -> StoreResult<Vec<Trajectory>> {
-        let rows = sqlx::query(&format!(
+        let rows = with_pool!(self, p => sqlx::query(&format!(
             "SELECT {FULL_COLUMNS} FROM (SELECT * FROM trajectories WHERE app = $1 \
              ORDER BY created_at DESC LIMIT $2) AS recent ORDER BY created_at ASC"
         ))
         .bind(app)
         .bind(limit.min(i64::MAX as usize) as i64)
-        .fetch_all(&self.pool)
-        .await?;
+        .fetch_all(p)
+        .await?.into_iter().map(DbRow::from).collect::<Vec<_>>());
         rows.iter().map(row_to_trajectory).collect()
     }
 
     /// All trajectories of a run, in insertion order.
     pub async fn list_run_trajectories(&self, run_id: &str) -> StoreResult<Vec<Trajectory>> {
-        let rows = sqlx::query(&format!(
+        let rows = with_pool!(self, p => sqlx::query(&format!(
             "SELECT {FULL_COLUMNS} FROM trajectories WHERE run_id = $1 ORDER BY created_at ASC"
         ))
         .bind(run_id)
-        .fetch_all(&self.pool)
-        .await?;
+        .fetch_all(p)
+        .await?.into_iter().map(DbRow::from).collect::<Vec<_>>());
         rows.iter().map(row_to_trajectory).collect()
     }
 
@@ -173,7 +201,7 @@ impl Store {
         run_id: Option<&str>,
         limit: usize,
     ) -> StoreResult<Vec<TrajectorySummary>> {
-        let rows = sqlx::query(
+        let rows = with_pool!(self, p => sqlx::query(
             "SELECT id, run_id, app, policy, seed, outcome, created_at FROM trajectories \
              WHERE ($1 IS NULL OR app = $1) AND ($2 IS NULL OR run_id = $2) \
              ORDER BY created_at DESC LIMIT $3",
@@ -181,8 +209,8 @@ impl Store {
         .bind(app)
         .bind(run_id)
         .bind(limit.min(i64::MAX as usize) as i64)
-        .fetch_all(&self.pool)
-        .await?;
+        .fetch_all(p)
+        .await?.into_iter().map(DbRow::from).collect::<Vec<_>>());
         rows.iter()
             .map(|r| {
                 Ok(TrajectorySummary {
@@ -207,7 +235,7 @@ impl Store {
         limit: usize,
     ) -> StoreResult<(Vec<TrajectorySummary>, Option<TrajectoryCursor>)> {
         let limit = limit.clamp(1, 10_000);
-        let rows = sqlx::query(
+        let rows = with_pool!(self, p => sqlx::query(
             "SELECT id, run_id, app, policy, seed, outcome, created_at FROM trajectories \
              WHERE ($1 IS NULL OR app = $1) AND ($2 IS NULL OR policy = $2) \
              AND ($3 IS NULL OR success = $3) \
@@ -220,8 +248,8 @@ impl Store {
         .bind(after.map(|c| c.created_at))
         .bind(after.map(|c| c.id.as_str()))
         .bind((limit + 1) as i64)
-        .fetch_all(&self.pool)
-        .await?;
+        .fetch_all(p)
+        .await?.into_iter().map(DbRow::from).collect::<Vec<_>>());
         let mut items = Vec::with_capacity(rows.len().min(limit));
         let mut last = None;
         for r in rows.iter().take(limit) {
@@ -248,39 +276,12 @@ impl Store {
     /// Number of stored trajectories of an application.
     pub async fn count_trajectories(&self, app: &str) -> StoreResult<i64> {
         Ok(
-            sqlx::query_scalar("SELECT COUNT(*) FROM trajectories WHERE app = $1")
+            with_pool!(self, p => sqlx::query_scalar("SELECT COUNT(*) FROM trajectories WHERE app = $1")
                 .bind(app)
-                .fetch_one(&self.pool)
-                .await?,
+                .fetch_one(p)
+                .await?),
         )
     }
-}
-
-async fn insert_one(
-    conn: &mut sqlx::SqliteConnection,
-    t: &Trajectory,
-    run_id: Option<&str>,
-) -> StoreResult<String> {
-    let id = t.id.clone().unwrap_or_else(new_id);
-    sqlx::query(
-        "INSERT INTO trajectories (id, run_id, app, policy, seed, stochastic, success, steps, \
-         scenario, outcome, payload, created_at) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12)",
-    )
-    .bind(&id)
-    .bind(run_id)
-    .bind(&t.app)
-    .bind(&t.policy)
-    .bind(t.scenario.seed as i64)
-    .bind(t.scenario.stochastic)
-    .bind(t.outcome.success)
-    .bind(t.outcome.steps as i64)
-    .bind(serde_json::to_string(&t.scenario)?)
-    .bind(serde_json::to_string(&t.outcome)?)
-    .bind(t.payload_bytes())
-    .bind(now_micros())
-    .execute(&mut *conn)
-    .await?;
-    Ok(id)
 }
 
 #[cfg(test)]

@@ -1,0 +1,218 @@
+//! The queued path against the in-process one, and a dead worker's chunk taken
+//! over — on the test store (SQLite, or Postgres under `scripts/pg-test.sh`).
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use serde_json::{Value, json};
+
+use super::*;
+use crate::service::runs::{Offline, RunRequest, RunSink};
+use crate::store::test_support::temp_store;
+
+struct Quiet;
+impl RunSink for Quiet {
+    fn progress(&self, _: f64, _: &str) {}
+    fn cancelled(&self) -> bool {
+        false
+    }
+}
+
+fn opts(owner: &str) -> WorkerOptions {
+    WorkerOptions {
+        owner: owner.into(),
+        kinds: vec![KIND_VV_RUN.into()],
+        concurrency: 2,
+        lease: Duration::from_secs(30),
+        heartbeat: Duration::from_secs(1),
+        poll: Duration::from_millis(20),
+        exit_when_idle: true,
+    }
+}
+
+fn request(episodes: i64) -> RunRequest {
+    serde_json::from_value(json!({
+        "app": "pusher", "mode": "range", "episodes": episodes, "seed": 11,
+        "assess": {"samples": 2, "forecaster": "simulator"}, "baseline": true
+    }))
+    .unwrap()
+}
+
+/// Items without their timestamps, by index.
+fn comparable(items: &[RunItem]) -> Vec<(i64, Value, Value)> {
+    items
+        .iter()
+        .map(|i| {
+            let mut p = i.prediction.clone();
+            p.as_object_mut().map(|o| o.remove("made_at"));
+            (i.idx, p, i.actual.clone().unwrap_or(Value::Null))
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_queued_run_equals_the_in_process_run_slot_for_slot() {
+    let (store, _dir) = temp_store().await;
+    let models = Arc::new(ModelRegistry::new("models"));
+    let hub = StreamHub::new(64);
+    let plan = request(7).plan(&store, &models).await.unwrap();
+
+    let (s2, h2, m2, p2) = (store.clone(), hub.clone(), models.clone(), plan.clone());
+    let (inline_id, _) = tokio::task::spawn_blocking(move || {
+        let rt = tokio::runtime::Handle::current();
+        runs::run_inline(
+            &Offline {
+                store: &s2,
+                hub: &h2,
+                models: &m2,
+            },
+            &rt,
+            p2,
+            &Quiet,
+        )
+    })
+    .await
+    .unwrap()
+    .unwrap();
+
+    // Chunks of 3: 3 + 3 + 1 slots, two chunks at once.
+    let (run_id, job) = submit_run(&store, &plan, 3).await.unwrap();
+    let deps = WorkerDeps {
+        store: store.clone(),
+        hub,
+        models,
+    };
+    let (_tx, rx) = watch::channel(false);
+    let stats = run_worker(deps, opts("w1"), rx).await.unwrap();
+    assert_eq!((stats.chunks, stats.slots, stats.lost), (3, 7, 0));
+    assert_eq!(store.get_run(&run_id).await.unwrap().status, "succeeded");
+    assert_eq!(
+        store.get_job(&job).await.unwrap().status,
+        JobStatus::Succeeded
+    );
+
+    let a = store.list_run_items(&inline_id).await.unwrap();
+    let b = store.list_run_items(&run_id).await.unwrap();
+    assert_eq!(b.len(), 7);
+    let (mut ca, mut cb) = (comparable(&a), comparable(&b));
+    // Trajectory ids differ by design (deterministic ones on the queued path).
+    for c in ca.iter_mut().chain(cb.iter_mut()) {
+        c.2.as_object_mut()
+            .and_then(|o| o.get_mut("baseline"))
+            .and_then(|bl| bl.as_object_mut())
+            .map(|bl| bl.remove("trajectory_id"));
+    }
+    assert_eq!(ca, cb);
+    // Seven agent and seven baseline trajectories, under their slot ids.
+    let trajs = store.list_run_trajectories(&run_id).await.unwrap();
+    assert_eq!(trajs.len(), 14);
+    assert_eq!(
+        b[4].trajectory_id.as_deref(),
+        Some(slot_trajectory_id(&run_id, 4, false).as_str())
+    );
+    let report = store.get_run(&run_id).await.unwrap().result.unwrap();
+    assert_eq!(report["done"], 7);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dead_workers_chunk_is_claimed_again_and_nothing_is_written_twice() {
+    let (store, _dir) = temp_store().await;
+    let models = Arc::new(ModelRegistry::new("models"));
+    let hub = StreamHub::new(64);
+    let mut req = request(6);
+    req.baseline = false;
+    let plan = request_plan(&store, &models, req).await;
+    let (run_id, job) = submit_run(&store, &plan, 3).await.unwrap();
+    let deps = WorkerDeps {
+        store: store.clone(),
+        hub,
+        models: models.clone(),
+    };
+    // A "dead" worker: claims the first chunk, writes one slot of it and stops
+    // (no heartbeat) with a lease that has run out.
+    let ghost = store
+        .claim_task("ghost", &[KIND_VV_RUN.to_string()], 30_000_000)
+        .await
+        .unwrap()
+        .unwrap();
+    let one = ClusterTask {
+        hi: ghost.lo + 1,
+        ..ghost.clone()
+    };
+    let (d2, p2) = (deps.clone(), plan.clone());
+    let n = tokio::task::spawn_blocking(move || {
+        let rt = tokio::runtime::Handle::current();
+        execute_chunk(
+            &d2.store,
+            &d2.models,
+            &rt,
+            &p2,
+            &one,
+            "ghost",
+            1,
+            &AtomicBool::new(false),
+            &|_, _, _| {},
+        )
+    })
+    .await
+    .unwrap();
+    assert!(matches!(n, Ok(1)), "{n:?}");
+    // Its lease (renewed for 1 µs by the write) is over: the next worker takes over.
+    tokio::time::sleep(Duration::from_millis(5)).await;
+    let (_tx, rx) = watch::channel(false);
+    let stats = run_worker(deps, opts("w2"), rx).await.unwrap();
+    assert_eq!((stats.chunks, stats.slots), (2, 5), "{stats:?}");
+    assert_eq!(store.task_counts(&job).await.unwrap().reclaims, 1);
+    assert_eq!(store.get_run(&run_id).await.unwrap().status, "succeeded");
+    let items = store.list_run_items(&run_id).await.unwrap();
+    assert_eq!(items.len(), 6);
+    assert!(items.iter().all(|i| i.actual.is_some()));
+    assert_eq!(store.list_run_trajectories(&run_id).await.unwrap().len(), 6);
+    // The ghost, lease lost, can write nothing more.
+    let late = store
+        .complete_run_slot_fenced(&ghost.id, "ghost", 1, &run_id, 1, &[], None, &json!({}))
+        .await
+        .unwrap();
+    assert!(late.is_none());
+}
+
+async fn request_plan(store: &Store, models: &Arc<ModelRegistry>, req: RunRequest) -> RunPlan {
+    req.plan(store, models).await.unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_workers_events_reach_the_api_nodes_hub_through_the_log() {
+    let (store, _dir) = temp_store().await;
+    let api_hub = StreamHub::new(16);
+    let mut rx = api_hub.subscribe("runs/r1");
+    let (tx, shutdown) = watch::channel(false);
+    let relay = tokio::spawn(events::relay(
+        store.clone(),
+        api_hub.clone(),
+        Duration::from_millis(20),
+        shutdown,
+    ));
+    // Give the relay its starting point (and LISTEN) before the worker writes.
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    // The "worker": its own hub, nobody subscribed there.
+    let worker = WorkerDeps {
+        store: store.clone(),
+        hub: StreamHub::new(16),
+        models: Arc::new(ModelRegistry::new("models")),
+    };
+    worker
+        .publish("w9", "runs/r1", "trajectory", json!({"idx": 3}))
+        .await;
+    let ev = tokio::time::timeout(Duration::from_secs(5), rx.recv())
+        .await
+        .expect("relayed within 5 s")
+        .unwrap();
+    assert_eq!(ev.kind, "trajectory");
+    let msg: Value = serde_json::from_slice(&ev.text).unwrap();
+    assert_eq!(
+        (msg["topic"].as_str(), msg["data"]["idx"].as_i64()),
+        (Some("runs/r1"), Some(3))
+    );
+    tx.send(true).unwrap();
+    assert_eq!(relay.await.unwrap(), 1);
+}
