@@ -208,3 +208,43 @@ impl TrainingSlots {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_version_installed_by_another_node_replaces_the_cached_model() {
+        let dir = tempfile::tempdir().unwrap();
+        let app_dir = dir.path().join("pusher");
+        std::fs::create_dir_all(&app_dir).unwrap();
+        for f in ["pwm-stochastic.json", "pwm-stochastic.safetensors"] {
+            std::fs::copy(Path::new("models/pusher").join(f), app_dir.join(f)).unwrap();
+        }
+        let app = crate::app::get("pusher").unwrap();
+        let node_b = ModelRegistry::new(dir.path());
+        let a = node_b.forecaster(app.clone(), true).unwrap();
+        let again = node_b.forecaster(app.clone(), true).unwrap();
+        assert!(
+            Arc::ptr_eq(&a, &again),
+            "cached while the files are unchanged"
+        );
+        // "Node A" installs: the served metadata file is replaced (temp + rename).
+        let json = app_dir.join("pwm-stochastic.json");
+        let tmp = app_dir.join("pwm-stochastic.installing");
+        std::fs::copy(&json, &tmp).unwrap();
+        let later = std::time::SystemTime::now() + std::time::Duration::from_secs(5);
+        std::fs::File::options()
+            .write(true)
+            .open(&tmp)
+            .unwrap()
+            .set_modified(later)
+            .unwrap();
+        std::fs::rename(&tmp, &json).unwrap();
+        let after = node_b.forecaster(app, true).unwrap();
+        assert!(
+            !Arc::ptr_eq(&a, &after),
+            "reloaded after another node's install"
+        );
+    }
+}

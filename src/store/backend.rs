@@ -154,7 +154,11 @@ pub async fn temp_postgres_store(url: &str) -> Store {
     )
     .await
     .unwrap();
-    with_pool!(admin, p => sqlx::query(&format!("CREATE SCHEMA {schema}")).execute(p).await.unwrap());
+    with_pool!(admin, p => sqlx::query(&format!("CREATE SCHEMA {schema}"))
+        .execute(p)
+        .await
+        .unwrap()
+        .rows_affected());
     admin.close().await;
     let opts = PgConnectOptions::from_str(url)
         .unwrap()

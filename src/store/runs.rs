@@ -155,7 +155,8 @@ mod tests {
             .bind(&id)
             .execute(p)
             .await
-            .unwrap());
+            .unwrap()
+            .rows_affected());
         assert_eq!(store.count_trajectories("toy").await.unwrap(), 0);
     }
 }
