@@ -15,14 +15,18 @@ TARGET_DIR := $(or $(CARGO_TARGET_DIR),target)
 
 ## run: set up, build in release, migrate the embedded SQLite DB and serve HTTPS on 127.0.0.1:8443
 run: setup
-	$(CARGO) build --release --locked --bin alpaca
+	$(CARGO) build --release --locked --bins
 	$(TARGET_DIR)/release/alpaca serve
 
 ## test: set up and run the whole test suite (release profile, shared with `make run`)
+# `cargo test --all-targets` has just built both binaries (with the dev-dependencies'
+# features unified in, as integration tests need): the browser and contract tests use
+# those (BINS_BUILT=1) instead of a `cargo build --bins`, which without those features
+# would compile the crate once more for nothing.
 test: setup
 	$(CARGO) test --release --locked --all-targets
-	$(MAKE) test-ui
-	$(MAKE) test-pg
+	$(MAKE) test-ui BINS_BUILT=1
+	$(MAKE) test-contract BINS_BUILT=1
 
 ## test-pg: the store and cluster tests on a throwaway Postgres (initdb in a temp dir, random port; issue 23)
 .PHONY: test-pg
@@ -32,8 +36,16 @@ test-pg: setup
 ## test-ui: the dashboard's browser tests (headless Chromium via Playwright against a real server; < 1 min)
 .PHONY: test-ui
 test-ui: setup
-	$(CARGO) build --release --locked --bin alpaca
+	$(if $(BINS_BUILT),,$(CARGO) build --release --locked --bins)
 	scripts/test-ui.sh
+
+## test-contract: the API contract against a real server — schemathesis on /api/v1/openapi.json
+## (scripts/contract.sh, every check, 0 failures) and the curl scripts (scripts/api/run-all.sh); a few minutes
+.PHONY: test-contract
+test-contract: setup
+	$(if $(BINS_BUILT),,$(CARGO) build --release --locked --bins)
+	scripts/contract.sh
+	scripts/api/run-all.sh
 
 ## ci: what .ci/run runs — the layering check, formatting, clippy with warnings as errors, then the tests
 ci: check test

@@ -25,12 +25,15 @@ pub fn router() -> OpenApiRouter<AppState> {
 #[serde(deny_unknown_fields)]
 pub struct SelfTestRequest {
     /// Number of steps (1–10000); progress is reported after each.
+    #[schema(minimum = 1, maximum = 10000)]
     pub steps: u32,
     /// Milliseconds each step sleeps (0–10000).
     #[serde(default)]
+    #[schema(maximum = 10000)]
     pub step_ms: u64,
-    /// Fail deliberately after this many steps (to see a `failed` job).
+    /// Fail deliberately after this many steps (to see a `failed` job; 0–10000).
     #[serde(default)]
+    #[schema(maximum = 10000)]
     pub fail_after: Option<u32>,
 }
 
@@ -84,6 +87,12 @@ async fn start_self_test(
     if req.step_ms > 10_000 {
         return Err(ApiError::invalid_field("step_ms", "must be at most 10000"));
     }
+    if req.fail_after.is_some_and(|f| f > 10_000) {
+        return Err(ApiError::invalid_field(
+            "fail_after",
+            "must be at most 10000",
+        ));
+    }
     let params = serde_json::json!({"steps": req.steps, "step_ms": req.step_ms, "fail_after": req.fail_after});
     let (steps, step_ms, fail_after) = (req.steps, req.step_ms, req.fail_after);
     let id = state
@@ -116,6 +125,7 @@ pub struct JobQuery {
     /// Only jobs of this application.
     pub app: Option<String>,
     /// At most this many (default 50, at most 1000).
+    #[param(minimum = 1, maximum = 1000)]
     pub limit: Option<usize>,
 }
 

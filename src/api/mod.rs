@@ -52,8 +52,10 @@ pub mod apps;
 pub mod assessments;
 pub mod auth;
 pub mod body;
+pub mod competency_examples;
 pub mod competency_models;
 pub mod conditions;
+pub mod contract;
 pub mod episodes;
 pub mod error;
 pub mod forecasts;
@@ -61,12 +63,16 @@ pub mod health;
 pub mod jobs;
 pub mod json;
 pub mod live;
+pub mod live_history;
 pub mod metrics;
 pub mod openapi;
 pub mod runs;
+pub mod schemas;
+pub mod strategies;
 pub mod stream;
 pub mod tls;
 pub mod trajectories;
+pub mod trajectory_replay;
 pub mod ui;
 pub mod world_models;
 
@@ -154,8 +160,12 @@ pub fn v1_router() -> OpenApiRouter<AppState> {
         .merge(trajectories::router())
         .merge(assessments::router())
         .merge(live::router())
+        .merge(live_history::router())
+        .merge(competency_examples::router())
+        .merge(trajectory_replay::router())
         .merge(world_models::router())
         .merge(runs::router())
+        .merge(strategies::router())
 }
 
 /// The whole application: routes, fallbacks, middleware, state.

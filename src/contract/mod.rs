@@ -170,6 +170,38 @@ pub trait Simulator: Send {
     fn reset(&mut self, scenario: &Scenario) -> Result<Observation, AppError>;
     /// Applies one action (clamped to the action bounds) for one control period.
     fn step(&mut self, action: &[f32]) -> StepResult;
+    /// Injects an external disturbance into the running episode, felt from the next
+    /// [`Simulator::step`] on (ET-GOA's detection tests: a push of the Pusher's ball,
+    /// a gust that changes the UAV's velocity). Default: not supported.
+    fn disturb(&mut self, _d: &Disturbance) -> Result<(), AppError> {
+        Err(AppError::InvalidField {
+            field: "disturbance".into(),
+            message: "this simulator does not take disturbances".into(),
+        })
+    }
+}
+
+/// An external disturbance: a sudden velocity change of the application's
+/// disturbable body (the Pusher's ball; the UAV's airframe, as a gust would give it).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Disturbance {
+    /// Velocity change in world axes (m/s): `[dvx, dvy]` for the Pusher's ball,
+    /// `[dvx, dvy, dvz]` for the UAV.
+    pub delta_v: Vec<f32>,
+}
+
+impl Disturbance {
+    /// The velocity change as `n` finite components, or a field error.
+    pub fn components(&self, n: usize) -> Result<&[f32], AppError> {
+        if self.delta_v.len() != n || self.delta_v.iter().any(|v| !v.is_finite()) {
+            return Err(AppError::InvalidField {
+                field: "disturbance.delta_v".into(),
+                message: format!("needs {n} finite components, got {:?}", self.delta_v),
+            });
+        }
+        Ok(&self.delta_v)
+    }
 }
 
 /// A policy acting on observations.
@@ -218,18 +250,28 @@ pub trait Application: Send + Sync {
     fn simulator(&self) -> Box<dyn Simulator>;
     /// A fresh agent: `agent` (the trained default) or `random`.
     fn agent(&self, policy: &str) -> Result<Box<dyn Agent>, AppError>;
-    /// The agent as a batched policy for world-model forecasting, when it has one.
-    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
-        None
-    }
     /// Geometric elements and observables at mission start (experience features).
     fn scene(&self, scenario: &Scenario) -> Scene;
     /// The outcomes an assessment can be asked about.
     fn outcome_metrics(&self) -> Vec<OutcomeMetric>;
+    /// The speed (m/s) a finished trajectory is judged on for the `min_speed`
+    /// expectation (the V&V harness's `expectation_met.min_speed`): by default its
+    /// outcome metric `min_speed`, if it has one.
+    fn expectation_speed(&self, t: &Trajectory) -> Option<f64> {
+        t.outcome.metrics.get("min_speed").copied()
+    }
     /// Outcome of a (possibly predicted) state sequence, from states and tasks alone.
     fn evaluate(&self, scenario: &Scenario, states: &[Vec<f32>], tasks: &[Vec<f32>]) -> Outcome;
     /// An SVG picture of a trajectory.
     fn render_svg(&self, trajectory: &Trajectory) -> String;
+    /// The picture of a trajectory replayed up to control step `step` (the agent
+    /// where it was at `step`, the path so far). Default: [`Application::render_svg`]
+    /// of the trajectory cut at `step` ([`crate::traj::Trajectory::upto`]); an
+    /// application whose picture scales to the path overrides it to keep the whole
+    /// episode's frame.
+    fn render_svg_at(&self, trajectory: &Trajectory, step: usize) -> String {
+        self.render_svg(&trajectory.upto(step))
+    }
     /// A coarse behaviour label of a trajectory (e.g. the Pusher's contact pattern:
     /// `push`, `tap`, `wall bounce`), used by `simulate --summary`. Default: none.
     fn behaviour(&self, _trajectory: &Trajectory) -> Option<String> {
@@ -251,6 +293,15 @@ pub trait Application: Send + Sync {
     fn symmetry_candidates(&self) -> Vec<SymmetryCandidate> {
         Vec::new()
     }
+    /// Dimensions the symmetry discriminator reads relative to the trajectory's
+    /// start (`strategy::symmetry`): `(state dimension, task dimensions along the
+    /// same axis)` for each axis along which the application's world has no
+    /// structure of its own, so that an absolute position there only says where
+    /// the episode started (a scenario distribution), not how it behaved.
+    /// Default: none (every value absolute).
+    fn symmetry_relative_dims(&self) -> Vec<(usize, Vec<usize>)> {
+        Vec::new()
+    }
     /// `trajectory` under the candidate `name` (states, tasks, actions and the
     /// events that name oriented objects, all transformed consistently); `u` in
     /// [0, 1) picks the amount of a continuous transformation (a translation's
@@ -266,6 +317,19 @@ pub trait Application: Send + Sync {
             format!("`{}` offers no transformation `{name}`", self.spec().app),
         ))
     }
+}
+
+/// The parts of an application that run on libtorch: its agent as a batched tensor
+/// policy (closed-loop world-model forecasting) and the training of that agent.
+/// They are kept off [`Application`] on purpose: code that only simulates, renders
+/// or checks formulas then never reaches libtorch, so the `alpaca` front binary
+/// runs those commands without loading it (`src/main.rs`; libtorch's start-up costs
+/// about a third of a second). Resolved by id with `crate::app::learned`.
+pub trait Learned: Application {
+    /// The agent as a batched policy for world-model forecasting, when it has one.
+    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
+        None
+    }
     /// Retrains the application's default agent (`alpaca train-agent --app …`) and
     /// returns a short report. Default: the application has no trainable agent.
     fn train_agent(&self, _opts: &TrainOptions) -> Result<serde_json::Value, AppError> {
@@ -276,7 +340,7 @@ pub trait Application: Send + Sync {
     }
 }
 
-/// Options of `alpaca train-agent`, passed to [`Application::train_agent`].
+/// Options of `alpaca train-agent`, passed to [`Learned::train_agent`].
 /// Applications interpret the numbers as budgets and document their defaults.
 #[derive(Clone, Debug, Default)]
 pub struct TrainOptions {

@@ -27,6 +27,7 @@
 
 pub mod assess;
 pub mod cluster;
+pub mod competency_examples;
 pub mod competency_models;
 pub mod conditions;
 pub mod episodes;
@@ -35,6 +36,7 @@ pub mod live;
 pub mod models;
 pub mod run_queue;
 pub mod runs;
+pub mod strategies;
 pub mod strategy_models;
 pub mod trajectories;
 pub mod world_models;
@@ -204,6 +206,16 @@ impl Services {
             .migrate()
             .await
             .context("applying database migrations")?;
+        let interrupted = store
+            .interrupt_live_sessions()
+            .await
+            .context("marking live sessions of a previous process interrupted")?;
+        if interrupted > 0 {
+            tracing::warn!(
+                interrupted,
+                "marked live sessions left running by a previous process as interrupted"
+            );
+        }
         let hub = StreamHub::new(settings.stream.topic_buffer);
         let jobs = JobRunner::new(store.clone(), hub.clone(), settings.jobs.max_concurrent)
             .await

@@ -21,6 +21,10 @@
 //!   heartbeats, fenced exactly-once slot writes; issue 23).
 //! - `events.rs` — the cluster's event log ([`ClusterEvent`], `NOTIFY` on Postgres).
 //! - `backend.rs` — SQLite or Postgres behind the same API ([`Pool`], `with_pool!`).
+//! - `live.rs` — durable ET-GOA live sessions ([`LiveSessionRow`], [`LiveEventRow`]):
+//!   [`Store::insert_live_session`], [`Store::record_live_progress`],
+//!   [`Store::interrupt_live_sessions`], [`Store::page_live_sessions`],
+//!   [`Store::page_live_events`].
 //!
 //! Connection: WAL journal, foreign keys on, a busy timeout, the database file and
 //! its directory created when missing; [`Store::migrate`] applies the migrations
@@ -33,6 +37,7 @@ mod backend;
 mod competency;
 mod events;
 mod jobs;
+mod live;
 mod queue;
 mod records;
 mod run_items;
@@ -51,6 +56,7 @@ use sqlx::sqlite::{
 pub(crate) use backend::DbRow;
 pub use events::{ClusterEvent, EVENTS_CHANNEL};
 pub use jobs::{JobRecord, JobStatus};
+pub use live::{LiveEventRow, LiveSessionRow, NewLiveSession};
 pub use queue::{ClusterTask, TaskCounts};
 pub use records::{JsonRecord, NewRecord, RecordFilter, RecordKind};
 pub use run_items::RunItem;

@@ -24,6 +24,8 @@ pub enum RecordKind {
     Statement,
     /// `assessments` (`model_id`, `trajectory_id`, `run_id` as applicable).
     Assessment,
+    /// `strategy_models` (strategy builds, `service::strategies`; no links).
+    StrategyModel,
 }
 
 impl RecordKind {
@@ -32,6 +34,7 @@ impl RecordKind {
             RecordKind::Model => "competency_models",
             RecordKind::Statement => "statements",
             RecordKind::Assessment => "assessments",
+            RecordKind::StrategyModel => "strategy_models",
         }
     }
     fn what(self) -> &'static str {
@@ -39,6 +42,7 @@ impl RecordKind {
             RecordKind::Model => "competency model",
             RecordKind::Statement => "statement",
             RecordKind::Assessment => "assessment",
+            RecordKind::StrategyModel => "strategy model",
         }
     }
 }

@@ -302,12 +302,6 @@ impl Application for Pusher {
         }
     }
 
-    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
-        self.weights()
-            .ok()
-            .map(|w| Box::new(agent::TchPolicy::new(&w)) as Box<dyn BatchPolicy>)
-    }
-
     fn scene(&self, s: &Scenario) -> Scene {
         match Params::from_scenario(s) {
             Ok(p) => scene::scene(&p),
@@ -370,6 +364,17 @@ impl Application for Pusher {
         ]
     }
 
+    /// The Pusher's analogue of a minimum speed: the ball's peak speed over the
+    /// episode (m/s), i.e. how hard the agent's contacts sent it —
+    /// [`agent::expectation_bias`] turns `min_speed` into a preference for strikes.
+    fn expectation_speed(&self, t: &Trajectory) -> Option<f64> {
+        t.states
+            .iter()
+            .filter(|s| s.len() > S_BALL_VY)
+            .map(|s| f64::from(s[S_BALL_VX].hypot(s[S_BALL_VY])))
+            .reduce(f64::max)
+    }
+
     fn evaluate(&self, s: &Scenario, states: &[Vec<f32>], tasks: &[Vec<f32>]) -> Outcome {
         let fallback = Params::from_scenario(s)
             .map(|p| [p.target_x, p.target_y])
@@ -402,10 +407,6 @@ impl Application for Pusher {
 
     fn render_svg(&self, t: &Trajectory) -> String {
         render::svg(t)
-    }
-
-    fn train_agent(&self, opts: &crate::app::TrainOptions) -> Result<serde_json::Value, AppError> {
-        train::train(opts)
     }
 
     fn behaviour(&self, t: &Trajectory) -> Option<String> {
@@ -501,6 +502,18 @@ pub fn contact_pattern(t: &Trajectory) -> &'static str {
         Some((_, end)) if walls.iter().any(|&w| w >= end) => "wall bounce",
         Some((s, e)) if (e - s) as f64 >= PUSH_MIN_STEPS => "push",
         _ => "tap",
+    }
+}
+
+impl crate::contract::Learned for Pusher {
+    fn batch_policy(&self) -> Option<Box<dyn BatchPolicy>> {
+        self.weights()
+            .ok()
+            .map(|w| Box::new(agent::TchPolicy::new(&w)) as Box<dyn BatchPolicy>)
+    }
+
+    fn train_agent(&self, opts: &crate::app::TrainOptions) -> Result<serde_json::Value, AppError> {
+        train::train(opts)
     }
 }
 

@@ -193,7 +193,7 @@ pub fn run_bench_cluster(config: Option<PathBuf>, a: BenchClusterArgs) -> anyhow
                 "app": a.app, "mode": "range", "episodes": a.episodes, "seed": 7,
                 "assess": {"samples": a.samples}
             }))?;
-            let plan = req.plan(&store, &deps.models).await?;
+            let plan = req.plan_with(&store, &deps.models, &settings.runs).await?;
             let (run_id, _job) = submit_run(&store, &plan, a.chunk).await?;
             let t0 = Instant::now();
             let mut kids = Vec::new();

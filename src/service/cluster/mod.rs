@@ -603,7 +603,7 @@ pub fn execute_chunk(
         let t = &mut trajs[j];
         t.id = Some(slot_trajectory_id(run_id, idx, false));
         let labels = runs::labels_of(plan, t);
-        let met = runs::expectation_met(&expects[j], &t.outcome, &labels, model);
+        let met = runs::expectation_met(plan.app.as_ref(), &expects[j], t, &labels, model);
         let b = base.get_mut(j).map(|b| {
             b.id = Some(slot_trajectory_id(run_id, idx, true));
             b
@@ -612,7 +612,13 @@ pub fn execute_chunk(
             let bl = runs::labels_of(plan, b);
             Baseline {
                 success: b.outcome.success,
-                expectation_met: runs::expectation_met(&expects[j], &b.outcome, &bl, model),
+                expectation_met: runs::expectation_met(
+                    plan.app.as_ref(),
+                    &expects[j],
+                    b,
+                    &bl,
+                    model,
+                ),
                 trajectory_id: b.id.clone(),
             }
         });
@@ -670,7 +676,8 @@ pub async fn submit_run(
         ));
     }
     let params = json!({"request": plan.request, "strategy_source": plan.models.source,
-                        "competency_model": plan.models.competency_model, "total": plan.total()});
+                        "competency_model": plan.models.competency_model,
+                        "competency_model_file": plan.models.shipped_file, "total": plan.total()});
     let run_id = store
         .create_run(
             &plan.request.app,

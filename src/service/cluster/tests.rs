@@ -33,7 +33,9 @@ fn opts(owner: &str) -> WorkerOptions {
 fn request(episodes: i64) -> RunRequest {
     serde_json::from_value(json!({
         "app": "pusher", "mode": "range", "episodes": episodes, "seed": 11,
-        "assess": {"samples": 2, "forecaster": "simulator"}, "baseline": true
+        "assess": {"samples": 2, "forecaster": "simulator"}, "baseline": true,
+        // A baseline is compared against expectations (a run without any is refused).
+        "expectations": {"min_speed": 0.5}
     }))
     .unwrap()
 }

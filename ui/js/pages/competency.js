@@ -164,6 +164,10 @@ function treePath(tree, leaf) {
   const py = (n) => 10 + n.depth * (BH + GY);
   const svg = s("svg", { viewBox: `0 0 ${W} ${H}`, class: "chart tree-svg", role: "img", "aria-label": `Tree ${tree.label}: the path to leaf ${leaf} is drawn with thick borders and marked ▶` },
     s("title", {}, `Decision tree for ${tree.label}; path root → leaf ${leaf} highlighted`));
+  // A long split label is squeezed into its box (and cut with "…" past 30
+  // characters); the box's tooltip holds the whole label.
+  const shorten = (t, m) => (t.length > m ? t.slice(0, m - 1) + "…" : t);
+  const fitBox = (t) => (t.length > 18 ? { textLength: BW - 12, lengthAdjust: "spacingAndGlyphs" } : {});
   const label = (n) => (n.split ? (n.split.binary ? n.split.name : `${n.split.name} < ${num(n.split.threshold, 3)}${n.split.unit ? " " + n.split.unit : ""}`) : `leaf ${n.id}`);
   for (const n of nodes) {
     if (!n.split) continue;
@@ -179,7 +183,7 @@ function treePath(tree, leaf) {
     const hot = onPath.has(n.id);
     svg.append(s("g", { class: hot ? "tree-node on-path" : "tree-node", dataset: { node: n.id } },
       s("rect", { x: px(n.id), y: py(n), width: BW, height: BH, rx: 4, fill: hot ? "#fff6d6" : "#fff", stroke: hot ? "#111" : "#999", "stroke-width": hot ? 3 : 1 }),
-      s("text", { x: px(n.id) + 6, y: py(n) + 16 }, (hot ? "▶ " : "") + label(n).slice(0, 28)),
+      s("text", { x: px(n.id) + 6, y: py(n) + 16, ...fitBox((hot ? "▶ " : "") + shorten(label(n), 30)) }, (hot ? "▶ " : "") + shorten(label(n), 30)),
       s("text", { x: px(n.id) + 6, y: py(n) + 32 }, `n=${n.n} · ${String(n.prediction).slice(0, 16)}`),
       s("title", {}, `${label(n)} — n=${n.n}, prediction ${n.prediction}${hot ? " (on the statement's path)" : ""}`)));
   }
@@ -200,9 +204,11 @@ async function examples(app, id, st) {
   let ids = Array.isArray(direct) ? direct.map((x) => (typeof x === "string" ? x : x.id)) : null;
   let how = "listed by the model for this leaf";
   if (!ids) {
-    const r = await getOrNull(`/api/v1/apps/${app}/competency-models/${encodeURIComponent(id)}/statements/${encodeURIComponent(st.id)}/trajectories?limit=10`);
+    const r = await getOrNull(`/api/v1/apps/${app}/competency-models/${encodeURIComponent(id)}/statements/${encodeURIComponent(st.id)}/trajectories?limit=6`);
     if (r) ids = items(r).map((x) => (typeof x === "string" ? x : x.id));
-    how = "the server's trajectories of this leaf";
+    how = r && r.matched !== undefined
+      ? `${r.matched} stored trajectories fall in this leaf, among the ${r.scanned} most recent (condition checked with the model's own features${r.by_strategy ? ", strategy with its strategy model" : ""}${r.unchecked ? `; ${r.unchecked} could not be checked` : ""})`
+      : "the server's trajectories of this leaf";
   }
   if (!ids) {
     // Clauses on observable scenario parameters can be checked here; scene features cannot.
@@ -262,7 +268,11 @@ async function statement(root, app, id, sid) {
         ["tree / leaf", `${st.tree} / node ${st.leaf}`],
       ])),
     section("Tree path", tree && tree.tree ? treePath(tree.tree, st.leaf) : h("p", { class: "muted" }, `The model has no tree ${st.tree}.`),
-      svgUrl ? h("p", {}, h("a", { href: svgUrl, id: "tree-svg-link" }, "the whole tree as the server draws it (SVG)")) : null),
+      h("figure", { class: "table-wrap server-tree" },
+        h("img", { id: "tree-svg-highlighted", src: `/api/v1/apps/${app}/competency-models/${encodeURIComponent(id)}/statements/${encodeURIComponent(st.id)}/tree.svg`,
+          alt: `The server's drawing of tree ${st.tree} with the path from the root to node ${st.leaf} highlighted: thick dashed edges, thick borders and ▶ on the path's boxes, the leaf ringed` }),
+        h("figcaption", {}, "The tree as the server draws it, the statement's path highlighted (thick dashed edges, ▶).")),
+      svgUrl ? h("p", {}, h("a", { href: svgUrl, id: "tree-svg-link" }, "the whole tree without the highlight (SVG)")) : null),
     section("Example trajectories", exBox),
     h("p", {}, h("a", { href: `#/assess/${app}` }, "Assess a scenario against this model's application")));
   fill(exBox, await examples(app, id, st).catch((e) => h("p", { class: "error" }, describe(e))));
