@@ -12,6 +12,9 @@ use super::{DbRow, Store, StoreResult, now_micros};
 /// The Postgres notification channel of [`Store::append_event`].
 pub const EVENTS_CHANNEL: &str = "alpaca_events";
 
+/// The Postgres advisory lock key that orders appends (`pg_advisory_xact_lock`).
+const EVENTS_LOCK: i64 = 0x616c_7061_6361_0023;
+
 /// One stored event.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ClusterEvent {
@@ -49,6 +52,15 @@ impl Store {
         let data = serde_json::to_string(data)?;
         with_pool!(self, p => {
             let mut tx = p.begin().await?;
+            if self.is_postgres() {
+                // One appender at a time (the lock ends with the transaction): a
+                // `seq` is taken and committed before the next is taken, so a reader
+                // that has seen `seq` n never later finds a smaller one committing.
+                sqlx::query("SELECT pg_advisory_xact_lock($1)")
+                    .bind(EVENTS_LOCK)
+                    .execute(&mut *tx)
+                    .await?;
+            }
             let seq: i64 = sqlx::query_scalar(
                 "INSERT INTO cluster_events (topic, kind, data, node, created_at) \
                  VALUES ($1, $2, $3, $4, $5) RETURNING seq",
