@@ -29,7 +29,10 @@ find_bin() {
 if ! find_bin initdb >/dev/null || ! find_bin pg_ctl >/dev/null; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
         echo "pg-test: installing Debian's postgresql package" >&2
-        DEBIAN_FRONTEND=noninteractive apt-get install -y -q postgresql >/dev/null
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -q postgresql >/dev/null 2>&1 || {
+            DEBIAN_FRONTEND=noninteractive apt-get update -q >/dev/null
+            DEBIAN_FRONTEND=noninteractive apt-get install -y -q postgresql >/dev/null
+        }
     fi
 fi
 INITDB=$(find_bin initdb) || { echo "pg-test: initdb not found (apt-get install postgresql)" >&2; exit 1; }
