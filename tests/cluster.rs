@@ -203,3 +203,192 @@ async fn a_worker_killed_mid_run_loses_its_chunk_to_the_other() {
     );
     assert!(store.task_counts(&job).await.unwrap().reclaims >= 1);
 }
+
+/// A free TCP port on 127.0.0.1 (the kernel's choice; released at once).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// `alpaca serve --role api` on `port` (plain HTTP) against database `url`.
+fn api_node(url: &str, data_dir: &std::path::Path, port: u16) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_alpaca"))
+        .args(["serve", "--role", "api", "--port", &port.to_string()])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env("ALPACA__DATABASE__URL", url)
+        .env("ALPACA__DATA_DIR", data_dir)
+        .env("ALPACA__SERVER__TLS", "false")
+        .env("ALPACA__AUTH__TOKENS", "cluster-test-token")
+        .env("ALPACA__CLUSTER__POLL_MS", "100")
+        .env("ALPACA__LOG__LEVEL", "warn")
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("starting alpaca serve --role api")
+}
+
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A websocket client of the API node on `port` (retried while it starts, 60 s
+/// at most), its `connected` status read.
+async fn connect_ws(port: u16) -> Ws {
+    let t0 = Instant::now();
+    let mut ws = loop {
+        match tokio_tungstenite::connect_async(format!("ws://127.0.0.1:{port}/api/v1/stream")).await
+        {
+            Ok((ws, _)) => break ws,
+            Err(e) => {
+                assert!(
+                    t0.elapsed() < Duration::from_secs(60),
+                    "API node on port {port} not up: {e}"
+                );
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        }
+    };
+    let hello = next_json(&mut ws, Duration::from_secs(10)).await;
+    assert_eq!(hello["message"], "connected", "{hello}");
+    ws
+}
+
+/// The next JSON text message within `limit`.
+async fn next_json(ws: &mut Ws, limit: Duration) -> serde_json::Value {
+    use futures::StreamExt;
+    use tokio_tungstenite::tungstenite::Message;
+    let deadline = tokio::time::Instant::now() + limit;
+    loop {
+        let msg = tokio::time::timeout_at(deadline, ws.next())
+            .await
+            .expect("a websocket message in time")
+            .expect("websocket open")
+            .expect("websocket frame");
+        match msg {
+            Message::Text(t) => return serde_json::from_str(t.as_str()).expect("JSON message"),
+            Message::Close(c) => panic!("websocket closed: {c:?}"),
+            _ => continue,
+        }
+    }
+}
+
+async fn subscribe(ws: &mut Ws, topic: &str) {
+    use futures::SinkExt;
+    ws.send(tokio_tungstenite::tungstenite::Message::text(
+        json!({"op": "subscribe", "topic": topic, "id": 1}).to_string(),
+    ))
+    .await
+    .unwrap();
+    loop {
+        let v = next_json(ws, Duration::from_secs(10)).await;
+        if v["op"] == "status" && v["message"] == "subscribed" {
+            assert_eq!(v["topic"], topic);
+            return;
+        }
+    }
+}
+
+/// The next `event` of `kind` on `topic` (other messages skipped), within `limit`.
+async fn next_event(ws: &mut Ws, topic: &str, kind: &str, limit: Duration) -> serde_json::Value {
+    let deadline = Instant::now() + limit;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        assert!(
+            !left.is_zero(),
+            "no `{kind}` event on {topic} within {limit:?}"
+        );
+        let v = next_json(ws, left).await;
+        if v["op"] == "event" && v["topic"] == topic && v["kind"] == kind {
+            return v;
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn worker_events_reach_an_api_nodes_websocket_and_an_api_restart_leaves_workers_alone() {
+    let Some(admin) = pg_url() else {
+        eprintln!("ALPACA_TEST_POSTGRES_URL unset: skipped (scripts/pg-test.sh runs it)");
+        return;
+    };
+    let url = fresh_database(&admin).await;
+    let data = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let mut api = api_node(&url, data.path(), port);
+    let mut ws = connect_ws(port).await;
+    let (store, run, job) = queued_run(&url, 100).await;
+    let topic = format!("runs/{run}");
+    subscribe(&mut ws, &topic).await;
+    let w = worker(&url, 10);
+
+    // A worker's per-trajectory event, relayed by the API node from the event log.
+    let ev = next_event(&mut ws, &topic, "trajectory", Duration::from_secs(120)).await;
+    let idx = ev["data"]["idx"].as_u64().expect("slot index") as usize;
+    assert_eq!(
+        ev["data"]["trajectory_id"].as_str(),
+        Some(alpaca::service::cluster::slot_trajectory_id(&run, idx, false).as_str()),
+        "{ev}"
+    );
+    assert!(ev["data"]["actual"].is_object(), "{ev}");
+
+    // kill -9 the API node mid-run: the worker carries on without it.
+    assert_eq!(store.get_run(&run).await.unwrap().status, "running");
+    api.kill().unwrap();
+    api.wait().unwrap();
+    drop(ws);
+    let (_, at_kill) = store.count_run_items(&run).await.unwrap();
+    let t0 = Instant::now();
+    loop {
+        let (_, done) = store.count_run_items(&run).await.unwrap();
+        if done > at_kill {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "no progress while the API node was down"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+
+    // Restart it: the queued run's job is not marked interrupted, and a new run's
+    // events reach a client of the restarted node.
+    let port2 = free_port();
+    let mut api2 = api_node(&url, data.path(), port2);
+    let mut ws2 = connect_ws(port2).await;
+    assert_ne!(
+        store.get_job(&job).await.unwrap().status,
+        alpaca::store::JobStatus::Interrupted,
+        "an API node's start must not interrupt the workers' job"
+    );
+    let (run2, job2) = {
+        let (s, r, j) = queued_run(&url, 10).await;
+        s.close().await;
+        (r, j)
+    };
+    let topic2 = format!("runs/{run2}");
+    subscribe(&mut ws2, &topic2).await;
+    next_event(&mut ws2, &topic2, "trajectory", Duration::from_secs(180)).await;
+    let done = next_event(&mut ws2, &topic2, "status", Duration::from_secs(120)).await;
+    let done = if done["data"]["status"] == "running" {
+        next_event(&mut ws2, &topic2, "status", Duration::from_secs(120)).await
+    } else {
+        done
+    };
+    assert_eq!(done["data"]["status"], "succeeded", "{done}");
+
+    assert_eq!(
+        wait_status(&store, &run, Duration::from_secs(60)).await,
+        "succeeded"
+    );
+    stop(vec![w]);
+    api2.kill().unwrap();
+    api2.wait().unwrap();
+    assert_exactly_once(&store, &run, 100).await;
+    assert_exactly_once(&store, &run2, 10).await;
+    for j in [&job, &job2] {
+        assert_eq!(
+            store.get_job(j).await.unwrap().status,
+            alpaca::store::JobStatus::Succeeded
+        );
+    }
+}
