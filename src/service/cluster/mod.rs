@@ -604,11 +604,11 @@ pub fn execute_chunk(
         t.id = Some(slot_trajectory_id(run_id, idx, false));
         let labels = runs::labels_of(plan, t);
         let met = runs::expectation_met(plan.app.as_ref(), &expects[j], t, &labels, model);
-        let b = base.get_mut(j).map(|b| {
+        if let Some(b) = base.get_mut(j) {
             b.id = Some(slot_trajectory_id(run_id, idx, true));
-            b
-        });
-        let baseline = b.as_ref().map(|b| {
+        }
+        let b = base.get(j);
+        let baseline = b.map(|b| {
             let bl = runs::labels_of(plan, b);
             Baseline {
                 success: b.outcome.success,
@@ -632,7 +632,7 @@ pub fn execute_chunk(
         };
         let av = serde_json::to_value(&actual).map_err(internal)?;
         let mut rows: Vec<&Trajectory> = vec![&*t];
-        if let Some(b) = b.as_deref() {
+        if let Some(b) = b {
             rows.push(b);
         }
         let stored = rt.block_on(store.complete_run_slot_fenced(
