@@ -156,9 +156,10 @@ async fn a_worker_killed_mid_run_loses_its_chunk_to_the_other() {
     let mut victim = worker(&url, 3);
     let other = worker(&url, 3);
     let pid = victim.id();
-    // Wait until the victim holds a chunk and some slots are done, then kill -9.
+    // Wait until the victim is part-way through a chunk (some of its slots
+    // written, some not), then kill -9.
     let t0 = Instant::now();
-    let held = loop {
+    let (held, written_at_kill) = loop {
         let tasks = store.list_tasks(&job).await.unwrap();
         let mine = tasks.iter().find(|t| {
             t.1 == "claimed"
@@ -166,15 +167,19 @@ async fn a_worker_killed_mid_run_loses_its_chunk_to_the_other() {
                     .as_deref()
                     .is_some_and(|o| o.split(':').nth(1) == Some(&pid.to_string()))
         });
-        let (_, done) = store.count_run_items(&run).await.unwrap();
-        if let Some(t) = mine
-            && done >= 15
-        {
-            break t.0.clone();
+        if let Some(t) = mine {
+            let items = store.list_run_items(&run).await.unwrap();
+            let written = items
+                .iter()
+                .filter(|i| (t.0.lo..t.0.hi).contains(&i.idx) && i.actual.is_some())
+                .count() as i64;
+            if written >= 1 && written < t.0.hi - t.0.lo {
+                break (t.0.clone(), written);
+            }
         }
         assert!(
             t0.elapsed() < Duration::from_secs(120),
-            "the victim never held a chunk"
+            "the victim was never part-way through a chunk"
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
@@ -182,7 +187,8 @@ async fn a_worker_killed_mid_run_loses_its_chunk_to_the_other() {
     victim.wait().unwrap();
     let (_, done_at_kill) = store.count_run_items(&run).await.unwrap();
     eprintln!(
-        "killed worker pid {pid} holding chunk {}..{} with {done_at_kill}/200 slots done",
+        "killed worker pid {pid} holding chunk {}..{} ({written_at_kill} of its slots written) \
+         with {done_at_kill}/200 slots done",
         held.lo, held.hi
     );
     let st = wait_status(&store, &run, Duration::from_secs(300)).await;
