@@ -27,6 +27,7 @@ test: setup
 	$(CARGO) test --release --locked --all-targets
 	$(MAKE) test-ui BINS_BUILT=1
 	$(MAKE) test-contract BINS_BUILT=1
+	$(MAKE) test-pg
 
 ## test-pg: the store and cluster tests on a throwaway Postgres (initdb in a temp dir, random port; issue 23)
 .PHONY: test-pg
