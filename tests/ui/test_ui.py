@@ -379,9 +379,13 @@ def main():
                 counts = []
                 deadline = time.monotonic() + 60
                 while time.monotonic() < deadline:
+                    # The status first: the card is redrawn whole on every event, so a
+                    # count read after "ended" is the final one (read the other way
+                    # round, the last observation and the end can land in between).
+                    ended = page.inner_text("#live-status") == "ended"
                     c = int(page.inner_text("#live-count"))
                     counts.append(c)
-                    if page.inner_text("#live-status") == "ended":
+                    if ended:
                         break
                     if len(counts) == 8:
                         shot("07-live-running.png")
