@@ -218,6 +218,42 @@ impl Store {
         Ok(c)
     }
 
+    /// Jobs left unfinished with none of their tasks left to do: every task of
+    /// the job (of one of `kinds`) is `done` or `failed`, the job itself is still
+    /// `queued` or `running`, and no task changed in the last `quiet_us` µs. That
+    /// is a job whose last worker died (kill -9) between finishing its last chunk
+    /// and finalizing the run; answers `(job id, run id)` pairs, oldest first, at
+    /// most `limit`.
+    pub async fn unfinalized_jobs(
+        &self,
+        kinds: &[String],
+        quiet_us: i64,
+        limit: i64,
+    ) -> StoreResult<Vec<(String, Option<String>)>> {
+        let kinds = serde_json::to_string(kinds)?;
+        let before = now_micros() - quiet_us;
+        let rows = with_pool!(self, p => sqlx::query(
+            "SELECT t.job_id, MAX(t.run_id) AS run_id FROM cluster_tasks t \
+             JOIN jobs j ON j.id = t.job_id \
+             WHERE j.status IN ('queued', 'running') AND $1 LIKE '%\"' || t.kind || '\"%' \
+             GROUP BY t.job_id \
+             HAVING SUM(CASE WHEN t.status IN ('queued', 'claimed') THEN 1 ELSE 0 END) = 0 \
+             AND MAX(t.updated_at) < $2 \
+             ORDER BY MAX(t.updated_at) LIMIT $3",
+        )
+        .bind(&kinds)
+        .bind(before)
+        .bind(limit)
+        .fetch_all(p)
+        .await?
+        .into_iter()
+        .map(DbRow::from)
+        .collect::<Vec<_>>());
+        rows.iter()
+            .map(|r| Ok((r.try_get("job_id")?, r.try_get("run_id")?)))
+            .collect()
+    }
+
     /// The tasks of a job, in slot order (for tests and the bench).
     pub async fn list_tasks(
         &self,

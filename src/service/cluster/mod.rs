@@ -186,8 +186,11 @@ pub async fn run_worker(
                     Some(task) => {
                         process(&deps, &opts, &plans, &counters, task).await?;
                     }
-                    None if opts.exit_when_idle => return Ok(()),
                     None => {
+                        finalize_orphans(&deps, &opts, &plans).await;
+                        if opts.exit_when_idle {
+                            return Ok(());
+                        }
                         tokio::select! {
                             _ = tokio::time::sleep(opts.poll) => {}
                             _ = shutdown.changed() => {}
@@ -231,6 +234,56 @@ async fn plan_of(
     let plan = Arc::new(runs::replan(&deps.store, &deps.models, run).await?);
     plans.lock().insert(run.id.clone(), plan.clone());
     Ok(plan)
+}
+
+/// Finalizes the runs whose last worker died between finishing their last chunk
+/// and finalizing ([`Store::unfinalized_jobs`]: every chunk done or failed, the
+/// job still open, no chunk touched for one lease). [`finalize`] is idempotent, so
+/// a slow finalizer still at work is harmless. Errors are logged: an idle worker
+/// keeps polling.
+async fn finalize_orphans(
+    deps: &WorkerDeps,
+    opts: &WorkerOptions,
+    plans: &Mutex<HashMap<String, Arc<RunPlan>>>,
+) {
+    let found = match deps
+        .store
+        .unfinalized_jobs(&opts.kinds, opts.lease_us(), 16)
+        .await
+    {
+        Ok(f) => f,
+        Err(e) => {
+            tracing::warn!(error = %e, "looking for unfinalized runs failed");
+            return;
+        }
+    };
+    for (job_id, run_id) in found {
+        let Some(run_id) = run_id else { continue };
+        tracing::warn!(job = %job_id, run = %run_id, "finalizing a run whose last worker stopped before finalizing it");
+        let run = match deps.store.get_run(&run_id).await {
+            Ok(run) => run,
+            Err(e) => {
+                tracing::warn!(error = %e, run = %run_id, "reading an unfinalized run failed");
+                continue;
+            }
+        };
+        // A cancelled run needs no plan; any other is judged against its plan
+        // (not rebuilt now: try again at the next idle poll).
+        let plan = if run.status == status::CANCELLED {
+            None
+        } else {
+            match plan_of(deps, plans, &run).await {
+                Ok(p) => Some(p),
+                Err(e) => {
+                    tracing::warn!(error = %e, run = %run_id, "replanning an unfinalized run failed");
+                    continue;
+                }
+            }
+        };
+        if let Err(e) = finalize(deps, &opts.owner, &job_id, &run_id, plan.as_ref()).await {
+            tracing::warn!(error = %e, run = %run_id, "finalizing an unfinalized run failed");
+        }
+    }
 }
 
 /// Runs one claimed task with a heartbeat, finishes it, and finalizes its run when

@@ -218,3 +218,93 @@ async fn a_workers_events_reach_the_api_nodes_hub_through_the_log() {
     tx.send(true).unwrap();
     assert_eq!(relay.await.unwrap(), 1);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_run_whose_last_worker_died_before_finalizing_is_finalized_by_another() {
+    let (store, _dir) = temp_store().await;
+    let models = Arc::new(ModelRegistry::new("models"));
+    let mut req = request(4);
+    req.baseline = false;
+    let plan = request_plan(&store, &models, req).await;
+    let (run_id, job) = submit_run(&store, &plan, 2).await.unwrap();
+    let deps = WorkerDeps {
+        store: store.clone(),
+        hub: StreamHub::new(16),
+        models: models.clone(),
+    };
+    // A worker runs and finishes every chunk, then dies (kill -9) before
+    // `finalize`: all chunks done, the run and its job still open (running, as
+    // `process` left them).
+    store.set_job_running(&job).await.unwrap();
+    store
+        .update_run(&run_id, status::RUNNING, None)
+        .await
+        .unwrap();
+    while let Some(t) = store
+        .claim_task("ghost", &[KIND_VV_RUN.to_string()], 30_000_000)
+        .await
+        .unwrap()
+    {
+        let (d2, p2, t2) = (deps.clone(), plan.clone(), t.clone());
+        let n = tokio::task::spawn_blocking(move || {
+            let rt = tokio::runtime::Handle::current();
+            execute_chunk(
+                &d2.store,
+                &d2.models,
+                &rt,
+                &p2,
+                &t2,
+                "ghost",
+                30_000_000,
+                &AtomicBool::new(false),
+                &|_, _, _| {},
+            )
+        })
+        .await
+        .unwrap();
+        assert!(matches!(n, Ok(2)), "{n:?}");
+        assert!(store.finish_task(&t.id, "ghost", None).await.unwrap());
+    }
+    assert_eq!(store.get_run(&run_id).await.unwrap().status, "running");
+    let kinds = [KIND_VV_RUN.to_string()];
+    // Not while a finalizer could still be at work (a lease's time since the
+    // last chunk changed) ...
+    let (_tx, rx) = watch::channel(false);
+    let stats = run_worker(deps.clone(), opts("w2"), rx).await.unwrap();
+    assert_eq!((stats.chunks, stats.slots), (0, 0));
+    assert_eq!(store.get_run(&run_id).await.unwrap().status, "running");
+    assert!(
+        store
+            .unfinalized_jobs(&kinds, 30_000_000, 16)
+            .await
+            .unwrap()
+            .is_empty()
+    );
+    // ... but once that has passed, an idle worker finalizes it.
+    tokio::time::sleep(Duration::from_millis(60)).await;
+    assert_eq!(
+        store.unfinalized_jobs(&kinds, 50_000, 16).await.unwrap(),
+        vec![(job.clone(), Some(run_id.clone()))]
+    );
+    let mut quick = opts("w3");
+    quick.lease = Duration::from_millis(50);
+    let (_tx, rx) = watch::channel(false);
+    run_worker(deps, quick, rx).await.unwrap();
+    assert_eq!(store.get_run(&run_id).await.unwrap().status, "succeeded");
+    assert_eq!(
+        store.get_job(&job).await.unwrap().status,
+        JobStatus::Succeeded
+    );
+    assert_eq!(
+        store.get_run(&run_id).await.unwrap().result.unwrap()["done"],
+        4
+    );
+    assert_eq!(store.list_run_trajectories(&run_id).await.unwrap().len(), 4);
+    assert!(
+        store
+            .unfinalized_jobs(&kinds, 0, 16)
+            .await
+            .unwrap()
+            .is_empty()
+    );
+}
