@@ -94,6 +94,20 @@ async fn wait_status(store: &Store, run: &str, limit: Duration) -> String {
     }
 }
 
+/// Waits (at most `limit`) until `job` has ended — the worker finalizing a run
+/// writes the run's status first, then ends its job — so the workers are not
+/// stopped between the two.
+async fn wait_job_end(store: &Store, job: &str, limit: Duration) {
+    let t0 = Instant::now();
+    while matches!(
+        store.get_job(job).await.unwrap().status,
+        alpaca::store::JobStatus::Queued | alpaca::store::JobStatus::Running
+    ) && t0.elapsed() < limit
+    {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
 /// Every slot has an actual outcome and exactly one trajectory, its own.
 async fn assert_exactly_once(store: &Store, run: &str, n: usize) {
     let items = store.list_run_items(run).await.unwrap();
@@ -129,6 +143,7 @@ async fn two_worker_processes_share_a_200_episode_run_exactly_once() {
     let (store, run, job) = queued_run(&url, 200).await;
     let kids = vec![worker(&url, 10), worker(&url, 10)];
     let st = wait_status(&store, &run, Duration::from_secs(300)).await;
+    wait_job_end(&store, &job, Duration::from_secs(30)).await;
     stop(kids);
     assert_eq!(st, "succeeded");
     assert_exactly_once(&store, &run, 200).await;
@@ -192,6 +207,7 @@ async fn a_worker_killed_mid_run_loses_its_chunk_to_the_other() {
         held.lo, held.hi
     );
     let st = wait_status(&store, &run, Duration::from_secs(300)).await;
+    wait_job_end(&store, &job, Duration::from_secs(30)).await;
     stop(vec![other]);
     assert_eq!(st, "succeeded");
     assert_exactly_once(&store, &run, 200).await;
@@ -386,6 +402,9 @@ async fn worker_events_reach_an_api_nodes_websocket_and_an_api_restart_leaves_wo
         wait_status(&store, &run, Duration::from_secs(60)).await,
         "succeeded"
     );
+    for j in [&job, &job2] {
+        wait_job_end(&store, j, Duration::from_secs(30)).await;
+    }
     stop(vec![w]);
     api2.kill().unwrap();
     api2.wait().unwrap();
