@@ -11,7 +11,8 @@
 #   PG_TEST_CMD=scripts/cluster-chaos.sh scripts/pg-test.sh
 #   PG_TEST_CMD='N=500 KILLS=12 WORKERS=3 scripts/cluster-chaos.sh' scripts/pg-test.sh
 #
-# Uses target/release/alpaca (BIN to override); not part of `make test` (minutes).
+# Uses target/release/alpaca (BIN to override); KEEP_LOGS=DIR keeps the API node's
+# and the workers' logs there. Not part of `make test` (minutes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${BIN:-${CARGO_TARGET_DIR:-target}/release/alpaca}
@@ -35,7 +36,7 @@ start_worker() {
 cleanup() {
     for p in "${pids[@]}" "$API"; do kill "$p" 2>/dev/null || true; done
     wait 2>/dev/null || true
-    rm -rf "$TMPD"
+    [ -n "${KEEP_LOGS:-}" ] && cp "$TMPD"/*.log "$KEEP_LOGS"/ 2>/dev/null; rm -rf "$TMPD"
 }
 trap cleanup EXIT
 q() { "$PSQL" "$URL" -tAc "$1"; }
@@ -72,6 +73,7 @@ linked=$(q "SELECT count(DISTINCT trajectory_id) FROM run_items WHERE run_id = '
 orphans=$(q "SELECT count(*) FROM trajectories t WHERE t.run_id = '$RUN' AND NOT EXISTS \
     (SELECT 1 FROM run_items i WHERE i.run_id = t.run_id AND i.trajectory_id = t.id)")
 echo "  slots $items, finished $finished; trajectories $trajs, linked from distinct slots $linked, unlinked $orphans"
+echo "  finalized $(q "SELECT round((r.updated_at - (SELECT max(updated_at) FROM cluster_tasks WHERE run_id = r.id)) / 1e6, 1) FROM runs r WHERE r.id = '$RUN'") s after its last chunk ended"
 echo "  chunks $(q "SELECT count(*) FROM cluster_tasks WHERE run_id = '$RUN'"), done $(q "SELECT count(*) FROM cluster_tasks WHERE run_id = '$RUN' AND status = 'done'"), claimed again after a kill $(q "SELECT count(*) FROM cluster_tasks WHERE run_id = '$RUN' AND attempts > 1")"
 [ "$st" = succeeded ] && [ "$items" = "$N" ] && [ "$finished" = "$N" ] && [ "$trajs" = "$N" ] \
     && [ "$linked" = "$N" ] && [ "$orphans" = 0 ] || { echo "chaos: FAILED" >&2; exit 1; }
