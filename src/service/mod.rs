@@ -26,6 +26,7 @@
 //! it and never `api` or a `cli` module.
 
 pub mod assess;
+pub mod cluster;
 pub mod competency_examples;
 pub mod competency_models;
 pub mod conditions;
@@ -33,6 +34,7 @@ pub mod episodes;
 pub mod forecast;
 pub mod live;
 pub mod models;
+pub mod run_queue;
 pub mod runs;
 pub mod strategies;
 pub mod strategy_models;

@@ -25,10 +25,15 @@ use crate::traj::Spec;
 /// live sessions): `tch` tensors are `!Sync`, so one forecast runs at a time.
 pub type SharedForecaster = Arc<Mutex<Forecaster>>;
 
+/// Modification times of a served artefact's two files.
+type ServedStamp = (Option<std::time::SystemTime>, Option<std::time::SystemTime>);
+
 /// Trained artefacts: directory, loaded world models, calibration, installs.
 pub struct ModelRegistry {
     dir: PathBuf,
     forecasters: Mutex<HashMap<(String, bool), SharedForecaster>>,
+    /// The served files' stamps when each cached model was loaded.
+    stamps: Mutex<HashMap<(String, bool), ServedStamp>>,
     /// The trainings in progress (one per application and variant).
     pub training: Arc<TrainingSlots>,
 }
@@ -63,6 +68,7 @@ impl ModelRegistry {
         Self {
             dir: dir.into(),
             forecasters: Mutex::new(HashMap::new()),
+            stamps: Mutex::new(HashMap::new()),
             training: Arc::default(),
         }
     }
@@ -91,9 +97,16 @@ impl ModelRegistry {
         stochastic: bool,
     ) -> Result<SharedForecaster, ServiceError> {
         let key = (app.spec().app.clone(), stochastic);
+        // Many nodes, one shared models directory (issue 23): a version another
+        // node installed replaced the served files, so their stamp changed and
+        // the cached copy is dropped here.
+        let stamp = self.served_stamp(&key.0, stochastic);
         let mut map = self.forecasters.lock();
         if let Some(f) = map.get(&key) {
-            return Ok(f.clone());
+            if self.stamps.lock().get(&key) == Some(&stamp) {
+                return Ok(f.clone());
+            }
+            map.remove(&key);
         }
         let f = Forecaster::load_default(app, &self.dir, stochastic).map_err(|e| match e {
             PwmError::Invalid(..) | PwmError::Model(_) => {
@@ -102,8 +115,17 @@ impl ModelRegistry {
             other => other.into(),
         })?;
         let f = Arc::new(Mutex::new(f));
+        self.stamps.lock().insert(key.clone(), stamp);
         map.insert(key, f.clone());
         Ok(f)
+    }
+
+    /// The served artefact's modification times (weights, metadata), `None` where
+    /// a file is missing: what identifies the served version on disk.
+    fn served_stamp(&self, app: &str, stochastic: bool) -> ServedStamp {
+        let (w, j) = artefact_paths(&self.app_dir(app), crate::pwm::artefact_name(stochastic));
+        let m = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+        (m(&w), m(&j))
     }
 
     /// Drops the loaded model of `(app, stochastic)` (a new version was installed):
@@ -208,5 +230,45 @@ impl TrainingSlots {
             slots: self.clone(),
             key,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_version_installed_by_another_node_replaces_the_cached_model() {
+        let dir = tempfile::tempdir().unwrap();
+        let app_dir = dir.path().join("pusher");
+        std::fs::create_dir_all(&app_dir).unwrap();
+        for f in ["pwm-stochastic.json", "pwm-stochastic.safetensors"] {
+            std::fs::copy(Path::new("models/pusher").join(f), app_dir.join(f)).unwrap();
+        }
+        let app = crate::app::get("pusher").unwrap();
+        let node_b = ModelRegistry::new(dir.path());
+        let a = node_b.forecaster(app.clone(), true).unwrap();
+        let again = node_b.forecaster(app.clone(), true).unwrap();
+        assert!(
+            Arc::ptr_eq(&a, &again),
+            "cached while the files are unchanged"
+        );
+        // "Node A" installs: the served metadata file is replaced (temp + rename).
+        let json = app_dir.join("pwm-stochastic.json");
+        let tmp = app_dir.join("pwm-stochastic.installing");
+        std::fs::copy(&json, &tmp).unwrap();
+        let later = std::time::SystemTime::now() + std::time::Duration::from_secs(5);
+        std::fs::File::options()
+            .write(true)
+            .open(&tmp)
+            .unwrap()
+            .set_modified(later)
+            .unwrap();
+        std::fs::rename(&tmp, &json).unwrap();
+        let after = node_b.forecaster(app, true).unwrap();
+        assert!(
+            !Arc::ptr_eq(&a, &after),
+            "reloaded after another node's install"
+        );
     }
 }

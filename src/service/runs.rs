@@ -938,7 +938,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 /// The expectations given to the agent for one scenario: `predicted` resolved to
 /// the strategy of `top` (the most likely strategy of the category), and the
 /// maintain-strategy score built from the strategy model.
-fn agent_expectations(
+pub(super) fn agent_expectations(
     plan: &RunPlan,
     scenario: &Scenario,
     top: Option<&Prediction>,
@@ -1069,7 +1069,7 @@ fn summarise(
 /// Which expectations a trajectory met (`min_speed` against the application's
 /// [`Application::expectation_speed`] — the UAV's `min_speed` metric, the Pusher's
 /// peak ball speed; `maintain_strategy` against its strategy label).
-fn expectation_met(
+pub(super) fn expectation_met(
     app: &dyn Application,
     expect: &Expectations,
     t: &Trajectory,
@@ -1088,7 +1088,7 @@ fn expectation_met(
     out
 }
 
-fn labels_of(plan: &RunPlan, t: &Trajectory) -> BTreeMap<String, String> {
+pub(super) fn labels_of(plan: &RunPlan, t: &Trajectory) -> BTreeMap<String, String> {
     plan.models
         .strategy
         .as_deref()
@@ -1555,6 +1555,18 @@ async fn spawn_job(
     run_id: &str,
     plan: RunPlan,
 ) -> Result<String, ServiceError> {
+    // A cluster API node queues the run's chunks for the workers (issue 23).
+    if let Some(job) = super::run_queue::dispatch(
+        services,
+        run_id,
+        &plan.request.app,
+        plan.total(),
+        plan.boundary.is_some(),
+    )
+    .await?
+    {
+        return Ok(job);
+    }
     let s = services.clone();
     let id = run_id.to_string();
     let app = plan.request.app.clone();

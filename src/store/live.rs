@@ -9,10 +9,9 @@
 //! successor cannot resurrect a session the successor marked interrupted.
 
 use serde_json::Value;
-use sqlx::Row;
-use sqlx::sqlite::SqliteRow;
 
-use super::{Store, StoreError, StoreResult, TrajectoryCursor, now_micros, rfc3339};
+use super::backend::Affected;
+use super::{DbRow, Store, StoreError, StoreResult, TrajectoryCursor, now_micros, rfc3339};
 
 /// Statuses of a session that is (or was, for a process that is gone) in progress.
 const UNFINISHED: &str = "('starting', 'running')";
@@ -99,7 +98,7 @@ pub struct NewLiveSession<'a> {
 const SESSION_COLUMNS: &str =
     "id, app, mode, status, scenario, monitor, summary, trajectory_id, created_at, updated_at";
 
-fn row_to_session(r: &SqliteRow) -> StoreResult<LiveSessionRow> {
+fn row_to_session(r: &DbRow) -> StoreResult<LiveSessionRow> {
     Ok(LiveSessionRow {
         id: r.try_get("id")?,
         app: r.try_get("app")?,
@@ -118,7 +117,10 @@ impl Store {
     /// Stores a new session row.
     pub async fn insert_live_session(&self, s: &NewLiveSession<'_>) -> StoreResult<()> {
         let now = now_micros();
-        sqlx::query(
+        let scenario = serde_json::to_string(s.scenario)?;
+        let monitor = serde_json::to_string(s.monitor)?;
+        let summary = serde_json::to_string(s.summary)?;
+        with_pool!(self, p => Affected::from(sqlx::query(
             "INSERT INTO live_sessions (id, app, mode, status, scenario, monitor, summary, \
              trajectory_id, created_at, updated_at) VALUES ($1, $2, $3, $4, $5, $6, $7, NULL, $8, $8)",
         )
@@ -126,12 +128,12 @@ impl Store {
         .bind(s.app)
         .bind(s.mode)
         .bind(s.status)
-        .bind(serde_json::to_string(s.scenario)?)
-        .bind(serde_json::to_string(s.monitor)?)
-        .bind(serde_json::to_string(s.summary)?)
+        .bind(&scenario)
+        .bind(&monitor)
+        .bind(&summary)
         .bind(now)
-        .execute(&self.pool)
-        .await?;
+        .execute(p)
+        .await?));
         Ok(())
     }
 
@@ -146,8 +148,14 @@ impl Store {
         summary: &Value,
         trajectory_id: Option<&str>,
     ) -> StoreResult<bool> {
-        let mut tx = self.pool.begin().await?;
-        for e in events {
+        let summary = serde_json::to_string(summary)?;
+        let data = events
+            .iter()
+            .map(|e| serde_json::to_string(&e.data))
+            .collect::<Result<Vec<_>, _>>()?;
+        with_pool!(self, p => {
+        let mut tx = p.begin().await?;
+        for (e, data) in events.iter().zip(&data) {
             sqlx::query(
                 "INSERT INTO live_events (session_id, seq, t, kind, data, created_at) \
                  VALUES ($1, $2, $3, $4, $5, $6)",
@@ -156,7 +164,7 @@ impl Store {
             .bind(e.seq)
             .bind(e.t)
             .bind(&e.kind)
-            .bind(serde_json::to_string(&e.data)?)
+            .bind(data)
             .bind(e.created_at)
             .execute(&mut *tx)
             .await?;
@@ -168,7 +176,7 @@ impl Store {
         ))
         .bind(id)
         .bind(status)
-        .bind(serde_json::to_string(summary)?)
+        .bind(&summary)
         .bind(trajectory_id)
         .bind(now_micros())
         .execute(&mut *tx)
@@ -176,29 +184,30 @@ impl Store {
         .rows_affected();
         tx.commit().await?;
         Ok(changed > 0)
+        })
     }
 
     /// Marks every `starting`/`running` session `interrupted` (at start-up: the
     /// process that ran them is gone); returns how many.
     pub async fn interrupt_live_sessions(&self) -> StoreResult<u64> {
-        Ok(sqlx::query(&format!(
+        let sql = format!(
             "UPDATE live_sessions SET status = 'interrupted', updated_at = $1 \
              WHERE status IN {UNFINISHED}"
-        ))
+        );
+        let done = with_pool!(self, p => Affected::from(sqlx::query(&sql)
         .bind(now_micros())
-        .execute(&self.pool)
-        .await?
-        .rows_affected())
+        .execute(p)
+        .await?));
+        Ok(done.rows_affected())
     }
 
     /// One session, or [`StoreError::NotFound`].
     pub async fn get_live_session(&self, id: &str) -> StoreResult<LiveSessionRow> {
-        let row = sqlx::query(&format!(
-            "SELECT {SESSION_COLUMNS} FROM live_sessions WHERE id = $1"
-        ))
+        let sql = format!("SELECT {SESSION_COLUMNS} FROM live_sessions WHERE id = $1");
+        let row = with_pool!(self, p => sqlx::query(&sql)
         .bind(id)
-        .fetch_optional(&self.pool)
-        .await?
+        .fetch_optional(p)
+        .await?.map(DbRow::from))
         .ok_or_else(|| StoreError::NotFound {
             what: "live session",
             id: id.into(),
@@ -217,19 +226,20 @@ impl Store {
         limit: usize,
     ) -> StoreResult<(Vec<LiveSessionRow>, Option<TrajectoryCursor>)> {
         let limit = limit.clamp(1, 10_000);
-        let rows = sqlx::query(&format!(
+        let sql = format!(
             "SELECT {SESSION_COLUMNS} FROM live_sessions WHERE app = $1 \
              AND ($2 IS NULL OR status = $2) \
              AND ($3 IS NULL OR created_at < $3 OR (created_at = $3 AND id < $4)) \
              ORDER BY created_at DESC, id DESC LIMIT $5"
-        ))
+        );
+        let rows = with_pool!(self, p => sqlx::query(&sql)
         .bind(app)
         .bind(status)
         .bind(after.map(|c| c.created_at))
         .bind(after.map(|c| c.id.as_str()))
         .bind((limit + 1) as i64)
-        .fetch_all(&self.pool)
-        .await?;
+        .fetch_all(p)
+        .await?.into_iter().map(DbRow::from).collect::<Vec<_>>());
         let items = rows
             .iter()
             .take(limit)
@@ -254,7 +264,7 @@ impl Store {
         limit: usize,
     ) -> StoreResult<(Vec<LiveEventRow>, Option<i64>)> {
         let limit = limit.clamp(1, 10_000);
-        let rows = sqlx::query(
+        let rows = with_pool!(self, p => sqlx::query(
             "SELECT seq, t, kind, data, created_at FROM live_events WHERE session_id = $1 \
              AND ($2 IS NULL OR kind = $2) AND seq > $3 ORDER BY seq ASC LIMIT $4",
         )
@@ -262,8 +272,8 @@ impl Store {
         .bind(kind)
         .bind(after_seq)
         .bind((limit + 1) as i64)
-        .fetch_all(&self.pool)
-        .await?;
+        .fetch_all(p)
+        .await?.into_iter().map(DbRow::from).collect::<Vec<_>>());
         let items = rows
             .iter()
             .take(limit)

@@ -1,0 +1,419 @@
+//! Scale-out on a real Postgres (issue 23): V&V runs split over `alpaca worker`
+//! processes. Needs `ALPACA_TEST_POSTGRES_URL` (set by `scripts/pg-test.sh`, which
+//! `make test` runs); without it each test says so and passes vacuously.
+//!
+//! Each test makes its own database, plans a Pusher range run, queues it in
+//! chunks of 10 and starts worker processes of the built binary against it.
+
+use std::process::{Child, Command, Stdio};
+use std::str::FromStr;
+use std::time::{Duration, Instant};
+
+use alpaca::service::ModelRegistry;
+use alpaca::service::cluster::submit_run;
+use alpaca::service::runs::RunRequest;
+use alpaca::store::Store;
+use serde_json::json;
+use sqlx::postgres::PgConnectOptions;
+
+fn pg_url() -> Option<String> {
+    let u = std::env::var("ALPACA_TEST_POSTGRES_URL").ok()?;
+    (!u.trim().is_empty()).then_some(u)
+}
+
+/// A fresh database on the test server; its URL.
+async fn fresh_database(admin_url: &str) -> String {
+    let name = format!("c_{}", uuid::Uuid::new_v4().simple());
+    let admin = Store::connect_url(admin_url, 1, Duration::from_secs(10))
+        .await
+        .unwrap();
+    let alpaca::store::Pool::Postgres(p) = admin.backend_pool() else {
+        panic!("ALPACA_TEST_POSTGRES_URL is not a Postgres URL");
+    };
+    sqlx::query(&format!("CREATE DATABASE {name}"))
+        .execute(p)
+        .await
+        .unwrap();
+    admin.close().await;
+    let opts = PgConnectOptions::from_str(admin_url)
+        .unwrap()
+        .database(&name);
+    format!(
+        "postgres://{}@{}:{}/{name}",
+        opts.get_username(),
+        opts.get_host(),
+        opts.get_port()
+    )
+}
+
+fn worker(url: &str, lease_secs: u64) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_alpaca"))
+        .args([
+            "worker",
+            "--lease-secs",
+            &lease_secs.to_string(),
+            "--heartbeat-secs",
+            "1",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env("ALPACA__DATABASE__URL", url)
+        .env("ALPACA__CLUSTER__POLL_MS", "100")
+        .env("ALPACA__LOG__LEVEL", "warn")
+        .env("RAYON_NUM_THREADS", "1")
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("starting alpaca worker")
+}
+
+async fn queued_run(url: &str, episodes: i64) -> (Store, String, String) {
+    let store = Store::connect_url(url, 4, Duration::from_secs(10))
+        .await
+        .unwrap();
+    store.migrate().await.unwrap();
+    let models = std::sync::Arc::new(ModelRegistry::new(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models"),
+    ));
+    let req: RunRequest = serde_json::from_value(json!({
+        "app": "pusher", "mode": "range", "episodes": episodes, "seed": 23,
+        "assess": {"samples": 2, "forecaster": "simulator"}
+    }))
+    .unwrap();
+    let plan = req.plan(&store, &models).await.unwrap();
+    let (run, job) = submit_run(&store, &plan, 10).await.unwrap();
+    (store, run, job)
+}
+
+async fn wait_status(store: &Store, run: &str, limit: Duration) -> String {
+    let t0 = Instant::now();
+    loop {
+        let st = store.get_run(run).await.unwrap().status;
+        if (st != "queued" && st != "running") || t0.elapsed() > limit {
+            return st;
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// Waits (at most `limit`) until `job` has ended — the worker finalizing a run
+/// writes the run's status first, then ends its job — so the workers are not
+/// stopped between the two.
+async fn wait_job_end(store: &Store, job: &str, limit: Duration) {
+    let t0 = Instant::now();
+    while matches!(
+        store.get_job(job).await.unwrap().status,
+        alpaca::store::JobStatus::Queued | alpaca::store::JobStatus::Running
+    ) && t0.elapsed() < limit
+    {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// Every slot has an actual outcome and exactly one trajectory, its own.
+async fn assert_exactly_once(store: &Store, run: &str, n: usize) {
+    let items = store.list_run_items(run).await.unwrap();
+    assert_eq!(items.len(), n, "one item per slot");
+    assert!(items.iter().all(|i| i.actual.is_some()), "every slot done");
+    let trajs = store.list_run_trajectories(run).await.unwrap();
+    assert_eq!(trajs.len(), n, "exactly {n} trajectories");
+    let mut linked: Vec<String> = items
+        .iter()
+        .filter_map(|i| i.trajectory_id.clone())
+        .collect();
+    let mut stored: Vec<String> = trajs.iter().filter_map(|t| t.id.clone()).collect();
+    linked.sort();
+    stored.sort();
+    linked.dedup();
+    assert_eq!(linked, stored, "each trajectory belongs to one slot");
+}
+
+fn stop(mut kids: Vec<Child>) {
+    for k in kids.iter_mut() {
+        let _ = k.kill();
+        let _ = k.wait();
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_worker_processes_share_a_200_episode_run_exactly_once() {
+    let Some(admin) = pg_url() else {
+        eprintln!("ALPACA_TEST_POSTGRES_URL unset: skipped (scripts/pg-test.sh runs it)");
+        return;
+    };
+    let url = fresh_database(&admin).await;
+    let (store, run, job) = queued_run(&url, 200).await;
+    let kids = vec![worker(&url, 10), worker(&url, 10)];
+    let st = wait_status(&store, &run, Duration::from_secs(300)).await;
+    wait_job_end(&store, &job, Duration::from_secs(30)).await;
+    stop(kids);
+    assert_eq!(st, "succeeded");
+    assert_exactly_once(&store, &run, 200).await;
+    let tasks = store.list_tasks(&job).await.unwrap();
+    assert_eq!(tasks.len(), 20);
+    let mut owners: Vec<String> = tasks.iter().filter_map(|t| t.2.clone()).collect();
+    owners.sort();
+    owners.dedup();
+    assert_eq!(owners.len(), 2, "both workers claimed chunks: {owners:?}");
+    assert!(tasks.iter().all(|t| t.1 == "done"));
+    assert_eq!(
+        store.get_job(&job).await.unwrap().status,
+        alpaca::store::JobStatus::Succeeded
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_worker_killed_mid_run_loses_its_chunk_to_the_other() {
+    let Some(admin) = pg_url() else {
+        eprintln!("ALPACA_TEST_POSTGRES_URL unset: skipped (scripts/pg-test.sh runs it)");
+        return;
+    };
+    let url = fresh_database(&admin).await;
+    let (store, run, job) = queued_run(&url, 200).await;
+    let mut victim = worker(&url, 3);
+    let other = worker(&url, 3);
+    let pid = victim.id();
+    // Wait until the victim is part-way through a chunk (some of its slots
+    // written, some not), then kill -9.
+    let t0 = Instant::now();
+    let (held, written_at_kill) = loop {
+        let tasks = store.list_tasks(&job).await.unwrap();
+        let mine = tasks.iter().find(|t| {
+            t.1 == "claimed"
+                && t.2
+                    .as_deref()
+                    .is_some_and(|o| o.split(':').nth(1) == Some(&pid.to_string()))
+        });
+        if let Some(t) = mine {
+            let items = store.list_run_items(&run).await.unwrap();
+            let written = items
+                .iter()
+                .filter(|i| (t.0.lo..t.0.hi).contains(&i.idx) && i.actual.is_some())
+                .count() as i64;
+            if written >= 1 && written < t.0.hi - t.0.lo {
+                break (t.0.clone(), written);
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "the victim was never part-way through a chunk"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    victim.kill().unwrap(); // SIGKILL
+    victim.wait().unwrap();
+    let (_, done_at_kill) = store.count_run_items(&run).await.unwrap();
+    eprintln!(
+        "killed worker pid {pid} holding chunk {}..{} ({written_at_kill} of its slots written) \
+         with {done_at_kill}/200 slots done",
+        held.lo, held.hi
+    );
+    let st = wait_status(&store, &run, Duration::from_secs(300)).await;
+    wait_job_end(&store, &job, Duration::from_secs(30)).await;
+    stop(vec![other]);
+    assert_eq!(st, "succeeded");
+    assert_exactly_once(&store, &run, 200).await;
+    let tasks = store.list_tasks(&job).await.unwrap();
+    let again = tasks.iter().find(|t| t.0.id == held.id).unwrap();
+    assert_eq!(again.1, "done");
+    assert!(
+        again.0.attempts >= 2,
+        "the killed worker's chunk was claimed again"
+    );
+    assert_ne!(
+        again.2.as_deref().and_then(|o| o.split(':').nth(1)),
+        Some(pid.to_string().as_str()),
+        "and finished by the other worker"
+    );
+    assert!(store.task_counts(&job).await.unwrap().reclaims >= 1);
+}
+
+/// A free TCP port on 127.0.0.1 (the kernel's choice; released at once).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// `alpaca serve --role api` on `port` (plain HTTP) against database `url`.
+fn api_node(url: &str, data_dir: &std::path::Path, port: u16) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_alpaca"))
+        .args(["serve", "--role", "api", "--port", &port.to_string()])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env("ALPACA__DATABASE__URL", url)
+        .env("ALPACA__DATA_DIR", data_dir)
+        .env("ALPACA__SERVER__TLS", "false")
+        .env("ALPACA__AUTH__TOKENS", "cluster-test-token")
+        .env("ALPACA__CLUSTER__POLL_MS", "100")
+        .env("ALPACA__LOG__LEVEL", "warn")
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("starting alpaca serve --role api")
+}
+
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A websocket client of the API node on `port` (retried while it starts, 60 s
+/// at most), its `connected` status read.
+async fn connect_ws(port: u16) -> Ws {
+    let t0 = Instant::now();
+    let mut ws = loop {
+        match tokio_tungstenite::connect_async(format!("ws://127.0.0.1:{port}/api/v1/stream")).await
+        {
+            Ok((ws, _)) => break ws,
+            Err(e) => {
+                assert!(
+                    t0.elapsed() < Duration::from_secs(60),
+                    "API node on port {port} not up: {e}"
+                );
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        }
+    };
+    let hello = next_json(&mut ws, Duration::from_secs(10)).await;
+    assert_eq!(hello["message"], "connected", "{hello}");
+    ws
+}
+
+/// The next JSON text message within `limit`.
+async fn next_json(ws: &mut Ws, limit: Duration) -> serde_json::Value {
+    use futures::StreamExt;
+    use tokio_tungstenite::tungstenite::Message;
+    let deadline = tokio::time::Instant::now() + limit;
+    loop {
+        let msg = tokio::time::timeout_at(deadline, ws.next())
+            .await
+            .expect("a websocket message in time")
+            .expect("websocket open")
+            .expect("websocket frame");
+        match msg {
+            Message::Text(t) => return serde_json::from_str(t.as_str()).expect("JSON message"),
+            Message::Close(c) => panic!("websocket closed: {c:?}"),
+            _ => continue,
+        }
+    }
+}
+
+async fn subscribe(ws: &mut Ws, topic: &str) {
+    use futures::SinkExt;
+    ws.send(tokio_tungstenite::tungstenite::Message::text(
+        json!({"op": "subscribe", "topic": topic, "id": 1}).to_string(),
+    ))
+    .await
+    .unwrap();
+    loop {
+        let v = next_json(ws, Duration::from_secs(10)).await;
+        if v["op"] == "status" && v["message"] == "subscribed" {
+            assert_eq!(v["topic"], topic);
+            return;
+        }
+    }
+}
+
+/// The next `event` of `kind` on `topic` (other messages skipped), within `limit`.
+async fn next_event(ws: &mut Ws, topic: &str, kind: &str, limit: Duration) -> serde_json::Value {
+    let deadline = Instant::now() + limit;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        assert!(
+            !left.is_zero(),
+            "no `{kind}` event on {topic} within {limit:?}"
+        );
+        let v = next_json(ws, left).await;
+        if v["op"] == "event" && v["topic"] == topic && v["kind"] == kind {
+            return v;
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn worker_events_reach_an_api_nodes_websocket_and_an_api_restart_leaves_workers_alone() {
+    let Some(admin) = pg_url() else {
+        eprintln!("ALPACA_TEST_POSTGRES_URL unset: skipped (scripts/pg-test.sh runs it)");
+        return;
+    };
+    let url = fresh_database(&admin).await;
+    let data = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let mut api = api_node(&url, data.path(), port);
+    let mut ws = connect_ws(port).await;
+    let (store, run, job) = queued_run(&url, 100).await;
+    let topic = format!("runs/{run}");
+    subscribe(&mut ws, &topic).await;
+    let w = worker(&url, 10);
+
+    // A worker's per-trajectory event, relayed by the API node from the event log.
+    let ev = next_event(&mut ws, &topic, "trajectory", Duration::from_secs(120)).await;
+    let idx = ev["data"]["idx"].as_u64().expect("slot index") as usize;
+    assert_eq!(
+        ev["data"]["trajectory_id"].as_str(),
+        Some(alpaca::service::cluster::slot_trajectory_id(&run, idx, false).as_str()),
+        "{ev}"
+    );
+    assert!(ev["data"]["actual"].is_object(), "{ev}");
+
+    // kill -9 the API node mid-run: the worker carries on without it.
+    assert_eq!(store.get_run(&run).await.unwrap().status, "running");
+    api.kill().unwrap();
+    api.wait().unwrap();
+    drop(ws);
+    let (_, at_kill) = store.count_run_items(&run).await.unwrap();
+    let t0 = Instant::now();
+    loop {
+        let (_, done) = store.count_run_items(&run).await.unwrap();
+        if done > at_kill {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "no progress while the API node was down"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+
+    // Restart it: the queued run's job is not marked interrupted, and a new run's
+    // events reach a client of the restarted node.
+    let port2 = free_port();
+    let mut api2 = api_node(&url, data.path(), port2);
+    let mut ws2 = connect_ws(port2).await;
+    assert_ne!(
+        store.get_job(&job).await.unwrap().status,
+        alpaca::store::JobStatus::Interrupted,
+        "an API node's start must not interrupt the workers' job"
+    );
+    let (run2, job2) = {
+        let (s, r, j) = queued_run(&url, 10).await;
+        s.close().await;
+        (r, j)
+    };
+    let topic2 = format!("runs/{run2}");
+    subscribe(&mut ws2, &topic2).await;
+    next_event(&mut ws2, &topic2, "trajectory", Duration::from_secs(180)).await;
+    let done = next_event(&mut ws2, &topic2, "status", Duration::from_secs(120)).await;
+    let done = if done["data"]["status"] == "running" {
+        next_event(&mut ws2, &topic2, "status", Duration::from_secs(120)).await
+    } else {
+        done
+    };
+    assert_eq!(done["data"]["status"], "succeeded", "{done}");
+
+    assert_eq!(
+        wait_status(&store, &run, Duration::from_secs(60)).await,
+        "succeeded"
+    );
+    for j in [&job, &job2] {
+        wait_job_end(&store, j, Duration::from_secs(30)).await;
+    }
+    stop(vec![w]);
+    api2.kill().unwrap();
+    api2.wait().unwrap();
+    assert_exactly_once(&store, &run, 100).await;
+    assert_exactly_once(&store, &run2, 10).await;
+    for j in [&job, &job2] {
+        assert_eq!(
+            store.get_job(j).await.unwrap().status,
+            alpaca::store::JobStatus::Succeeded
+        );
+    }
+}
