@@ -935,6 +935,34 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     crate::competency::stats::quantile_sorted(sorted, q)
 }
 
+/// The expectations the agent flies a slot's episode under: those of
+/// [`agent_expectations`] for the slot's prediction, with the strategy the
+/// prediction was made under maintained (what `prediction.expectations` records).
+/// One function for in-process runs and cluster workers.
+pub(super) fn episode_expectations(
+    plan: &RunPlan,
+    scenario: &Scenario,
+    prediction: &Prediction,
+) -> Result<Expectations, ServiceError> {
+    let (mut e, _) = agent_expectations(plan, scenario, Some(prediction))?;
+    if let Some(s) = prediction.expectations["maintain_strategy"].as_str()
+        && e.strategy.as_deref() != Some(s)
+        && let Some(m) = plan.models.strategy.as_deref()
+    {
+        let task = plan
+            .app
+            .initial_observation(scenario)
+            .map_err(ServiceError::from)?
+            .task;
+        e.strategy_score = Some(
+            crate::strategy::maintain::state_score(m, plan.app.clone(), scenario, s, task)
+                .map_err(|e| ServiceError::Internal(e.to_string()))?,
+        );
+        e.strategy = Some(s.to_string());
+    }
+    Ok(e)
+}
+
 /// The expectations given to the agent for one scenario: `predicted` resolved to
 /// the strategy of `top` (the most likely strategy of the category), and the
 /// maintain-strategy score built from the strategy model.
@@ -1375,23 +1403,7 @@ pub fn execute(
             let mut reqs = Vec::new();
             let mut expects = Vec::new();
             for (_, _, sc, p, _) in &todo {
-                // The agent maintains the strategy the prediction was made under.
-                let (mut e, _) = agent_expectations(plan, sc, Some(p))?;
-                if let Some(s) = p.expectations["maintain_strategy"].as_str()
-                    && e.strategy.as_deref() != Some(s)
-                    && let Some(m) = plan.models.strategy.as_deref()
-                {
-                    let task = plan
-                        .app
-                        .initial_observation(sc)
-                        .map_err(ServiceError::from)?
-                        .task;
-                    e.strategy_score = Some(
-                        crate::strategy::maintain::state_score(m, plan.app.clone(), sc, s, task)
-                            .map_err(|e| ServiceError::Internal(e.to_string()))?,
-                    );
-                    e.strategy = Some(s.to_string());
-                }
+                let e = episode_expectations(plan, sc, p)?;
                 reqs.push(EpisodeRequest {
                     scenario: sc.clone(),
                     policy: plan.request.policy.clone(),

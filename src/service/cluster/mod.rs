@@ -598,23 +598,7 @@ pub fn execute_chunk(
     let mut reqs = Vec::new();
     let mut expects = Vec::new();
     for (_, _, sc, p, _) in &todo {
-        // As runs::execute: the agent maintains the strategy the prediction was made under.
-        let (mut e, _) = runs::agent_expectations(plan, sc, Some(p))?;
-        if let Some(s) = p.expectations["maintain_strategy"].as_str()
-            && e.strategy.as_deref() != Some(s)
-            && let Some(m) = plan.models.strategy.as_deref()
-        {
-            let task0 = plan
-                .app
-                .initial_observation(sc)
-                .map_err(ServiceError::from)?
-                .task;
-            e.strategy_score = Some(
-                crate::strategy::maintain::state_score(m, plan.app.clone(), sc, s, task0)
-                    .map_err(|e| ServiceError::Internal(e.to_string()))?,
-            );
-            e.strategy = Some(s.to_string());
-        }
+        let e = runs::episode_expectations(plan, sc, p)?;
         reqs.push(EpisodeRequest {
             scenario: sc.clone(),
             policy: plan.request.policy.clone(),
