@@ -128,6 +128,10 @@ pub struct ClusterSettings {
     pub poll_ms: u64,
     /// Chunks a worker works on at once.
     pub concurrency: usize,
+    /// How long the cluster's event log keeps an event, in seconds (0 = forever):
+    /// API nodes prune older rows; a websocket client can resume a subscription
+    /// from any event still kept.
+    pub event_retention_secs: u64,
 }
 
 impl Default for ClusterSettings {
@@ -139,6 +143,7 @@ impl Default for ClusterSettings {
             heartbeat_secs: 5,
             poll_ms: 500,
             concurrency: 1,
+            event_retention_secs: 86_400,
         }
     }
 }

@@ -35,6 +35,10 @@ pub struct StreamEvent {
     pub kind: String,
     /// Hub-wide sequence number.
     pub seq: u64,
+    /// The event's position in the cluster's event log (`cluster_events.seq`),
+    /// for events that went through it (a worker's run and job events): the
+    /// message carries it as `log_seq`, and a client resumes after it.
+    pub log_seq: Option<i64>,
     /// The complete `{"op":"event",…}` message as UTF-8 JSON text (shared, not copied,
     /// per subscriber).
     pub text: Bytes,
@@ -63,6 +67,30 @@ struct HubInner {
 /// fields are merged into the `accepted` status reply; `Err((code, message))`
 /// becomes an `error` reply. The socket stays open either way.
 pub type PublishHandler = Arc<dyn Fn(&str, Value) -> Result<Value, (String, String)> + Send + Sync>;
+
+/// `{"op":"event","topic","kind","seq","ts","data"}`, plus `log_seq` for a
+/// logged event and `"replay": true` for a replayed one.
+fn event_message(
+    topic: &str,
+    kind: &str,
+    seq: u64,
+    ts_us: i64,
+    data: Value,
+    log_seq: Option<i64>,
+    replay: bool,
+) -> Value {
+    let mut msg = json!({
+        "op": "event", "topic": topic, "kind": kind, "seq": seq,
+        "ts": rfc3339(ts_us), "data": data,
+    });
+    if let Some(l) = log_seq {
+        msg["log_seq"] = json!(l);
+    }
+    if replay {
+        msg["replay"] = json!(true);
+    }
+    msg
+}
 
 /// Counters for `/metrics`.
 #[derive(Clone, Copy, Debug, Default)]
@@ -100,21 +128,30 @@ impl StreamHub {
     /// Publishes an event; returns how many subscribers it reached (0 when nobody
     /// listens: the event is dropped). Never blocks; callable from any thread.
     pub fn publish(&self, topic: &str, kind: &str, data: Value) -> usize {
+        self.publish_inner(topic, kind, data, None)
+    }
+
+    /// [`StreamHub::publish`] for an event stored in the cluster's event log at
+    /// `log_seq` (the message carries `"log_seq"`).
+    pub fn publish_logged(&self, topic: &str, kind: &str, data: Value, log_seq: i64) -> usize {
+        self.publish_inner(topic, kind, data, Some(log_seq))
+    }
+
+    fn publish_inner(&self, topic: &str, kind: &str, data: Value, log_seq: Option<i64>) -> usize {
         let seq = self.inner.seq.fetch_add(1, Ordering::Relaxed) + 1;
         self.inner.published.fetch_add(1, Ordering::Relaxed);
         let mut topics = self.inner.topics.lock();
         let Some(tx) = topics.get(topic) else {
             return 0;
         };
-        let msg = json!({
-            "op": "event", "topic": topic, "kind": kind, "seq": seq,
-            "ts": rfc3339(now_micros()), "data": data,
-        });
         let ev = Arc::new(StreamEvent {
             topic: topic.into(),
             kind: kind.into(),
             seq,
-            text: Bytes::from(msg.to_string()),
+            log_seq,
+            text: Bytes::from(
+                event_message(topic, kind, seq, now_micros(), data, log_seq, false).to_string(),
+            ),
         });
         match tx.send(ev) {
             Ok(n) => n,
@@ -123,6 +160,29 @@ impl StreamHub {
                 0
             }
         }
+    }
+
+    /// The message of a stored event replayed to one client that resumed a
+    /// subscription (`"replay": true`, numbered by this hub like a live event,
+    /// `ts` the time it was written).
+    pub fn replay_message(
+        &self,
+        topic: &str,
+        kind: &str,
+        data: &Value,
+        log_seq: i64,
+        written_us: i64,
+    ) -> Value {
+        let seq = self.inner.seq.fetch_add(1, Ordering::Relaxed) + 1;
+        event_message(
+            topic,
+            kind,
+            seq,
+            written_us,
+            data.clone(),
+            Some(log_seq),
+            true,
+        )
     }
 
     /// A receiver of a topic's future events (for in-process consumers and tests).

@@ -66,11 +66,21 @@ impl Server {
         let local_addr = listener.local_addr()?;
         let state = AppState::new(settings, tokens).await?;
         if state.settings.cluster.role == "api" {
+            // The served world-model versions (installed by any node).
+            tokio::spawn(crate::service::models::run_sync(
+                state.models.clone(),
+                crate::service::cluster::cli::sync_period(&state.settings),
+                state.hub.closing(),
+            ));
             // Workers' events (shared event log) reach this node's websocket clients.
             tokio::spawn(crate::service::cluster::events::relay(
                 state.store.clone(),
                 state.hub.clone(),
                 std::time::Duration::from_millis(state.settings.cluster.poll_ms.max(10)),
+                match state.settings.cluster.event_retention_secs {
+                    0 => None,
+                    s => Some(std::time::Duration::from_secs(s)),
+                },
                 state.hub.closing(),
             ));
         }

@@ -254,4 +254,21 @@ pub struct WorldModels {
     /// Metadata of the default deterministic model (`null`: none).
     #[schema(value_type = Option<Object>)]
     pub deterministic: serde_json::Value,
+    /// The version the database records as served, per variant (`stochastic`,
+    /// `deterministic`: `{"version", "node", "installed_at", "pinned"}` or `null`
+    /// when no install through the service was recorded): the last install on any
+    /// node of the cluster; `pinned` is true where this node serves exactly that
+    /// version (cluster roles `api` / `worker`).
+    pub served: ServedVersions,
+}
+
+/// The recorded served versions of `GET /apps/{app}/world-models`.
+#[derive(Serialize, ToSchema)]
+pub struct ServedVersions {
+    /// Stochastic variant (`null`: none recorded).
+    #[schema(value_type = Option<Object>)]
+    pub stochastic: serde_json::Value,
+    /// Deterministic variant (`null`: none recorded).
+    #[schema(value_type = Option<Object>)]
+    pub deterministic: serde_json::Value,
 }

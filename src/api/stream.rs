@@ -15,16 +15,30 @@
 //! | client → server | access | server → client |
 //! |---|---|---|
 //! | `{"op":"subscribe","topic":"jobs/abc","id":1}` | read | `{"op":"status","level":"info","message":"subscribed","topic":"jobs/abc","id":1}` |
+//! | `{"op":"subscribe","topic":"runs/abc","after":41}` (resume) | read | `subscribed`, then the stored events of the topic after `log_seq` 41 (`"replay": true`), then `{"op":"status","level":"info","message":"resumed","topic":…,"replayed":n,"log_seq":…}`, then live events |
 //! | `{"op":"unsubscribe","topic":"jobs/abc"}` | read | `{"op":"status","level":"info","message":"unsubscribed",…}` |
 //! | `{"op":"ping","id":"x"}` | read | `{"op":"pong","id":"x"}` |
 //! | `{"op":"auth","token":"…","id":3}` | open | `{"op":"status","level":"info","message":"authenticated","id":3}`, or `{"op":"error","code":"forbidden",…}` (the connection is then *not* authenticated, whatever it was before) |
 //! | `{"op":"publish","topic":"live/abc","data":{…},"id":2}` | **write** | `{"op":"status","level":"info","message":"accepted","topic":"live/abc","id":2,…}` or an `error` (only topics a module registered with [`StreamHub::on_publish`], e.g. `live/{id}` observations); without a token `{"op":"error","code":"unauthorized",…}`, with a refused one `{"op":"error","code":"forbidden",…}` |
 //! | anything else | | `{"op":"error","code":"bad_message","message":"…","id":…}` (socket stays open) |
-//! | | | `{"op":"event","topic":"jobs/abc","kind":"progress","seq":7,"ts":"…","data":{…}}` |
+//! | | | `{"op":"event","topic":"jobs/abc","kind":"progress","seq":7,"ts":"…","data":{…}}` (plus `"log_seq":41` for an event of the cluster's event log) |
 //! | | | `{"op":"lagged","topic":"jobs/abc","missed":12}` — you were too slow; 12 events skipped |
 //!
 //! On connect the server sends `{"op":"status","level":"info","message":"connected",
 //! "protocol":"alpaca.stream.v1","authenticated":true|false}`.
+//!
+//! **Resuming** (issue 23): the events that went through the cluster's event log
+//! (`cluster_events`: everything worker nodes publish — a queued run's
+//! trajectories, metrics and status, a job's progress) carry `log_seq`, their
+//! position in the log, the same on every API node. A client that lost its
+//! connection reconnects (to any API node) and subscribes with `"after": <the
+//! last log_seq it saw>`: the events of that topic stored after it are sent first
+//! (in order, each with `"replay": true`), then the `resumed` status, then live
+//! events; a live event already replayed is not sent twice. When the log was
+//! pruned past the resume point (`cluster.event_retention_secs`) a
+//! `{"op":"status","level":"warning","message":"pruned",…,"first_log_seq":n}`
+//! comes first. Events published on the node itself (a single `all` node's runs
+//! and jobs, live sessions) are not logged: there `after` replays nothing.
 //!
 //! **Authentication** (the same tokens as the HTTP API, [`super::auth`]): a write op
 //! is accepted once the connection carries a valid token, given either on the upgrade
@@ -55,13 +69,14 @@ use axum::http::{HeaderMap, header};
 use axum::response::Response;
 use futures::{SinkExt, StreamExt};
 use serde_json::{Value, json};
-use tokio::sync::{broadcast, mpsc};
+use tokio::sync::{broadcast, mpsc, oneshot};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use super::AppState;
 use super::auth::{self, Tokens};
 pub use crate::hub::{HubStats, PublishHandler, StreamEvent, StreamHub, validate_topic};
+use crate::store::Store;
 
 /// The name clients can check in the `connected` status, and the websocket
 /// subprotocol the server selects when a client offers it.
@@ -192,6 +207,8 @@ pub fn router() -> OpenApiRouter<AppState> {
     tag = "stream",
     description = "Websocket upgrade to the protocol `alpaca.stream.v1`: JSON messages tagged with `op`. \
 Reads are open to every client: `subscribe`, `unsubscribe`, `ping` (→ `status`, `event`, `lagged`, `pong`, `error`). \
+A `subscribe` with `\"after\": <log_seq>` resumes a subscription: the topic's events of the cluster's event log after that \
+position are replayed first (`\"replay\": true`), then a `resumed` status, then live events (events of the log carry `log_seq`). \
 Writes (`publish`, e.g. observations into an external live session on `live/{id}`) need the same bearer token \
 as HTTP writes: on the upgrade (`Authorization: Bearer <token>`, or the subprotocols \
 `alpaca.stream.v1, bearer.<token>` for browsers, answered with `alpaca.stream.v1`) or with an \
@@ -218,13 +235,21 @@ async fn stream(
         .max_message_size(64 * 1024)
         .max_frame_size(64 * 1024)
         .on_upgrade(move |socket| {
-            client_session(socket, state.hub.clone(), settings, tokens, credentials)
+            client_session(
+                socket,
+                state.hub.clone(),
+                state.store.clone(),
+                settings,
+                tokens,
+                credentials,
+            )
         })
 }
 
 async fn client_session(
     socket: WebSocket,
     hub: StreamHub,
+    store: Store,
     cfg: crate::config::StreamSettings,
     tokens: Arc<Tokens>,
     mut credentials: Credentials,
@@ -256,6 +281,8 @@ async fn client_session(
     .await;
 
     let mut subs: HashMap<String, tokio::task::JoinHandle<()>> = HashMap::new();
+    // Resumed subscriptions wait for their `subscribed` reply to go out first.
+    let mut starts: Vec<oneshot::Sender<()>> = Vec::new();
     let interval = Duration::from_secs(cfg.ping_interval_secs.max(1));
     let mut ticker = tokio::time::interval_at(tokio::time::Instant::now() + interval, interval);
     let mut last_seen = Instant::now();
@@ -277,9 +304,12 @@ async fn client_session(
                 last_seen = Instant::now();
                 match frame {
                     Message::Text(text) => {
-                        let mut client = Client { hub: &hub, out_tx: &out_tx, subs: &mut subs, cfg: &cfg, tokens: &tokens, credentials: &mut credentials };
+                        let mut client = Client { hub: &hub, store: &store, out_tx: &out_tx, subs: &mut subs, starts: &mut starts, cfg: &cfg, tokens: &tokens, credentials: &mut credentials };
                         let reply = client.handle(text.as_str());
                         if !send(reply).await { break; }
+                        for go in starts.drain(..) {
+                            let _ = go.send(());
+                        }
                     }
                     Message::Binary(_) => {
                         let reply = error_msg("bad_message", "binary frames are not supported; send JSON text", None);
@@ -328,8 +358,10 @@ fn status_msg(message: &str, topic: &str, id: Option<&Value>) -> Value {
 /// One client's side of the protocol: its subscriptions and credentials.
 struct Client<'a> {
     hub: &'a StreamHub,
+    store: &'a Store,
     out_tx: &'a mpsc::Sender<Message>,
     subs: &'a mut HashMap<String, tokio::task::JoinHandle<()>>,
+    starts: &'a mut Vec<oneshot::Sender<()>>,
     cfg: &'a crate::config::StreamSettings,
     tokens: &'a Tokens,
     credentials: &'a mut Credentials,
@@ -340,8 +372,10 @@ impl Client<'_> {
     fn handle(&mut self, text: &str) -> Value {
         let Client {
             hub,
+            store,
             out_tx,
             subs,
+            starts,
             cfg,
             tokens,
             credentials,
@@ -358,13 +392,15 @@ impl Client<'_> {
             );
         };
         let id = obj.get("id").filter(|v| !v.is_null());
-        if let Some(bad) = obj
-            .keys()
-            .find(|k| !matches!(k.as_str(), "op" | "id" | "topic" | "data" | "token"))
-        {
+        if let Some(bad) = obj.keys().find(|k| {
+            !matches!(
+                k.as_str(),
+                "op" | "id" | "topic" | "data" | "token" | "after"
+            )
+        }) {
             return error_msg(
                 "bad_message",
-                &format!("unknown field `{bad}` (expected op, topic, data, token, id)"),
+                &format!("unknown field `{bad}` (expected op, topic, data, token, after, id)"),
                 id,
             );
         }
@@ -384,6 +420,13 @@ impl Client<'_> {
             && let Some(refusal) = credentials.refuse_write(op, id)
         {
             return refusal;
+        }
+        if op != "subscribe" && obj.contains_key("after") {
+            return error_msg(
+                "bad_message",
+                &format!("`after` belongs to the `subscribe` op, not `{op}`"),
+                id,
+            );
         }
         if op != "auth" && obj.contains_key("token") {
             return error_msg(
@@ -419,10 +462,50 @@ impl Client<'_> {
                         id,
                     );
                 }
+                let after = match obj.get("after") {
+                    None | Some(Value::Null) => None,
+                    Some(v) => match v.as_i64().filter(|n| *n >= 0) {
+                        Some(n) => Some(n),
+                        None => {
+                            return error_msg(
+                                "bad_message",
+                                "`after` must be a non-negative integer: the last `log_seq` received",
+                                id,
+                            );
+                        }
+                    },
+                };
+                // Subscribed before the replay reads the log: an event logged in
+                // between is in both, and `forward` drops the live copy.
                 let rx = hub.subscribe(&topic);
-                let task = tokio::spawn(forward(rx, out_tx.clone(), topic.clone(), hub.clone()));
+                let task = match after {
+                    None => tokio::spawn(forward(
+                        rx,
+                        out_tx.clone(),
+                        topic.clone(),
+                        hub.clone(),
+                        None,
+                    )),
+                    Some(after) => {
+                        let (go_tx, go_rx) = oneshot::channel();
+                        starts.push(go_tx);
+                        tokio::spawn(resume(
+                            rx,
+                            out_tx.clone(),
+                            topic.clone(),
+                            hub.clone(),
+                            (*store).clone(),
+                            after,
+                            go_rx,
+                        ))
+                    }
+                };
                 subs.insert(topic.clone(), task);
-                status_msg("subscribed", &topic, id)
+                let mut v = status_msg("subscribed", &topic, id);
+                if let Some(a) = after {
+                    v["after"] = json!(a);
+                }
+                v
             }
             "unsubscribe" => {
                 let topic = match topic() {
@@ -518,14 +601,85 @@ impl Client<'_> {
     }
 }
 
+/// Replays the stored events of `topic` after `after` (once `go` fires: the
+/// `subscribed` reply went out), reports `resumed`, then forwards live events
+/// without the ones replayed.
+async fn resume(
+    rx: broadcast::Receiver<Arc<StreamEvent>>,
+    out: mpsc::Sender<Message>,
+    topic: String,
+    hub: StreamHub,
+    store: Store,
+    after: i64,
+    go: oneshot::Receiver<()>,
+) {
+    let _ = go.await;
+    let text = |v: Value| Message::Text(Utf8Bytes::from(v.to_string()));
+    let mut last = after;
+    let mut replayed = 0usize;
+    match store.first_event_seq().await {
+        Ok(Some(first)) if first > after + 1 => {
+            let v = json!({"op": "status", "level": "warning", "message": "pruned", "topic": topic,
+                "first_log_seq": first,
+                "detail": format!("the event log no longer holds events before log_seq {first} \
+                    (cluster.event_retention_secs): events of this topic between {after} and {first} may be lost")});
+            if out.send(text(v)).await.is_err() {
+                return;
+            }
+        }
+        _ => {}
+    }
+    const PAGE: usize = 500;
+    loop {
+        match store.topic_events_after(&topic, last, PAGE).await {
+            Ok(page) => {
+                let n = page.len();
+                for (ev, written) in page {
+                    let msg = hub.replay_message(&ev.topic, &ev.kind, &ev.data, ev.seq, written);
+                    if out.send(text(msg)).await.is_err() {
+                        return;
+                    }
+                    hub.count_delivered();
+                    last = ev.seq;
+                    replayed += 1;
+                }
+                if n < PAGE {
+                    break;
+                }
+            }
+            Err(e) => {
+                let v = error_msg(
+                    "resume_failed",
+                    &format!("reading the event log failed: {e}; live events follow"),
+                    None,
+                );
+                if out.send(text(v)).await.is_err() {
+                    return;
+                }
+                break;
+            }
+        }
+    }
+    let v = json!({"op": "status", "level": "info", "message": "resumed", "topic": topic,
+                   "replayed": replayed, "log_seq": last});
+    if out.send(text(v)).await.is_err() {
+        return;
+    }
+    forward(rx, out, topic, hub, Some(last)).await
+}
+
+/// Forwards a subscription's live events to the client's queue (`skip_upto`:
+/// drops the logged events at or before this `log_seq`, already replayed).
 async fn forward(
     mut rx: broadcast::Receiver<Arc<StreamEvent>>,
     out: mpsc::Sender<Message>,
     topic: String,
     hub: StreamHub,
+    skip_upto: Option<i64>,
 ) {
     loop {
         let msg = match rx.recv().await {
+            Ok(ev) if ev.log_seq.zip(skip_upto).is_some_and(|(l, s)| l <= s) => continue,
             Ok(ev) => match Utf8Bytes::try_from(ev.text.clone()) {
                 // Always UTF-8: the hub serialises each event from a `String`.
                 Ok(text) => {

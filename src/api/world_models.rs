@@ -101,7 +101,7 @@ async fn start_training(
     tag = "world-models",
     params(("app" = String, Path, description = "Application id")),
     responses(
-        (status = 200, description = "`{\"stochastic\": meta|null, \"deterministic\": meta|null}`; `meta.calibration`: the calibration maps with their held-out reliability diagrams", body = crate::api::schemas::WorldModels),
+        (status = 200, description = "`{\"stochastic\": meta|null, \"deterministic\": meta|null, \"served\": {…}}`; `meta.calibration`: the calibration maps with their held-out reliability diagrams; `served`: the version the database records as served per variant (the last install on any node), which cluster nodes pin", body = crate::api::schemas::WorldModels),
         (status = 404, description = "Unknown application", body = crate::api::error::ErrorBody)
     )
 )]
@@ -112,9 +112,22 @@ async fn current_models(
     let app = crate::service::resolve_app(&app_id)?;
     let id = &app.spec().app;
     let read = |stochastic| st.models.served_meta(id, stochastic).unwrap_or(Value::Null);
+    let recorded = st.store.served_models().await?;
+    let served = |stochastic: bool| {
+        let name = crate::pwm::artefact_name(stochastic);
+        recorded
+            .iter()
+            .find(|r| r.app == *id && r.artefact == name)
+            .map_or(Value::Null, |r| {
+                json!({"version": r.version, "node": r.node,
+                       "installed_at": crate::store::rfc3339(r.installed_at),
+                       "pinned": st.models.pinned_version(id, stochastic).is_some()})
+            })
+    };
     Ok(Json(json!({
         "app": id,
         "stochastic": read(true),
         "deterministic": read(false),
+        "served": {"stochastic": served(true), "deterministic": served(false)},
     })))
 }

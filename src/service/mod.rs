@@ -221,6 +221,8 @@ impl Services {
             .await
             .context("starting the job runner")?;
         let models = Arc::new(ModelRegistry::from_settings(&settings));
+        // Installs are recorded in the database; cluster nodes serve its versions.
+        models.share(store.clone(), settings.cluster.role != "all");
         let live = live::LiveSessions::new(Arc::new(hub.clone()), store.clone(), models.clone());
         live.accept_published(&hub);
         Ok(Services {

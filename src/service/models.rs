@@ -7,10 +7,23 @@
 //! `<app>/pwm[-stochastic].{safetensors,json}` (the served world model),
 //! `<app>/versions/<version>/pwm[-stochastic].*` (every installed version),
 //! `<app>/etgoa-calibration.json` (the ET-GOA spread–skill calibration).
+//!
+//! **Many nodes** (issue 23): the artefacts live in one models directory shared
+//! by every node (a volume); the served *version* lives in the database
+//! (`served_models`). A registry given the store ([`ModelRegistry::share`])
+//! records each install there (and announces it on the event log, topic
+//! `apps/{app}/world-models`, kind `installed`); on a cluster node (`cluster.role`
+//! `api` or `worker`) the registry also *pins* what the database says
+//! ([`ModelRegistry::sync_served`], polled by [`run_sync`]): it loads
+//! `<app>/versions/<version>/` and drops a cached model whose version is no longer
+//! the served one, so a model installed on one node becomes the served version on
+//! every node. A single `all` node does not pin: its served files stay what it
+//! serves (so `alpaca pwm train` writing them still takes effect at once).
 
 use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
 
 use parking_lot::Mutex;
 
@@ -19,6 +32,7 @@ use crate::app::Application;
 use crate::competency::Calibration;
 use crate::config::Settings;
 use crate::pwm::{Forecaster, PwmError, WorldModel, artefact_paths};
+use crate::store::Store;
 use crate::traj::Spec;
 
 /// A loaded world-model forecaster shared by every user (assessments, forecasts,
@@ -36,6 +50,12 @@ pub struct ModelRegistry {
     stamps: Mutex<HashMap<(String, bool), ServedStamp>>,
     /// The trainings in progress (one per application and variant).
     pub training: Arc<TrainingSlots>,
+    /// The shared store installs are recorded in ([`ModelRegistry::share`]).
+    shared: OnceLock<Store>,
+    /// Whether the database's served versions are pinned (cluster nodes).
+    pin: AtomicBool,
+    /// `(app, stochastic)` → the served version the database names.
+    pinned: Mutex<HashMap<(String, bool), String>>,
 }
 
 impl ModelRegistry {
@@ -70,7 +90,74 @@ impl ModelRegistry {
             forecasters: Mutex::new(HashMap::new()),
             stamps: Mutex::new(HashMap::new()),
             training: Arc::default(),
+            shared: OnceLock::new(),
+            pin: AtomicBool::new(false),
+            pinned: Mutex::new(HashMap::new()),
         }
+    }
+
+    /// Records installs in `store` from now on and, with `pin` (cluster nodes),
+    /// serves the versions the database names ([`ModelRegistry::sync_served`]).
+    /// Only the first call's store counts.
+    pub fn share(&self, store: Store, pin: bool) {
+        let _ = self.shared.set(store);
+        self.pin.store(pin, Ordering::SeqCst);
+    }
+
+    /// Reads the served versions from the database and pins them (no-op unless
+    /// pinning): a changed version drops the cached model, so the next forecast
+    /// loads it. Answers how many pins changed.
+    pub async fn sync_served(&self) -> Result<usize, ServiceError> {
+        let Some(store) = self.shared.get() else {
+            return Ok(0);
+        };
+        if !self.pin.load(Ordering::SeqCst) {
+            return Ok(0);
+        }
+        let rows = store.served_models().await?;
+        let mut changed = Vec::new();
+        {
+            let mut pinned = self.pinned.lock();
+            for r in rows {
+                let stochastic = match r.artefact.as_str() {
+                    a if a == crate::pwm::artefact_name(true) => true,
+                    a if a == crate::pwm::artefact_name(false) => false,
+                    _ => continue,
+                };
+                let key = (r.app, stochastic);
+                if pinned.get(&key) != Some(&r.version) {
+                    pinned.insert(key.clone(), r.version);
+                    changed.push(key);
+                }
+            }
+        }
+        for (app, stochastic) in &changed {
+            tracing::info!(app = %app, stochastic, "served world-model version changed; reloading on next use");
+            self.invalidate(app, *stochastic);
+        }
+        Ok(changed.len())
+    }
+
+    /// The served version the database pins for `(app, stochastic)`, if any.
+    pub fn pinned_version(&self, app: &str, stochastic: bool) -> Option<String> {
+        self.pinned
+            .lock()
+            .get(&(app.to_string(), stochastic))
+            .cloned()
+    }
+
+    /// The directory the served artefact of `(app, stochastic)` is read from:
+    /// the pinned version's when it exists there, else `<app>/`.
+    fn served_dir(&self, app: &str, stochastic: bool) -> PathBuf {
+        if let Some(v) = self.pinned_version(app, stochastic) {
+            let vdir = self.app_dir(app).join("versions").join(&v);
+            let (_, j) = artefact_paths(&vdir, crate::pwm::artefact_name(stochastic));
+            if j.exists() {
+                return vdir;
+            }
+            tracing::warn!(app, version = %v, "the served version's files are not in this node's models directory; serving <app>/");
+        }
+        self.app_dir(app)
     }
 
     /// The registry of a server: `settings.models.dir`.
@@ -101,6 +188,10 @@ impl ModelRegistry {
         // node installed replaced the served files, so their stamp changed and
         // the cached copy is dropped here.
         let stamp = self.served_stamp(&key.0, stochastic);
+        let pinned = self
+            .pinned_version(&key.0, stochastic)
+            .map(|_| self.served_dir(&key.0, stochastic))
+            .filter(|d| *d != self.app_dir(&key.0));
         let mut map = self.forecasters.lock();
         if let Some(f) = map.get(&key) {
             if self.stamps.lock().get(&key) == Some(&stamp) {
@@ -108,7 +199,13 @@ impl ModelRegistry {
             }
             map.remove(&key);
         }
-        let f = Forecaster::load_default(app, &self.dir, stochastic).map_err(|e| match e {
+        let loaded = match &pinned {
+            // The database's version (cluster nodes): exactly that artefact.
+            Some(vdir) => WorldModel::load(vdir, crate::pwm::artefact_name(stochastic), app.spec())
+                .and_then(|m| Forecaster::new(app, m)),
+            None => Forecaster::load_default(app, &self.dir, stochastic),
+        };
+        let f = loaded.map_err(|e| match e {
             PwmError::Invalid(..) | PwmError::Model(_) => {
                 ServiceError::ModelUnavailable(format!("world model unavailable: {e}"))
             }
@@ -123,7 +220,10 @@ impl ModelRegistry {
     /// The served artefact's modification times (weights, metadata), `None` where
     /// a file is missing: what identifies the served version on disk.
     fn served_stamp(&self, app: &str, stochastic: bool) -> ServedStamp {
-        let (w, j) = artefact_paths(&self.app_dir(app), crate::pwm::artefact_name(stochastic));
+        let (w, j) = artefact_paths(
+            &self.served_dir(app, stochastic),
+            crate::pwm::artefact_name(stochastic),
+        );
         let m = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
         (m(&w), m(&j))
     }
@@ -156,7 +256,10 @@ impl ModelRegistry {
 
     /// The metadata JSON of the served world model of `(app, stochastic)`, if any.
     pub fn served_meta(&self, app: &str, stochastic: bool) -> Option<serde_json::Value> {
-        let (_, json) = artefact_paths(&self.app_dir(app), crate::pwm::artefact_name(stochastic));
+        let (_, json) = artefact_paths(
+            &self.served_dir(app, stochastic),
+            crate::pwm::artefact_name(stochastic),
+        );
         std::fs::read_to_string(json)
             .ok()
             .and_then(|t| serde_json::from_str(&t).ok())
@@ -165,7 +268,9 @@ impl ModelRegistry {
     /// Writes `model` as version `<app>/versions/<version>/<name>.*`, installs it as
     /// the served `<app>/<name>.*` (each file copied to a temporary name, then
     /// renamed over the old one, so a reader never sees half a file) and drops the
-    /// cached copy. Returns the version directory.
+    /// cached copy; with a shared store, records the version as the served one
+    /// (every cluster node then serves it) and announces it on the event log.
+    /// Returns the version directory.
     #[tracing::instrument(skip(self, model), fields(version = %model.meta.version))]
     pub fn install(
         &self,
@@ -186,8 +291,76 @@ impl ModelRegistry {
             std::fs::copy(from, &tmp).map_err(|e| io(&tmp, e))?;
             std::fs::rename(&tmp, to).map_err(|e| io(to, e))?;
         }
+        if self.pin.load(Ordering::SeqCst) {
+            self.pinned
+                .lock()
+                .insert((app.to_string(), stochastic), model.meta.version.clone());
+        }
         self.invalidate(app, stochastic);
+        if let Some(store) = self.shared.get() {
+            self.record_install(store, app, name, &model.meta.version)?;
+        }
         Ok(vdir)
+    }
+
+    /// Writes the served version to the database and the `installed` event to the
+    /// log. `install` is blocking and may be called from any thread: the writes run
+    /// on a short-lived thread of their own on the current runtime.
+    fn record_install(
+        &self,
+        store: &Store,
+        app: &str,
+        artefact: &str,
+        version: &str,
+    ) -> Result<(), ServiceError> {
+        let Ok(rt) = tokio::runtime::Handle::try_current() else {
+            return Ok(());
+        };
+        let node = super::cluster::default_owner();
+        std::thread::scope(|sc| {
+            sc.spawn(|| {
+                rt.block_on(async {
+                    store
+                        .set_served_model(app, artefact, version, &node)
+                        .await?;
+                    let data = serde_json::json!({"app": app, "artefact": artefact,
+                                                  "version": version, "node": node});
+                    store
+                        .append_event(
+                            &format!("apps/{app}/world-models"),
+                            "installed",
+                            &data,
+                            &node,
+                        )
+                        .await?;
+                    Ok::<(), crate::store::StoreError>(())
+                })
+            })
+            .join()
+            .map_err(|_| ServiceError::Internal("recording an install panicked".into()))?
+            .map_err(ServiceError::from)
+        })
+    }
+}
+
+/// Pins the database's served versions every `period` until `shutdown` turns true
+/// (cluster nodes; [`ModelRegistry::sync_served`]). Errors are logged.
+pub async fn run_sync(
+    models: Arc<ModelRegistry>,
+    period: std::time::Duration,
+    mut shutdown: tokio::sync::watch::Receiver<bool>,
+) {
+    loop {
+        if let Err(e) = models.sync_served().await {
+            tracing::warn!(error = %e, "reading the served model versions failed");
+        }
+        tokio::select! {
+            _ = tokio::time::sleep(period) => {}
+            _ = shutdown.changed() => {}
+        }
+        if *shutdown.borrow() {
+            return;
+        }
     }
 }
 

@@ -99,6 +99,55 @@ impl Store {
         rows.iter().map(row_to_event).collect()
     }
 
+    /// Up to `limit` events of `topic` with `seq > after`, in order (what a
+    /// websocket client that resumes a subscription is sent first).
+    pub async fn topic_events_after(
+        &self,
+        topic: &str,
+        after: i64,
+        limit: usize,
+    ) -> StoreResult<Vec<(ClusterEvent, i64)>> {
+        let rows = with_pool!(self, p => sqlx::query(
+            "SELECT * FROM cluster_events WHERE topic = $1 AND seq > $2 ORDER BY seq LIMIT $3",
+        )
+        .bind(topic)
+        .bind(after)
+        .bind(limit.clamp(1, 10_000) as i64)
+        .fetch_all(p)
+        .await?
+        .into_iter()
+        .map(DbRow::from)
+        .collect::<Vec<_>>());
+        rows.iter()
+            .map(|r| Ok((row_to_event(r)?, r.try_get::<i64, _>("created_at")?)))
+            .collect()
+    }
+
+    /// The first `seq` still stored (`None` when the log is empty): a resume
+    /// point before it has lost events to pruning.
+    pub async fn first_event_seq(&self) -> StoreResult<Option<i64>> {
+        let v: Option<i64> = with_pool!(self, p => sqlx::query_scalar(
+            "SELECT MIN(seq) FROM cluster_events",
+        )
+        .fetch_one(p)
+        .await?);
+        Ok(v)
+    }
+
+    /// Deletes the events written before `before_us` (µs since the epoch), but
+    /// always keeps the newest one (its `seq` is where a restarted relay starts);
+    /// answers how many went.
+    pub async fn prune_events(&self, before_us: i64) -> StoreResult<u64> {
+        let done = with_pool!(self, p => super::backend::Affected::from(sqlx::query(
+            "DELETE FROM cluster_events WHERE created_at < $1 \
+             AND seq < (SELECT MAX(seq) FROM cluster_events)",
+        )
+        .bind(before_us)
+        .execute(p)
+        .await?));
+        Ok(done.rows_affected())
+    }
+
     /// The last `seq` written (0 when none).
     pub async fn last_event_seq(&self) -> StoreResult<i64> {
         let v: Option<i64> = with_pool!(self, p => sqlx::query_scalar(
@@ -137,5 +186,31 @@ mod tests {
         );
         let rest = store.events_after(a, 10).await.unwrap();
         assert_eq!((rest.len(), rest[0].node.as_str()), (1, "w2"));
+        let c = store
+            .append_event("runs/2", "trajectory", &json!({"idx": 0}), "w1")
+            .await
+            .unwrap();
+        let of1 = store.topic_events_after("runs/1", 0, 10).await.unwrap();
+        assert_eq!(
+            of1.iter().map(|(e, _)| e.seq).collect::<Vec<_>>(),
+            vec![a, b]
+        );
+        assert!(
+            store
+                .topic_events_after("runs/1", b, 10)
+                .await
+                .unwrap()
+                .is_empty()
+        );
+        assert_eq!(store.first_event_seq().await.unwrap(), Some(a));
+        // Pruning everything older than now keeps the newest row only.
+        let gone = store
+            .prune_events(crate::store::now_micros() + 1)
+            .await
+            .unwrap();
+        assert_eq!(gone, 2);
+        assert_eq!(store.first_event_seq().await.unwrap(), Some(c));
+        assert_eq!(store.last_event_seq().await.unwrap(), c);
+        assert_eq!(store.prune_events(0).await.unwrap(), 0);
     }
 }

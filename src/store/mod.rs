@@ -42,6 +42,7 @@ mod queue;
 mod records;
 mod run_items;
 mod runs;
+mod served;
 mod trajectories;
 
 use std::str::FromStr;
@@ -61,6 +62,7 @@ pub use queue::{ClusterTask, TaskCounts};
 pub use records::{JsonRecord, NewRecord, RecordFilter, RecordKind};
 pub use run_items::RunItem;
 pub use runs::RunRecord;
+pub use served::ServedModel;
 pub use trajectories::{TrajectoryCursor, TrajectoryFilter, TrajectorySummary};
 
 /// Errors of the store.

@@ -188,6 +188,33 @@ impl Store {
         Ok(done.rows_affected() == 1)
     }
 
+    /// Claims the finalization of job `job_id` (its report and final status) for
+    /// `owner` for `lease_us`: true when the job is still open and nobody else
+    /// holds an unexpired claim (a claim of `owner`'s own is renewed). The worker
+    /// that finishes a job's last chunk finalizes it; any other worker that sees
+    /// the job complete at the same time (or an idle one looking for orphans)
+    /// leaves it alone until the claim expired — the finalizer died.
+    pub async fn claim_finalization(
+        &self,
+        job_id: &str,
+        owner: &str,
+        lease_us: i64,
+    ) -> StoreResult<bool> {
+        let now = now_micros();
+        let done = with_pool!(self, p => Affected::from(sqlx::query(
+            "UPDATE jobs SET finalizer = $1, finalize_until = $2 \
+             WHERE id = $3 AND status IN ('queued', 'running') \
+             AND (finalizer IS NULL OR finalizer = $1 OR finalize_until IS NULL OR finalize_until < $4)",
+        )
+        .bind(owner)
+        .bind(now + lease_us)
+        .bind(job_id)
+        .bind(now)
+        .execute(p)
+        .await?));
+        Ok(done.rows_affected() == 1)
+    }
+
     /// Counts of a job's tasks.
     pub async fn task_counts(&self, job_id: &str) -> StoreResult<TaskCounts> {
         let rows = with_pool!(self, p => sqlx::query(
@@ -455,6 +482,44 @@ mod tests {
                 failed: 1,
                 reclaims: 1
             }
+        );
+    }
+
+    #[tokio::test]
+    async fn one_worker_finalizes_a_job_until_its_claim_expires() {
+        let (store, _dir) = temp_store().await;
+        let v = serde_json::json!({});
+        store.insert_job("j", "vv_run", None, &v).await.unwrap();
+        assert!(store.claim_finalization("j", "wa", 1_000).await.unwrap());
+        // Held: another worker leaves it alone; the holder may renew its claim.
+        assert!(
+            !store
+                .claim_finalization("j", "wb", 60_000_000)
+                .await
+                .unwrap()
+        );
+        assert!(store.claim_finalization("j", "wa", 1_000).await.unwrap());
+        // The holder died: once its claim expired the job is someone else's.
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+        assert!(
+            store
+                .claim_finalization("j", "wb", 60_000_000)
+                .await
+                .unwrap()
+        );
+        assert!(!store.claim_finalization("j", "wa", 1_000).await.unwrap());
+        store
+            .finish_job("j", crate::store::JobStatus::Succeeded, None, None)
+            .await
+            .unwrap();
+        // A finished job is never finalized again.
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+        assert!(!store.claim_finalization("j", "wb", 1_000).await.unwrap());
+        assert!(
+            !store
+                .claim_finalization("missing", "wb", 1_000)
+                .await
+                .unwrap()
         );
     }
 

@@ -249,3 +249,117 @@ async fn server_pings_and_drops_silent_clients() {
     assert!(ended, "the socket was closed by the server");
     app.stop().await;
 }
+
+#[tokio::test]
+async fn a_reconnecting_client_resumes_a_subscription_from_the_event_log() {
+    // An API node: the relay republishes what workers write to the event log.
+    let app = spawn_app_with(|s| {
+        s.cluster.role = "api".into();
+        s.cluster.poll_ms = 20;
+    })
+    .await;
+    let store = app.state.store.clone();
+    let topic = "runs/resume-test";
+    let mut first = app.ws().await;
+    first.send(json!({"op": "subscribe", "topic": topic})).await;
+    assert_eq!(first.next().await["message"], "subscribed");
+    // A worker writes three events.
+    for idx in 0..3 {
+        store
+            .append_event(topic, "trajectory", &json!({"idx": idx}), "worker-1")
+            .await
+            .unwrap();
+    }
+    let mut seen = Vec::new();
+    for _ in 0..3 {
+        let ev = first.next_op("event").await;
+        assert!(ev.get("replay").is_none(), "{ev}");
+        seen.push((
+            ev["data"]["idx"].as_i64().unwrap(),
+            ev["log_seq"].as_i64().unwrap(),
+        ));
+    }
+    assert_eq!(seen.iter().map(|s| s.0).collect::<Vec<_>>(), vec![0, 1, 2]);
+    // The connection drops having handed on only the first event; the client
+    // reconnects and resumes after that event's log_seq.
+    drop(first);
+    let mut again = app.ws().await;
+    again
+        .send(json!({"op": "subscribe", "topic": topic, "after": seen[0].1, "id": 5}))
+        .await;
+    let ack = again.next().await;
+    assert_eq!(
+        (
+            ack["message"].as_str(),
+            ack["after"].as_i64(),
+            ack["id"].as_i64()
+        ),
+        (Some("subscribed"), Some(seen[0].1), Some(5))
+    );
+    for (idx, log_seq) in &seen[1..] {
+        let ev = again.next().await;
+        assert_eq!(
+            (
+                ev["op"].as_str(),
+                ev["replay"].as_bool(),
+                ev["data"]["idx"].as_i64(),
+                ev["log_seq"].as_i64()
+            ),
+            (Some("event"), Some(true), Some(*idx), Some(*log_seq)),
+            "{ev}"
+        );
+    }
+    let done = again.next().await;
+    assert_eq!(
+        (
+            done["message"].as_str(),
+            done["replayed"].as_u64(),
+            done["log_seq"].as_i64()
+        ),
+        (Some("resumed"), Some(2), Some(seen[2].1))
+    );
+    // Live events follow, each once.
+    store
+        .append_event(topic, "status", &json!({"status": "succeeded"}), "worker-1")
+        .await
+        .unwrap();
+    let live = again.next_op("event").await;
+    assert_eq!(
+        (live["kind"].as_str(), live.get("replay").is_none()),
+        (Some("status"), true)
+    );
+    assert!(live["log_seq"].as_i64().unwrap() > seen[2].1);
+    // Bad resume points are refused; the socket stays open.
+    for bad in [
+        json!({"op": "subscribe", "topic": "runs/other", "after": -1}),
+        json!({"op": "subscribe", "topic": "runs/other", "after": "x"}),
+        json!({"op": "unsubscribe", "topic": topic, "after": 3}),
+    ] {
+        again.send(bad.clone()).await;
+        let e = again.next_op("error").await;
+        assert_eq!(e["code"], "bad_message", "{bad}: {e}");
+    }
+    // Resuming from before what the log still holds says so first.
+    store
+        .prune_events(alpaca::store::now_micros() + 1)
+        .await
+        .unwrap();
+    let mut late = app.ws().await;
+    late.send(json!({"op": "subscribe", "topic": topic, "after": 0}))
+        .await;
+    assert_eq!(late.next().await["message"], "subscribed");
+    let warn = late.next().await;
+    assert_eq!(
+        (warn["level"].as_str(), warn["message"].as_str()),
+        (Some("warning"), Some("pruned")),
+        "{warn}"
+    );
+    assert_eq!(warn["first_log_seq"].as_i64(), live["log_seq"].as_i64());
+    let only = late.next().await;
+    assert_eq!(
+        (only["kind"].as_str(), only["replay"].as_bool()),
+        (Some("status"), Some(true))
+    );
+    assert_eq!(late.next().await["message"], "resumed");
+    app.stop().await;
+}

@@ -136,5 +136,68 @@ async fn training_job_streams_progress_and_installs_a_version_the_server_serves(
         .assert_status(201)
         .json();
     assert_eq!(f["model_version"], version.as_str());
+    // The install is recorded as the served version; a single node does not pin.
+    assert_eq!(cur["served"]["stochastic"]["version"], version.as_str());
+    assert_eq!(cur["served"]["stochastic"]["pinned"], false);
+    assert!(cur["served"]["deterministic"].is_null());
+
+    // A cluster node (role api) on the same database and models directory serves
+    // the version the database names, and follows it when another node installs
+    // a newer one (here: a copy of the artefact under a new version, recorded as
+    // another node's install would be).
+    let db = app.data_dir.join("alpaca.db");
+    let models_dir = models.path().to_path_buf();
+    let node = spawn_app_with(|s| {
+        s.models.dir = models_dir;
+        s.cluster.role = "api".into();
+        s.cluster.poll_ms = 50;
+        s.database.url = format!("sqlite://{}", db.display());
+    })
+    .await;
+    let on_node = node.client.get(url).await.assert_status(200).json();
+    assert_eq!(on_node["stochastic"]["version"], version.as_str());
+    let v2 = format!("{version}-elsewhere");
+    let v2dir = models.path().join("lingauss/versions").join(&v2);
+    std::fs::create_dir_all(&v2dir).unwrap();
+    std::fs::copy(
+        vdir.join("pwm-stochastic.safetensors"),
+        v2dir.join("pwm-stochastic.safetensors"),
+    )
+    .unwrap();
+    let mut meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(vdir.join("pwm-stochastic.json")).unwrap())
+            .unwrap();
+    meta["version"] = json!(v2);
+    std::fs::write(v2dir.join("pwm-stochastic.json"), meta.to_string()).unwrap();
+    app.state
+        .store
+        .set_served_model("lingauss", "pwm-stochastic", &v2, "another-node")
+        .await
+        .unwrap();
+    let mut seen = serde_json::Value::Null;
+    for _ in 0..100 {
+        seen = node.client.get(url).await.assert_status(200).json();
+        if seen["stochastic"]["version"] == v2.as_str() {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    assert_eq!(seen["stochastic"]["version"], v2.as_str(), "{seen}");
+    assert_eq!(seen["served"]["stochastic"]["node"], "another-node");
+    assert_eq!(seen["served"]["stochastic"]["pinned"], true);
+    let f2 = node
+        .client
+        .post(
+            "/api/v1/apps/lingauss/forecasts",
+            &json!({"scenario": scenario, "samples": 8}),
+        )
+        .await
+        .assert_status(201)
+        .json();
+    assert_eq!(f2["model_version"], v2.as_str());
+    // The single node keeps serving its own files.
+    let on_single = app.client.get(url).await.assert_status(200).json();
+    assert_eq!(on_single["stochastic"]["version"], version.as_str());
+    node.stop().await;
     app.stop().await;
 }

@@ -53,6 +53,12 @@ fn options(settings: &Settings, a: &WorkerArgs) -> anyhow::Result<WorkerOptions>
     Ok(o)
 }
 
+/// How often a cluster node reads the served model versions (4 idle polls, at
+/// least 1 s).
+pub fn sync_period(settings: &Settings) -> Duration {
+    Duration::from_millis(settings.cluster.poll_ms.max(250) * 4)
+}
+
 /// Opens the store (migrating it) and the models a worker needs.
 pub async fn worker_deps(settings: &Settings) -> anyhow::Result<WorkerDeps> {
     let store = Store::connect(settings)
@@ -62,10 +68,12 @@ pub async fn worker_deps(settings: &Settings) -> anyhow::Result<WorkerDeps> {
         .migrate()
         .await
         .context("applying database migrations")?;
+    let models = Arc::new(ModelRegistry::from_settings(settings));
+    models.share(store.clone(), true);
     Ok(WorkerDeps {
         store,
         hub: StreamHub::new(settings.stream.topic_buffer),
-        models: Arc::new(ModelRegistry::from_settings(settings)),
+        models,
     })
 }
 
@@ -97,6 +105,12 @@ pub fn run_worker_with(settings: Settings, args: WorkerArgs) -> anyhow::Result<(
             opts.lease
         );
         let (tx, rx) = tokio::sync::watch::channel(false);
+        // The served world-model versions another node installs.
+        tokio::spawn(crate::service::models::run_sync(
+            deps.models.clone(),
+            sync_period(&settings),
+            rx.clone(),
+        ));
         tokio::spawn(async move {
             shutdown_signal().await;
             let _ = tx.send(true);

@@ -110,10 +110,15 @@ pub struct WorkerDeps {
 impl WorkerDeps {
     /// Publishes on this node's hub and appends to the shared event log.
     async fn publish(&self, node: &str, topic: &str, kind: &str, data: Value) {
-        if let Err(e) = self.store.append_event(topic, kind, &data, node).await {
-            tracing::warn!(error = %e, topic, "event not written to the cluster log");
+        match self.store.append_event(topic, kind, &data, node).await {
+            Ok(seq) => {
+                self.hub.publish_logged(topic, kind, data, seq);
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, topic, "event not written to the cluster log");
+                self.hub.publish(topic, kind, data);
+            }
         }
-        self.hub.publish(topic, kind, data);
     }
 }
 
@@ -280,7 +285,16 @@ async fn finalize_orphans(
                 }
             }
         };
-        if let Err(e) = finalize(deps, &opts.owner, &job_id, &run_id, plan.as_ref()).await {
+        if let Err(e) = finalize(
+            deps,
+            &opts.owner,
+            opts.lease_us(),
+            &job_id,
+            &run_id,
+            plan.as_ref(),
+        )
+        .await
+        {
             tracing::warn!(error = %e, run = %run_id, "finalizing an unfinalized run failed");
         }
     }
@@ -307,7 +321,15 @@ async fn process(
         store
             .finish_task(&task.id, &opts.owner, Some("cancelled"))
             .await?;
-        return finalize(deps, &opts.owner, &task.job_id, &run_id, None).await;
+        return finalize(
+            deps,
+            &opts.owner,
+            opts.lease_us(),
+            &task.job_id,
+            &run_id,
+            None,
+        )
+        .await;
     }
     if let Ok(j) = store.get_job(&task.job_id).await
         && j.status == JobStatus::Queued
@@ -331,7 +353,15 @@ async fn process(
             store
                 .finish_task(&task.id, &opts.owner, Some(&e.to_string()))
                 .await?;
-            return finalize(deps, &opts.owner, &task.job_id, &run_id, None).await;
+            return finalize(
+                deps,
+                &opts.owner,
+                opts.lease_us(),
+                &task.job_id,
+                &run_id,
+                None,
+            )
+            .await;
         }
     };
     // Heartbeat: renew the lease until the chunk ends; flag a lost lease.
@@ -376,8 +406,10 @@ async fn process(
             let hub = deps.hub.clone();
             let rt2 = rt.clone();
             let emit = move |topic: &str, kind: &str, data: Value| {
-                log.emit_blocking(&rt2, topic, kind, data.clone());
-                hub.publish(topic, kind, data);
+                match log.emit_blocking(&rt2, topic, kind, data.clone()) {
+                    Some(seq) => hub.publish_logged(topic, kind, data, seq),
+                    None => hub.publish(topic, kind, data),
+                };
             };
             execute_chunk(
                 &deps.store,
@@ -422,15 +454,29 @@ async fn process(
                 .await?;
         }
     }
-    finalize(deps, &opts.owner, &task.job_id, &run_id, Some(&plan)).await
+    finalize(
+        deps,
+        &opts.owner,
+        opts.lease_us(),
+        &task.job_id,
+        &run_id,
+        Some(&plan),
+    )
+    .await
 }
 
 /// After a chunk: the job's progress, and once no chunk is queued or claimed,
-/// the run's final status and report and the job's end (idempotent: two workers
-/// finishing the last chunks at once write the same).
+/// the run's final status and report and the job's end. Finalizing is leased
+/// (`Store::claim_finalization`, `lease_us`): of two workers finishing the last
+/// chunks at once, or a worker and an idle one that found the run complete, one
+/// writes the report and the final events; the other returns. A finalizer that
+/// dies holding the claim leaves the job to the next idle worker once the claim
+/// expired ([`finalize_orphans`]); the writes are idempotent, so a finalizer
+/// slower than its lease at worst writes the same report twice.
 pub async fn finalize(
     deps: &WorkerDeps,
     node: &str,
+    lease_us: i64,
     job_id: &str,
     run_id: &str,
     plan: Option<&Arc<RunPlan>>,
@@ -454,6 +500,10 @@ pub async fn finalize(
             )
             .await;
         }
+        return Ok(());
+    }
+    if !store.claim_finalization(job_id, node, lease_us).await? {
+        // Finished already, or another worker is finalizing it.
         return Ok(());
     }
     let run = store.get_run(run_id).await?;

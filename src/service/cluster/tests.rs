@@ -192,6 +192,7 @@ async fn a_workers_events_reach_the_api_nodes_hub_through_the_log() {
         store.clone(),
         api_hub.clone(),
         Duration::from_millis(20),
+        None,
         shutdown,
     ));
     // Give the relay its starting point (and LISTEN) before the worker writes.
@@ -214,6 +215,11 @@ async fn a_workers_events_reach_the_api_nodes_hub_through_the_log() {
     assert_eq!(
         (msg["topic"].as_str(), msg["data"]["idx"].as_i64()),
         (Some("runs/r1"), Some(3))
+    );
+    // It carries its position in the log (what a client resumes after).
+    assert_eq!(
+        msg["log_seq"].as_i64(),
+        Some(store.last_event_seq().await.unwrap())
     );
     tx.send(true).unwrap();
     assert_eq!(relay.await.unwrap(), 1);
