@@ -377,6 +377,58 @@ async fn worker_events_reach_an_api_nodes_websocket_and_an_api_restart_leaves_wo
     let port2 = free_port();
     let mut api2 = api_node(&url, data.path(), port2);
     let mut ws2 = connect_ws(port2).await;
+
+    // A client that lost the first node resumes run 1's stream on the new one
+    // after the last event it saw (its `log_seq`): the events of the downtime
+    // are replayed, live ones follow, and over both it sees every trajectory of
+    // the run exactly once.
+    {
+        use futures::SinkExt;
+        let after = ev["log_seq"]
+            .as_i64()
+            .expect("a relayed event carries its log_seq");
+        let mut ws3 = connect_ws(port2).await;
+        ws3.send(tokio_tungstenite::tungstenite::Message::text(
+            json!({"op": "subscribe", "topic": topic, "after": after}).to_string(),
+        ))
+        .await
+        .unwrap();
+        let mut idxs = vec![idx];
+        let (mut replayed, mut resumed, mut last_seq) = (0usize, false, after);
+        let deadline = Instant::now() + Duration::from_secs(240);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            assert!(
+                !left.is_zero(),
+                "run 1 did not finish on the resumed stream"
+            );
+            let v = next_json(&mut ws3, left).await;
+            if v["op"] == "status" && v["message"] == "resumed" {
+                assert_eq!(v["replayed"].as_u64(), Some(replayed as u64), "{v}");
+                resumed = true;
+                continue;
+            }
+            if v["op"] != "event" || v["topic"] != topic.as_str() {
+                assert_ne!(v["op"], "lagged", "{v}");
+                continue;
+            }
+            let seq = v["log_seq"].as_i64().expect("log_seq on a worker's event");
+            assert!(seq > last_seq, "log_seq {seq} after {last_seq}: {v}");
+            last_seq = seq;
+            assert_eq!(v["replay"].as_bool().unwrap_or(false), !resumed, "{v}");
+            if !resumed {
+                replayed += 1;
+            }
+            match v["kind"].as_str() {
+                Some("trajectory") => idxs.push(v["data"]["idx"].as_u64().unwrap() as usize),
+                Some("status") if v["data"]["status"] == "succeeded" => break,
+                _ => {}
+            }
+        }
+        assert!(replayed > 0, "nothing replayed from the downtime");
+        idxs.sort_unstable();
+        assert_eq!(idxs, (0..100).collect::<Vec<_>>(), "each trajectory once");
+    }
     assert_ne!(
         store.get_job(&job).await.unwrap().status,
         alpaca::store::JobStatus::Interrupted,
