@@ -502,7 +502,13 @@ pub async fn finalize(
         }
         return Ok(());
     }
-    if !store.claim_finalization(job_id, node, lease_us).await? {
+    // One claimant per call: two chunks of one worker process (same `node`)
+    // finishing at once must not both finalize.
+    let claimant = format!("{node}/{}", crate::store::new_id());
+    if !store
+        .claim_finalization(job_id, &claimant, lease_us)
+        .await?
+    {
         // Finished already, or another worker is finalizing it.
         return Ok(());
     }

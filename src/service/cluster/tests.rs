@@ -225,27 +225,11 @@ async fn a_workers_events_reach_the_api_nodes_hub_through_the_log() {
     assert_eq!(relay.await.unwrap(), 1);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_run_whose_last_worker_died_before_finalizing_is_finalized_by_another() {
-    let (store, _dir) = temp_store().await;
-    let models = Arc::new(ModelRegistry::new("models"));
-    let mut req = request(4);
-    req.baseline = false;
-    let plan = request_plan(&store, &models, req).await;
-    let (run_id, job) = submit_run(&store, &plan, 2).await.unwrap();
-    let deps = WorkerDeps {
-        store: store.clone(),
-        hub: StreamHub::new(16),
-        models: models.clone(),
-    };
-    // A worker runs and finishes every chunk, then dies (kill -9) before
-    // `finalize`: all chunks done, the run and its job still open (running, as
-    // `process` left them).
-    store.set_job_running(&job).await.unwrap();
-    store
-        .update_run(&run_id, status::RUNNING, None)
-        .await
-        .unwrap();
+/// Claims and runs every chunk of the queued run as worker "ghost" (chunks of
+/// 2 slots), finishing each chunk but never finalizing: what a worker killed
+/// right after its last chunk leaves.
+async fn run_every_chunk_without_finalizing(deps: &WorkerDeps, plan: &RunPlan) {
+    let store = &deps.store;
     while let Some(t) = store
         .claim_task("ghost", &[KIND_VV_RUN.to_string()], 30_000_000)
         .await
@@ -271,6 +255,77 @@ async fn a_run_whose_last_worker_died_before_finalizing_is_finalized_by_another(
         assert!(matches!(n, Ok(2)), "{n:?}");
         assert!(store.finish_task(&t.id, "ghost", None).await.unwrap());
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_finalizers_of_one_complete_run_write_its_report_once() {
+    let (store, _dir) = temp_store().await;
+    let models = Arc::new(ModelRegistry::new("models"));
+    let mut req = request(4);
+    req.baseline = false;
+    let plan = request_plan(&store, &models, req).await;
+    let (run_id, job) = submit_run(&store, &plan, 2).await.unwrap();
+    let deps = WorkerDeps {
+        store: store.clone(),
+        hub: StreamHub::new(16),
+        models: models.clone(),
+    };
+    store.set_job_running(&job).await.unwrap();
+    run_every_chunk_without_finalizing(&deps, &plan).await;
+    // Two chunks of one worker process (same node name) and another worker all
+    // see the run complete at once.
+    let plan = Arc::new(plan);
+    let lease = 30_000_000;
+    let (a, b, c) = tokio::join!(
+        finalize(&deps, "w1", lease, &job, &run_id, Some(&plan)),
+        finalize(&deps, "w1", lease, &job, &run_id, Some(&plan)),
+        finalize(&deps, "w2", lease, &job, &run_id, Some(&plan)),
+    );
+    a.unwrap();
+    b.unwrap();
+    c.unwrap();
+    assert_eq!(store.get_run(&run_id).await.unwrap().status, "succeeded");
+    let topic = format!("runs/{run_id}");
+    let logged = store.events_after(0, 100).await.unwrap();
+    let of = |kind: &str| {
+        logged
+            .iter()
+            .filter(|e| e.topic == topic && e.kind == kind)
+            .count()
+    };
+    assert_eq!((of("metrics"), of("status")), (1, 1), "{logged:?}");
+    // Finished: a late finalizer changes nothing.
+    finalize(&deps, "w3", lease, &job, &run_id, Some(&plan))
+        .await
+        .unwrap();
+    assert_eq!(
+        store.events_after(0, 100).await.unwrap().len(),
+        logged.len()
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_run_whose_last_worker_died_before_finalizing_is_finalized_by_another() {
+    let (store, _dir) = temp_store().await;
+    let models = Arc::new(ModelRegistry::new("models"));
+    let mut req = request(4);
+    req.baseline = false;
+    let plan = request_plan(&store, &models, req).await;
+    let (run_id, job) = submit_run(&store, &plan, 2).await.unwrap();
+    let deps = WorkerDeps {
+        store: store.clone(),
+        hub: StreamHub::new(16),
+        models: models.clone(),
+    };
+    // A worker runs and finishes every chunk, then dies (kill -9) before
+    // `finalize`: all chunks done, the run and its job still open (running, as
+    // `process` left them).
+    store.set_job_running(&job).await.unwrap();
+    store
+        .update_run(&run_id, status::RUNNING, None)
+        .await
+        .unwrap();
+    run_every_chunk_without_finalizing(&deps, &plan).await;
     assert_eq!(store.get_run(&run_id).await.unwrap().status, "running");
     let kinds = [KIND_VV_RUN.to_string()];
     // Not while a finalizer could still be at work (a lease's time since the
