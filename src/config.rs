@@ -110,6 +110,10 @@ impl Default for RunSettings {
     }
 }
 
+/// The task kinds worker nodes run (`cluster.kinds`): V&V run chunks, episodes
+/// batch chunks, competency-model builds, strategy-model builds.
+pub const WORKER_KINDS: [&str; 4] = ["vv_run", "episodes", "competency_model", "strategies"];
+
 /// `[cluster]`: what this node does when several share one Postgres database.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -128,6 +132,9 @@ pub struct ClusterSettings {
     pub poll_ms: u64,
     /// Chunks a worker works on at once.
     pub concurrency: usize,
+    /// Task kinds a worker claims (`vv_run`, `episodes`, `competency_model`,
+    /// `strategies`; default all of them).
+    pub kinds: Vec<String>,
 }
 
 impl Default for ClusterSettings {
@@ -139,6 +146,7 @@ impl Default for ClusterSettings {
             heartbeat_secs: 5,
             poll_ms: 500,
             concurrency: 1,
+            kinds: WORKER_KINDS.iter().map(|k| k.to_string()).collect(),
         }
     }
 }
@@ -417,6 +425,22 @@ impl Settings {
             return Err(bad(
                 "cluster.chunk",
                 "cluster.chunk and cluster.concurrency must be at least 1".into(),
+            ));
+        }
+        if self.cluster.kinds.is_empty()
+            || self
+                .cluster
+                .kinds
+                .iter()
+                .any(|k| !WORKER_KINDS.contains(&k.as_str()))
+        {
+            return Err(bad(
+                "cluster.kinds",
+                format!(
+                    "{:?}: name one or more of {}",
+                    self.cluster.kinds,
+                    WORKER_KINDS.join(", ")
+                ),
             ));
         }
         if self.cluster.heartbeat_secs == 0

@@ -27,6 +27,12 @@
 //!   `running` becomes `interrupted` (the process that ran it is gone). On shutdown
 //!   ([`JobRunner::shutdown`]) running jobs are asked to cancel, given the grace period,
 //!   and whatever is left is marked `interrupted`.
+//! - A job a worker node runs (issue 23: queued by an `api` node in the cluster
+//!   queue) gets the same [`JobCtx`] from [`run_detached`]: its progress is also
+//!   persisted and appended to the cluster event log, its [`JobCtx::publish`]
+//!   goes to the log (the API nodes relay it to their websocket clients), and its
+//!   cancellation is read from the store, where [`JobRunner::cancel`] on any node
+//!   records it. Its end is written by [`finish_job`], as an in-process job's.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -75,6 +81,10 @@ struct JobShared {
     progress: Mutex<(f64, String)>,
 }
 
+/// Where a job's published events go besides this node's hub: the cluster
+/// event log, on a worker node (called on the job's blocking thread).
+type EventSink = Arc<dyn Fn(&str, &str, &Value) + Send + Sync>;
+
 /// What a running job gets: progress reporting, cancellation flag, publishing.
 /// `Send`, owned by the job's blocking thread.
 pub struct JobCtx {
@@ -82,6 +92,7 @@ pub struct JobCtx {
     shared: Arc<JobShared>,
     hub: StreamHub,
     progress_tx: watch::Sender<(f64, String)>,
+    log: Option<EventSink>,
 }
 
 impl JobCtx {
@@ -127,8 +138,12 @@ impl JobCtx {
         }
     }
 
-    /// Publishes an event on any topic.
+    /// Publishes an event on any topic (on a worker node, also to the cluster
+    /// event log).
     pub fn publish(&self, topic: &str, kind: &str, data: Value) {
+        if let Some(log) = &self.log {
+            log(topic, kind, &data);
+        }
         self.hub.publish(topic, kind, data);
     }
 
@@ -234,53 +249,10 @@ impl JobRunner {
             } else {
                 hub.publish(&topic, "status", json!({"status": "running"}));
                 tracing::info!("job running");
-                let (progress_tx, mut progress_rx) = watch::channel((0.0, String::new()));
-                let ctx = JobCtx {
-                    id: id.clone(),
-                    shared: shared.clone(),
-                    hub: hub.clone(),
-                    progress_tx,
-                };
-                let mut handle = crate::telemetry::spawn_blocking_with_span(move || f(ctx));
-                let joined = loop {
-                    tokio::select! {
-                        r = &mut handle => break r,
-                        changed = progress_rx.changed() => {
-                            if changed.is_err() {
-                                // The job dropped its context; wait for it to return.
-                                break (&mut handle).await;
-                            }
-                            let (p, m) = progress_rx.borrow_and_update().clone();
-                            if let Err(e) = store.set_job_progress(&id, p, &m).await {
-                                tracing::warn!(error = %e, "could not persist job progress");
-                            }
-                        }
-                    }
-                };
-                let cancelled = shared.cancel.load(Ordering::SeqCst);
-                match joined {
-                    Ok(Ok(v)) => (JobStatus::Succeeded, Some(v), None),
-                    Ok(Err(e)) if cancelled || e.is::<Cancelled>() => {
-                        (JobStatus::Cancelled, None, Some("cancelled".into()))
-                    }
-                    Ok(Err(e)) => (JobStatus::Failed, None, Some(format!("{e:#}"))),
-                    Err(e) => (JobStatus::Failed, None, Some(format!("job panicked: {e}"))),
-                }
+                drive(&store, &hub, &id, shared.clone(), None, f).await
             };
         drop(permit);
-        let (status, result, error) = outcome;
-        if let Err(e) = store
-            .finish_job(&id, status, result.as_ref(), error.as_deref())
-            .await
-        {
-            tracing::error!(error = %e, "could not persist the job's final status");
-        }
-        tracing::info!(status = %status, error = error.as_deref().unwrap_or(""), "job finished");
-        hub.publish(
-            &topic,
-            "status",
-            json!({"status": status, "result": result, "error": error}),
-        );
+        finish_job(&store, &hub, None, &id, outcome).await;
         let mut active = self.inner.active.lock();
         active.remove(&id);
         if active.is_empty() {
@@ -318,6 +290,14 @@ impl JobRunner {
             }
             None => {
                 let rec = self.get(id).await?;
+                // A job a worker node runs: record the request, the worker polls it.
+                if !rec.status.is_final()
+                    && rec.kind != CLUSTER_VV_RUN
+                    && self.inner.store.is_cluster_job(id).await?
+                    && self.inner.store.request_job_cancel(id).await?
+                {
+                    return Ok(rec);
+                }
                 Err(JobError::AlreadyFinished {
                     id: id.into(),
                     status: rec.status,
@@ -368,6 +348,159 @@ impl JobRunner {
             }
         }
     }
+}
+
+/// The kind of V&V run jobs queued for workers: cancelled through the run
+/// (`POST /runs/{id}/cancel`), which its chunks read, not through the job.
+const CLUSTER_VV_RUN: &str = "vv_run";
+
+/// How a job ended: status, result, error (what [`Store::finish_job`] stores).
+pub type JobOutcome = (JobStatus, Option<Value>, Option<String>);
+
+/// Where a job's events go besides the hub: the cluster log, tagged `node`.
+struct ClusterLog {
+    store: Store,
+    node: String,
+}
+
+impl ClusterLog {
+    async fn append(&self, topic: &str, kind: &str, data: &Value) {
+        if let Err(e) = self.store.append_event(topic, kind, data, &self.node).await {
+            tracing::warn!(error = %e, topic, "event not written to the cluster log");
+        }
+    }
+}
+
+/// Runs `f` on the blocking pool with a [`JobCtx`], persisting its progress
+/// (and appending it to `log`) until it returns; with `cancel_poll`, the store's
+/// cancellation request is read that often. Answers how the job ended.
+async fn drive<F>(
+    store: &Store,
+    hub: &StreamHub,
+    id: &str,
+    shared: Arc<JobShared>,
+    log: Option<(Arc<ClusterLog>, Duration)>,
+    f: F,
+) -> JobOutcome
+where
+    F: FnOnce(JobCtx) -> anyhow::Result<Value> + Send + 'static,
+{
+    let topic = format!("jobs/{id}");
+    let (progress_tx, mut progress_rx) = watch::channel((0.0, String::new()));
+    let sink: Option<EventSink> = log.as_ref().map(|(l, _)| {
+        let (l, rt) = (l.clone(), tokio::runtime::Handle::current());
+        Arc::new(move |t: &str, k: &str, d: &Value| rt.block_on(l.append(t, k, d))) as EventSink
+    });
+    let ctx = JobCtx {
+        id: id.to_string(),
+        shared: shared.clone(),
+        hub: hub.clone(),
+        progress_tx,
+        log: sink,
+    };
+    let mut handle = crate::telemetry::spawn_blocking_with_span(move || f(ctx));
+    let poll = log.as_ref().map_or(Duration::from_secs(3600), |(_, p)| *p);
+    let mut ticks = tokio::time::interval(poll);
+    let joined = loop {
+        tokio::select! {
+            r = &mut handle => break r,
+            changed = progress_rx.changed() => {
+                if changed.is_err() {
+                    // The job dropped its context; wait for it to return.
+                    break (&mut handle).await;
+                }
+                let (p, m) = progress_rx.borrow_and_update().clone();
+                if let Err(e) = store.set_job_progress(id, p, &m).await {
+                    tracing::warn!(error = %e, "could not persist job progress");
+                }
+                if let Some((l, _)) = &log {
+                    l.append(&topic, "progress", &json!({"fraction": p, "message": m})).await;
+                }
+            }
+            _ = ticks.tick(), if log.is_some() => {
+                if let Ok(true) = store.job_cancel_requested(id).await {
+                    shared.cancel.store(true, Ordering::SeqCst);
+                }
+            }
+        }
+    };
+    let cancelled = shared.cancel.load(Ordering::SeqCst);
+    match joined {
+        Ok(Ok(v)) => (JobStatus::Succeeded, Some(v), None),
+        Ok(Err(e)) if cancelled || e.is::<Cancelled>() => {
+            (JobStatus::Cancelled, None, Some("cancelled".into()))
+        }
+        Ok(Err(e)) => (JobStatus::Failed, None, Some(format!("{e:#}"))),
+        Err(e) => (JobStatus::Failed, None, Some(format!("job panicked: {e}"))),
+    }
+}
+
+/// Runs job `id`'s body `f` on this node for a worker (issue 23): the same
+/// [`JobCtx`] an in-process job gets, whose progress is persisted and appended
+/// to the cluster event log (tagged `node`) as well as published on `hub`, whose
+/// [`JobCtx::publish`] also goes to the log, and whose cancellation is the
+/// store's request ([`Store::request_job_cancel`]), read every `cancel_poll`.
+/// Answers how the body ended; the caller writes it with [`finish_job`] (or
+/// combines the outcomes of a job's chunks first).
+pub async fn run_detached<F>(
+    store: &Store,
+    hub: &StreamHub,
+    node: &str,
+    id: &str,
+    cancel_poll: Duration,
+    f: F,
+) -> JobOutcome
+where
+    F: FnOnce(JobCtx) -> anyhow::Result<Value> + Send + 'static,
+{
+    let shared = Arc::new(JobShared {
+        cancel: AtomicBool::new(store.job_cancel_requested(id).await.unwrap_or(false)),
+        cancel_notify: Notify::new(),
+        progress: Mutex::new((0.0, String::new())),
+    });
+    let log = Arc::new(ClusterLog {
+        store: store.clone(),
+        node: node.to_string(),
+    });
+    drive(
+        store,
+        hub,
+        id,
+        shared,
+        Some((log, cancel_poll.max(Duration::from_millis(10)))),
+        f,
+    )
+    .await
+}
+
+/// Writes a job's end (status, result, error) and publishes it on `jobs/{id}`
+/// (kind `status`): on `hub`, and with `node` (a worker) also to the cluster
+/// event log. The in-process runner and the workers both end jobs through this.
+pub async fn finish_job(
+    store: &Store,
+    hub: &StreamHub,
+    node: Option<&str>,
+    id: &str,
+    outcome: JobOutcome,
+) {
+    let (status, result, error) = outcome;
+    if let Err(e) = store
+        .finish_job(id, status, result.as_ref(), error.as_deref())
+        .await
+    {
+        tracing::error!(error = %e, "could not persist the job's final status");
+    }
+    tracing::info!(job_id = %id, status = %status, error = error.as_deref().unwrap_or(""), "job finished");
+    let topic = format!("jobs/{id}");
+    let data = json!({"status": status, "result": result, "error": error});
+    if let Some(node) = node {
+        let log = ClusterLog {
+            store: store.clone(),
+            node: node.to_string(),
+        };
+        log.append(&topic, "status", &data).await;
+    }
+    hub.publish(&topic, "status", data);
 }
 
 #[cfg(test)]

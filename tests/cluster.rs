@@ -417,3 +417,197 @@ async fn worker_events_reach_an_api_nodes_websocket_and_an_api_restart_leaves_wo
         );
     }
 }
+
+// ---------------------------------------------------------------------------
+// Jobs other than V&V runs: queued by an API node, run by workers
+// ---------------------------------------------------------------------------
+
+const TOKEN: &str = "cluster-test-token";
+
+/// `alpaca worker` claiming only `kinds`.
+fn job_worker(url: &str, kinds: &str) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_alpaca"))
+        .args([
+            "worker",
+            "--lease-secs",
+            "5",
+            "--heartbeat-secs",
+            "1",
+            "--kinds",
+            kinds,
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env("ALPACA__DATABASE__URL", url)
+        .env("ALPACA__CLUSTER__POLL_MS", "100")
+        .env("ALPACA__LOG__LEVEL", "warn")
+        .env("RAYON_NUM_THREADS", "1")
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("starting alpaca worker")
+}
+
+/// POSTs `body` to the API node on `port`; the status and the JSON answer
+/// (retried while the node starts, 60 s at most).
+async fn post(port: u16, path: &str, body: &serde_json::Value) -> (u16, serde_json::Value) {
+    let t0 = Instant::now();
+    loop {
+        let r = reqwest::Client::new()
+            .post(format!("http://127.0.0.1:{port}/api/v1{path}"))
+            .bearer_auth(TOKEN)
+            .json(body)
+            .send()
+            .await;
+        match r {
+            Ok(r) => {
+                let st = r.status().as_u16();
+                return (st, r.json().await.unwrap_or(serde_json::Value::Null));
+            }
+            Err(e) => {
+                assert!(
+                    t0.elapsed() < Duration::from_secs(60),
+                    "API node not up: {e}"
+                );
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+        }
+    }
+}
+
+async fn get(port: u16, path: &str) -> (u16, serde_json::Value) {
+    let r = reqwest::Client::new()
+        .get(format!("http://127.0.0.1:{port}/api/v1{path}"))
+        .bearer_auth(TOKEN)
+        .send()
+        .await
+        .unwrap();
+    let st = r.status().as_u16();
+    (st, r.json().await.unwrap_or(serde_json::Value::Null))
+}
+
+/// Polls `GET /jobs/{id}` on the API node until the job is final (`limit`).
+async fn api_job_end(port: u16, id: &str, limit: Duration) -> serde_json::Value {
+    let t0 = Instant::now();
+    loop {
+        let (_, j) = get(port, &format!("/jobs/{id}")).await;
+        if !matches!(j["status"].as_str(), Some("queued" | "running")) || t0.elapsed() > limit {
+            return j;
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// `alpaca serve --role api` with episodes chunks of `chunk`.
+fn api_node_chunked(url: &str, data_dir: &std::path::Path, port: u16, chunk: usize) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_alpaca"))
+        .args(["serve", "--role", "api", "--port", &port.to_string()])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env("ALPACA__DATABASE__URL", url)
+        .env("ALPACA__DATA_DIR", data_dir)
+        .env("ALPACA__SERVER__TLS", "false")
+        .env("ALPACA__AUTH__TOKENS", TOKEN)
+        .env("ALPACA__CLUSTER__POLL_MS", "100")
+        .env("ALPACA__CLUSTER__CHUNK", chunk.to_string())
+        .env("ALPACA__LOG__LEVEL", "warn")
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("starting alpaca serve --role api")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_api_nodes_episodes_job_is_shared_by_two_workers_and_survives_a_kill() {
+    let Some(admin) = pg_url() else {
+        eprintln!("ALPACA_TEST_POSTGRES_URL unset: skipped (scripts/pg-test.sh runs it)");
+        return;
+    };
+    let url = fresh_database(&admin).await;
+    let data = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let mut api = api_node_chunked(&url, data.path(), port, 5);
+    let n = 120;
+    let (st, started) = post(
+        port,
+        "/apps/pusher/episodes",
+        &json!({"policy": "random", "episodes": n, "seed": 9}),
+    )
+    .await;
+    assert_eq!(st, 202, "{started}");
+    let job = started["id"].as_str().expect("job id").to_string();
+    let store = Store::connect_url(&url, 2, Duration::from_secs(10))
+        .await
+        .unwrap();
+    let mut a = job_worker(&url, "episodes");
+    let b = job_worker(&url, "episodes");
+    // kill -9 worker a once the job is under way (some chunks done, some left).
+    let t0 = Instant::now();
+    loop {
+        let c = store.task_counts(&job).await.unwrap();
+        if c.done >= 2 && c.queued > 0 {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(180),
+            "no progress: {c:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    a.kill().unwrap();
+    a.wait().unwrap();
+    let rec = api_job_end(port, &job, Duration::from_secs(240)).await;
+    stop(vec![b]);
+    api.kill().unwrap();
+    api.wait().unwrap();
+    assert_eq!(rec["status"], "succeeded", "{rec}");
+    assert_eq!(rec["result"]["episodes"], n);
+    let ids: Vec<String> = (0..n)
+        .map(|i| alpaca::service::episodes::job_trajectory_id(&job, i))
+        .collect();
+    assert_eq!(rec["result"]["ids"], json!(ids));
+    // Exactly n trajectories: each id once, none besides.
+    let stored = store.list_trajectories("pusher", 10 * n).await.unwrap();
+    assert_eq!(stored.len(), n, "exactly {n} trajectories");
+    assert_eq!(store.trajectory_successes(&ids).await.unwrap().len(), n);
+    let successes = stored.iter().filter(|t| t.outcome.success).count();
+    assert_eq!(rec["result"]["successes"], successes);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_competency_build_queued_on_an_api_node_is_built_by_a_worker() {
+    let Some(admin) = pg_url() else {
+        eprintln!("ALPACA_TEST_POSTGRES_URL unset: skipped (scripts/pg-test.sh runs it)");
+        return;
+    };
+    let url = fresh_database(&admin).await;
+    let data = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let mut api = api_node_chunked(&url, data.path(), port, 10);
+    // 2 × 30 episodes, small enough to be run by the API node directly.
+    for seed in [1, 2] {
+        let (st, r) = post(
+            port,
+            "/apps/pusher/episodes",
+            &json!({"policy": "random", "episodes": 30, "seed": seed}),
+        )
+        .await;
+        assert_eq!(st, 201, "{r}");
+    }
+    let (st, started) = post(
+        port,
+        "/apps/pusher/competency-models",
+        &json!({"strategies": false, "max_depth": 2, "min_leaf": 10, "min_n": 30}),
+    )
+    .await;
+    assert_eq!(st, 202, "{started}");
+    let id = started["id"].as_str().unwrap().to_string();
+    let (_, queued) = get(port, &format!("/jobs/{id}")).await;
+    assert_eq!(queued["params"]["cluster"], true, "{queued}");
+    let w = job_worker(&url, "competency_model");
+    let rec = api_job_end(port, &id, Duration::from_secs(240)).await;
+    stop(vec![w]);
+    assert_eq!(rec["status"], "succeeded", "{rec}");
+    assert_eq!(rec["result"]["model_id"], json!(id));
+    let (st, model) = get(port, &format!("/apps/pusher/competency-models/{id}")).await;
+    api.kill().unwrap();
+    api.wait().unwrap();
+    assert_eq!(st, 200, "{model}");
+    assert_eq!(model["status"], "ready", "{model}");
+}

@@ -19,14 +19,12 @@ use utoipa_axum::routes;
 use super::jobs::JobStarted;
 use super::{ApiError, AppState, Json};
 use crate::app::Trajectory;
-use crate::service::episodes::{EpisodePlan, summarize};
+use crate::service::episodes::{EpisodePlan, JOB_KIND, JobPart, summarize};
 pub use crate::service::episodes::{EpisodesRequest, MAX_EPISODES};
 use crate::telemetry::spawn_blocking_with_span;
 
 /// Largest batch answered directly; bigger ones run as a job.
 pub const DIRECT_MAX: usize = 32;
-/// Episodes run and stored per step of a job (progress is reported per chunk).
-const CHUNK: usize = 64;
 
 /// Routes of this resource (nested under `/api/v1`).
 pub fn router() -> OpenApiRouter<AppState> {
@@ -69,6 +67,8 @@ async fn create_episodes(
     Json(req): Json<EpisodesRequest>,
 ) -> Result<Response, ApiError> {
     let app = crate::service::resolve_app(&app_id)?;
+    // What a worker node plans the batch from again, when one runs it.
+    let req_doc = serde_json::to_value(&req).map_err(ApiError::internal)?;
     let plan: EpisodePlan = spawn_blocking_with_span(move || req.plan(app))
         .await
         .map_err(|e| ApiError::internal(format!("validation task: {e}")))??;
@@ -97,20 +97,24 @@ async fn create_episodes(
         return Ok((StatusCode::CREATED, Json(body)).into_response());
     }
     let params = json!({"episodes": n, "policy": plan.requests[0].policy, "store": plan.store});
-    let id = state
-        .jobs
-        .spawn("episodes", Some(&app_id), params, move |ctx| {
-            let tally = plan.run_stored(&store, &rt, CHUNK, &mut |_, done| {
-                ctx.check_cancelled()
-                    .map_err(|e| crate::service::ServiceError::Internal(e.to_string()))?;
-                ctx.progress(done as f64 / n as f64, format!("{done} of {n} episodes"));
-                Ok(())
-            })?;
-            Ok(json!({
-                "episodes": n, "successes": tally.successes,
-                "success_rate": tally.successes as f64 / n as f64, "ids": tally.ids,
-            }))
-        })
-        .await?;
+    let id = match crate::service::run_queue::dispatch_episodes(
+        &state.services,
+        &app_id,
+        params.clone(),
+        &req_doc,
+        n,
+    )
+    .await?
+    {
+        Some(id) => id,
+        None => {
+            state
+                .jobs
+                .spawn(JOB_KIND, Some(&app_id), params, move |ctx| {
+                    plan.run_job(&ctx, &store, &rt, &JobPart::Whole)
+                })
+                .await?
+        }
+    };
     Ok((StatusCode::ACCEPTED, Json(JobStarted::new(id))).into_response())
 }

@@ -92,6 +92,7 @@ use crate::app::{Application, ScenarioRange, Trajectory};
 use crate::competency::CompetencyError;
 use crate::competency::general::{self, BuildHooks, BuildInput, GeneralConfig, Imagined};
 use crate::competency::model::{GeneralStatement, WorldModelRef};
+use crate::jobs::JobCtx;
 use crate::store::NewRecord;
 
 /// Job kind of a model build.
@@ -478,89 +479,32 @@ pub async fn start_build(
     app_id: &str,
     req: BuildRequest,
 ) -> Result<BuildStarted, ServiceError> {
-    let app = super::resolve_app(app_id)?;
-    let plan = req.plan(app, &services.models)?;
-    let real = services.store.list_trajectories(app_id, plan.limit).await?;
-    if real.is_empty() {
-        return Err(ServiceError::field(
-            "episodes",
-            format!("no stored trajectories of `{app_id}`: simulate some first"),
-        ));
-    }
-    let need = plan.config.min_n.max(2 * plan.config.min_leaf);
-    if real.len() + plan.imagined < need {
-        return Err(ServiceError::field(
-            "min_leaf",
-            format!(
-                "{} trajectories are fewer than the {need} min_n / min_leaf need",
-                real.len() + plan.imagined
-            ),
-        ));
-    }
-    let params = plan.params(real.len());
-    let store = services.store.clone();
-    let models = services.models.clone();
-    let handle = tokio::runtime::Handle::current();
-    let app_s = app_id.to_string();
-    let n_real = real.len();
-    let id = services
-        .jobs
-        .spawn(JOB_KIND, Some(app_id), params, move |ctx| {
-            let id = ctx.id().to_string();
-            let stub = json!({"id": id, "app": app_s, "status": BUILDING});
-            handle.block_on(store.insert_record(
-                RecordKind::Model,
-                NewRecord::new(&app_s, &stub).status(BUILDING).with_id(&id),
-            ))?;
-            let topic = statements_topic(&app_s);
-            let mut statement = |s: &GeneralStatement| -> Result<(), CompetencyError> {
-                let doc = serde_json::to_value(s)
-                    .map_err(|e| CompetencyError::Forecast(e.to_string()))?;
-                handle
-                    .block_on(
-                        store.insert_record(
-                            RecordKind::Statement,
-                            NewRecord::new(&app_s, &doc)
-                                .model(&id)
-                                .status(BUILDING)
-                                .with_id(&s.id),
-                        ),
-                    )
-                    .map_err(|e| CompetencyError::Forecast(format!("storing a statement: {e}")))?;
-                let event = json!({"model_id": id, "statement": doc});
-                ctx.publish(&topic, "statement", event.clone());
-                ctx.publish(&ctx.topic(), "statement", event);
-                Ok(())
-            };
-            let built = plan.run(
-                &models,
-                &id,
-                &real,
-                &mut statement,
-                &mut |f, m| ctx.progress(f, m),
-                &|| ctx.is_cancelled(),
-            );
-            match built {
-                Ok(model) => {
-                    let doc = serde_json::to_value(&model)?;
-                    handle.block_on(store.publish_competency_model(&id, &doc))?;
-                    let summary = json!({
-                        "model_id": id, "statements": model.statements.len(),
-                        "trees": model.trees.len(), "data": model.data,
-                        "url": format!("/api/v1/apps/{app_s}/competency-models/{id}"),
-                    });
-                    ctx.publish(&topic, "model_ready", summary.clone());
-                    Ok(summary)
-                }
-                Err(e) => {
-                    if let Err(d) = handle.block_on(store.discard_competency_model(&id)) {
-                        tracing::warn!(error = %d, "could not discard a failed competency model");
-                    }
-                    Err(e.into())
-                }
-            }
-        })
-        .await?;
+    let request = serde_json::to_value(&req).map_err(|e| ServiceError::Internal(e.to_string()))?;
+    let build = PreparedBuild::prepare(&services.store, &services.models, app_id, req).await?;
+    let params = build.plan.params(build.real.len());
+    let n_real = build.real.len();
+    let id = match super::run_queue::dispatch_job(
+        services,
+        JOB_KIND,
+        Some(app_id),
+        params.clone(),
+        &request,
+        &[(0, 1)],
+    )
+    .await?
+    {
+        Some(id) => id,
+        None => {
+            let (store, models) = (services.store.clone(), services.models.clone());
+            let handle = tokio::runtime::Handle::current();
+            services
+                .jobs
+                .spawn(JOB_KIND, Some(app_id), params, move |ctx| {
+                    build.run(&ctx, &store, &models, &handle)
+                })
+                .await?
+        }
+    };
     Ok(BuildStarted {
         topic: format!("jobs/{id}"),
         statements_topic: statements_topic(app_id),
@@ -569,6 +513,122 @@ pub async fn start_build(
         id,
         real: n_real,
     })
+}
+
+/// A checked build request with the stored trajectories it starts from: what
+/// [`start_build`] runs in-process, and what a worker node rebuilds from the
+/// job's stored request (`cluster::jobs`).
+pub struct PreparedBuild {
+    app: String,
+    plan: BuildPlan,
+    real: Vec<Trajectory>,
+}
+
+impl PreparedBuild {
+    /// Checks the request and loads the stored trajectories (422 naming the
+    /// field when there are none or too few).
+    pub async fn prepare(
+        store: &Store,
+        models: &ModelRegistry,
+        app_id: &str,
+        req: BuildRequest,
+    ) -> Result<PreparedBuild, ServiceError> {
+        let app = super::resolve_app(app_id)?;
+        let plan = req.plan(app, models)?;
+        let real = store.list_trajectories(app_id, plan.limit).await?;
+        if real.is_empty() {
+            return Err(ServiceError::field(
+                "episodes",
+                format!("no stored trajectories of `{app_id}`: simulate some first"),
+            ));
+        }
+        let need = plan.config.min_n.max(2 * plan.config.min_leaf);
+        if real.len() + plan.imagined < need {
+            return Err(ServiceError::field(
+                "min_leaf",
+                format!(
+                    "{} trajectories are fewer than the {need} min_n / min_leaf need",
+                    real.len() + plan.imagined
+                ),
+            ));
+        }
+        Ok(PreparedBuild {
+            app: app_id.to_string(),
+            plan,
+            real,
+        })
+    }
+
+    /// The build job's body (blocking; `handle` runs the store calls): the
+    /// model row `ctx.id()` is written first, each statement is stored and
+    /// published as it is produced, and at the end the model becomes `ready`
+    /// (a failed or cancelled build is discarded). Answers the job's result.
+    pub fn run(
+        self,
+        ctx: &JobCtx,
+        store: &Store,
+        models: &ModelRegistry,
+        handle: &tokio::runtime::Handle,
+    ) -> anyhow::Result<Value> {
+        let PreparedBuild {
+            app: app_s,
+            plan,
+            real,
+        } = self;
+        let id = ctx.id().to_string();
+        let stub = json!({"id": id, "app": app_s, "status": BUILDING});
+        handle.block_on(store.insert_record(
+            RecordKind::Model,
+            NewRecord::new(&app_s, &stub).status(BUILDING).with_id(&id),
+        ))?;
+        let topic = statements_topic(&app_s);
+        let mut statement = |s: &GeneralStatement| -> Result<(), CompetencyError> {
+            let doc =
+                serde_json::to_value(s).map_err(|e| CompetencyError::Forecast(e.to_string()))?;
+            handle
+                .block_on(
+                    store.insert_record(
+                        RecordKind::Statement,
+                        NewRecord::new(&app_s, &doc)
+                            .model(&id)
+                            .status(BUILDING)
+                            .with_id(&s.id),
+                    ),
+                )
+                .map_err(|e| CompetencyError::Forecast(format!("storing a statement: {e}")))?;
+            let event = json!({"model_id": id, "statement": doc});
+            ctx.publish(&topic, "statement", event.clone());
+            ctx.publish(&ctx.topic(), "statement", event);
+            Ok(())
+        };
+        let built = plan.run(
+            models,
+            &id,
+            &real,
+            &mut statement,
+            &mut |f, m| ctx.progress(f, m),
+            &|| ctx.is_cancelled(),
+        );
+        match built {
+            Ok(model) => {
+                let doc = serde_json::to_value(&model)?;
+                handle.block_on(store.publish_competency_model(&id, &doc))?;
+                let summary = json!({
+                    "model_id": id, "statements": model.statements.len(),
+                    "trees": model.trees.len(), "data": model.data,
+                    "url": format!("/api/v1/apps/{app_s}/competency-models/{id}"),
+                });
+                ctx.publish(&topic, "model_ready", summary.clone());
+                Ok(summary)
+            }
+            Err(e) => {
+                if let Err(d) = handle.block_on(store.discard_competency_model(&id)) {
+                    tracing::warn!(error = %d, "could not discard a failed competency model");
+                }
+                Err(e.into())
+            }
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------

@@ -11,7 +11,7 @@ use std::sync::Arc;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 use super::ServiceError;
@@ -33,8 +33,10 @@ fn yes() -> bool {
 }
 
 /// A batch of episodes to run (body of `POST /apps/{app}/episodes`; `alpaca
-/// simulate` fills the same fields from its flags).
-#[derive(Debug, Deserialize, utoipa::ToSchema)]
+/// simulate` fills the same fields from its flags). Serialized into the job's
+/// parameters when a worker node runs the batch (it plans it again: sampling is
+/// seeded, so it gets the same scenarios).
+#[derive(Debug, Deserialize, Serialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EpisodesRequest {
     /// `agent` (the trained default), `random`, or an application-specific policy.
@@ -278,6 +280,104 @@ impl EpisodePlan {
             each(trajs, tally.episodes)?;
         }
         Ok(tally)
+    }
+}
+
+/// Episodes run and stored per step of a job (progress is reported per step).
+pub const JOB_STEP: usize = 64;
+
+/// The job kind of episode batches.
+pub const JOB_KIND: &str = "episodes";
+
+/// The deterministic id of episode `i` of job `job_id` when a worker node runs
+/// it (a chunk redone after its worker died writes nothing twice).
+pub fn job_trajectory_id(job_id: &str, i: usize) -> String {
+    format!("{job_id}-{i}")
+}
+
+/// The result document of an episodes job of `n` episodes (the same whether one
+/// process or many workers ran it).
+pub fn job_result(n: usize, successes: usize, ids: Vec<String>) -> Value {
+    json!({
+        "episodes": n, "successes": successes,
+        "success_rate": successes as f64 / n.max(1) as f64, "ids": ids,
+    })
+}
+
+/// Which part of a batch a job body runs.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum JobPart {
+    /// All of it, in this process (new trajectory ids): answers [`job_result`].
+    Whole,
+    /// Episodes `lo..hi` on a worker node, stored under
+    /// [`job_trajectory_id`]s; those already stored are not run again. Answers
+    /// `{"episodes": hi - lo, "successes": s}`.
+    Chunk {
+        /// First episode.
+        lo: usize,
+        /// One past the last.
+        hi: usize,
+    },
+}
+
+impl EpisodePlan {
+    /// The body of an episodes job (in-process or on a worker, `part`): runs in
+    /// steps of [`JOB_STEP`], stops when `ctx` is cancelled, reports progress.
+    /// Blocking: `rt` runs the store calls.
+    pub fn run_job(
+        &self,
+        ctx: &crate::jobs::JobCtx,
+        store: &Store,
+        rt: &tokio::runtime::Handle,
+        part: &JobPart,
+    ) -> anyhow::Result<Value> {
+        let n = self.len();
+        let step = |done: usize| -> Result<(), ServiceError> {
+            ctx.check_cancelled()
+                .map_err(|e| ServiceError::Internal(e.to_string()))?;
+            ctx.progress(done as f64 / n as f64, format!("{done} of {n} episodes"));
+            Ok(())
+        };
+        match *part {
+            JobPart::Whole => {
+                let tally = self.run_stored(store, rt, JOB_STEP, &mut |_, done| step(done))?;
+                Ok(job_result(n, tally.successes, tally.ids))
+            }
+            JobPart::Chunk { lo, hi } => {
+                let hi = hi.min(n);
+                let lo = lo.min(hi);
+                let ids: Vec<String> = (lo..hi).map(|i| job_trajectory_id(ctx.id(), i)).collect();
+                let stored = if self.store {
+                    rt.block_on(store.trajectory_successes(&ids))?
+                } else {
+                    Default::default()
+                };
+                let mut successes = stored.values().filter(|s| **s).count();
+                let todo: Vec<usize> = (lo..hi)
+                    .filter(|i| !stored.contains_key(&ids[i - lo]))
+                    .collect();
+                let mut done = lo + stored.len();
+                for part in todo.chunks(JOB_STEP) {
+                    step(done)?;
+                    let reqs: Vec<EpisodeRequest> =
+                        part.iter().map(|&i| self.requests[i].clone()).collect();
+                    let mut trajs: Vec<Trajectory> =
+                        run_episodes_parallel(self.app.as_ref(), &reqs)
+                            .into_iter()
+                            .collect::<Result<_, _>>()?;
+                    for (t, &i) in trajs.iter_mut().zip(part) {
+                        t.id = Some(ids[i - lo].clone());
+                    }
+                    if self.store {
+                        rt.block_on(store.insert_trajectories_once(&trajs))?;
+                    }
+                    successes += trajs.iter().filter(|t| t.outcome.success).count();
+                    done += part.len();
+                }
+                step(done)?;
+                Ok(json!({"episodes": hi - lo, "successes": successes}))
+            }
+        }
     }
 }
 

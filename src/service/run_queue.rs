@@ -7,6 +7,13 @@
 //! Boundary runs are not split (each adaptive batch depends on the outcomes of
 //! the earlier ones): they keep running as an in-process job on the node that
 //! started them.
+//!
+//! The other background jobs are queued the same way by [`dispatch_job`]: the
+//! job row (`queued`, its parameters carrying `cluster: true` and the validated
+//! `request` a worker rebuilds the work from) plus its tasks — an episodes batch
+//! ([`dispatch_episodes`]) as chunks of `cluster.chunk` episodes, a build (competency model, strategy model, world model,
+//! conditions analysis) as one task. Worker nodes run them in
+//! `cluster::jobs`.
 
 use serde_json::json;
 
@@ -72,6 +79,73 @@ pub async fn dispatch(
     )
     .await
     .map(Some)
+}
+
+/// True when this node queues background jobs for worker nodes (`cluster.role = api`).
+pub fn queues_jobs(services: &Services) -> bool {
+    services.settings.cluster.role == "api"
+}
+
+/// On an `api` node, [`queue_job`]; answers the job id. `None` elsewhere: the
+/// caller runs the job in-process, as before.
+pub async fn dispatch_job(
+    services: &Services,
+    kind: &str,
+    app: Option<&str>,
+    params: serde_json::Value,
+    request: &serde_json::Value,
+    ranges: &[(i64, i64)],
+) -> Result<Option<String>, ServiceError> {
+    if !queues_jobs(services) {
+        return Ok(None);
+    }
+    queue_job(&services.store, kind, app, params, request, ranges)
+        .await
+        .map(Some)
+}
+
+/// Stores job `kind` (status `queued`; `params` plus `cluster: true` and
+/// `request`, what a worker rebuilds the work from) and queues its tasks
+/// `ranges` for worker nodes; answers the job id.
+pub async fn queue_job(
+    store: &Store,
+    kind: &str,
+    app: Option<&str>,
+    mut params: serde_json::Value,
+    request: &serde_json::Value,
+    ranges: &[(i64, i64)],
+) -> Result<String, ServiceError> {
+    if let Some(p) = params.as_object_mut() {
+        p.insert("cluster".into(), json!(true));
+        p.insert("request".into(), request.clone());
+    } else {
+        params = json!({"params": params, "cluster": true, "request": request});
+    }
+    let job_id = crate::store::new_id();
+    store.insert_job(&job_id, kind, app, &params).await?;
+    store.enqueue_tasks(&job_id, kind, None, ranges).await?;
+    Ok(job_id)
+}
+
+/// [`dispatch_job`] for an episodes batch of `n` episodes (`request`: the
+/// `POST …/episodes` body), in chunks of `cluster.chunk` episodes.
+pub async fn dispatch_episodes(
+    services: &Services,
+    app: &str,
+    params: serde_json::Value,
+    request: &serde_json::Value,
+    n: usize,
+) -> Result<Option<String>, ServiceError> {
+    let ranges = chunks(n, services.settings.cluster.chunk);
+    dispatch_job(
+        services,
+        super::episodes::JOB_KIND,
+        Some(app),
+        params,
+        request,
+        &ranges,
+    )
+    .await
 }
 
 #[cfg(test)]

@@ -14,10 +14,11 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
-use serde_json::json;
+use serde_json::{Value, json};
 
 use super::{ServiceError, Services};
 use crate::app::{Application, Trajectory};
+use crate::jobs::JobCtx;
 use crate::store::{JsonRecord, NewRecord, RecordKind, Store, StoreError};
 use crate::strategy::{BuildConfig, Distance, StrategyError, StrategyModel};
 
@@ -353,79 +354,33 @@ pub async fn start(
     app_id: &str,
     req: StrategiesRequest,
 ) -> Result<StrategiesStarted, ServiceError> {
-    let app = super::resolve_app(app_id)?;
-    let plan = req.plan(app)?;
-    let ts = plan.load(&services.store).await?;
-    let params = plan.params(ts.len());
-    let store = services.store.clone();
-    let handle = tokio::runtime::Handle::current();
-    let app_s = app_id.to_string();
-    let n = ts.len();
+    let request = serde_json::to_value(&req).map_err(|e| ServiceError::Internal(e.to_string()))?;
+    let build = PreparedStrategies::prepare(&services.store, app_id, req).await?;
+    let n = build.ts.len();
     let job_params =
-        serde_json::to_value(&params).map_err(|e| ServiceError::Internal(e.to_string()))?;
-    let id = services
-        .jobs
-        .spawn(JOB_KIND, Some(app_id), job_params, move |ctx| {
-            let id = ctx.id().to_string();
-            let mut doc = StrategyModelDoc {
-                id: id.clone(),
-                app: app_s.clone(),
-                status: BUILDING.into(),
-                created_at: crate::store::rfc3339(crate::store::now_micros()),
-                params,
-                images: BTreeMap::new(),
-                model: None,
-            };
-            let stub = serde_json::to_value(&doc)?;
-            handle.block_on(store.insert_record(
-                RecordKind::StrategyModel,
-                NewRecord::new(&app_s, &stub).status(BUILDING).with_id(&id),
-            ))?;
-            ctx.progress(
-                0.05,
-                format!(
-                    "strategy pipeline over {n} trajectories (abstraction, scores, \
-                     symmetries, categories, clustering, formulas)"
-                ),
-            );
-            let built = crate::strategy::build(plan.app.as_ref(), &ts, &plan.config);
-            if ctx.is_cancelled() {
-                let _ = handle.block_on(store.delete_record(RecordKind::StrategyModel, &id));
-                anyhow::bail!("cancelled");
-            }
-            match built {
-                Ok(model) => {
-                    ctx.progress(0.95, "storing the model");
-                    let summary = json!({
-                        "strategy_model_id": id,
-                        "categories": model.categories.len(),
-                        "strategies": model.categories.iter().map(|c| c.strategies.len()).sum::<usize>(),
-                        "seconds": model.seconds,
-                        "url": format!("/api/v1/apps/{app_s}/strategies/{id}"),
-                    });
-                    doc.images = images(&app_s, &id, Some(&model));
-                    doc.model = Some(model);
-                    doc.status = READY.into();
-                    let v = serde_json::to_value(&doc)?;
-                    handle.block_on(store.update_record(
-                        RecordKind::StrategyModel,
-                        &id,
-                        Some(READY),
-                        Some(&v),
-                    ))?;
-                    Ok(summary)
-                }
-                Err(e) => {
-                    if let Err(d) =
-                        handle.block_on(store.delete_record(RecordKind::StrategyModel, &id))
-                    {
-                        tracing::warn!(error = %d, "could not delete a failed strategy build");
-                    }
-                    Err(ServiceError::from(e).into())
-                }
-            }
-        })
-        .await?;
+        serde_json::to_value(&build.params).map_err(|e| ServiceError::Internal(e.to_string()))?;
+    let id = match super::run_queue::dispatch_job(
+        services,
+        JOB_KIND,
+        Some(app_id),
+        job_params.clone(),
+        &request,
+        &[(0, 1)],
+    )
+    .await?
+    {
+        Some(id) => id,
+        None => {
+            let store = services.store.clone();
+            let handle = tokio::runtime::Handle::current();
+            services
+                .jobs
+                .spawn(JOB_KIND, Some(app_id), job_params, move |ctx| {
+                    build.run(&ctx, &store, &handle)
+                })
+                .await?
+        }
+    };
     Ok(StrategiesStarted {
         topic: format!("jobs/{id}"),
         job_url: format!("/api/v1/jobs/{id}"),
@@ -433,6 +388,112 @@ pub async fn start(
         id,
         trajectories: n,
     })
+}
+
+/// A checked strategies request with its trajectories: what [`start`] runs
+/// in-process, and what a worker node rebuilds from the job's stored request
+/// (`cluster::jobs`).
+pub struct PreparedStrategies {
+    app: String,
+    plan: StrategiesPlan,
+    ts: Vec<Trajectory>,
+    params: StrategyParams,
+}
+
+impl PreparedStrategies {
+    /// Checks the request and loads the trajectories (422 naming the field).
+    pub async fn prepare(
+        store: &Store,
+        app_id: &str,
+        req: StrategiesRequest,
+    ) -> Result<PreparedStrategies, ServiceError> {
+        let app = super::resolve_app(app_id)?;
+        let plan = req.plan(app)?;
+        let ts = plan.load(store).await?;
+        let params = plan.params(ts.len());
+        Ok(PreparedStrategies {
+            app: app_id.to_string(),
+            plan,
+            ts,
+            params,
+        })
+    }
+
+    /// The build job's body (blocking; `handle` runs the store calls): the
+    /// document `ctx.id()` (status `building`) is stored first, progress goes to
+    /// `ctx`, on success the model is stored `ready`; a failed or cancelled
+    /// build is deleted. Answers the job's result.
+    pub fn run(
+        self,
+        ctx: &JobCtx,
+        store: &Store,
+        handle: &tokio::runtime::Handle,
+    ) -> anyhow::Result<Value> {
+        let PreparedStrategies {
+            app: app_s,
+            plan,
+            ts,
+            params,
+        } = self;
+        let n = ts.len();
+        let id = ctx.id().to_string();
+        let mut doc = StrategyModelDoc {
+            id: id.clone(),
+            app: app_s.clone(),
+            status: BUILDING.into(),
+            created_at: crate::store::rfc3339(crate::store::now_micros()),
+            params,
+            images: BTreeMap::new(),
+            model: None,
+        };
+        let stub = serde_json::to_value(&doc)?;
+        handle.block_on(store.insert_record(
+            RecordKind::StrategyModel,
+            NewRecord::new(&app_s, &stub).status(BUILDING).with_id(&id),
+        ))?;
+        ctx.progress(
+            0.05,
+            format!(
+                "strategy pipeline over {n} trajectories (abstraction, scores, \
+                 symmetries, categories, clustering, formulas)"
+            ),
+        );
+        let built = crate::strategy::build(plan.app.as_ref(), &ts, &plan.config);
+        if ctx.is_cancelled() {
+            let _ = handle.block_on(store.delete_record(RecordKind::StrategyModel, &id));
+            anyhow::bail!("cancelled");
+        }
+        match built {
+            Ok(model) => {
+                ctx.progress(0.95, "storing the model");
+                let summary = json!({
+                    "strategy_model_id": id,
+                    "categories": model.categories.len(),
+                    "strategies": model.categories.iter().map(|c| c.strategies.len()).sum::<usize>(),
+                    "seconds": model.seconds,
+                    "url": format!("/api/v1/apps/{app_s}/strategies/{id}"),
+                });
+                doc.images = images(&app_s, &id, Some(&model));
+                doc.model = Some(model);
+                doc.status = READY.into();
+                let v = serde_json::to_value(&doc)?;
+                handle.block_on(store.update_record(
+                    RecordKind::StrategyModel,
+                    &id,
+                    Some(READY),
+                    Some(&v),
+                ))?;
+                Ok(summary)
+            }
+            Err(e) => {
+                if let Err(d) = handle.block_on(store.delete_record(RecordKind::StrategyModel, &id))
+                {
+                    tracing::warn!(error = %d, "could not delete a failed strategy build");
+                }
+                Err(ServiceError::from(e).into())
+            }
+        }
+    }
 }
 
 fn from_record(rec: &JsonRecord) -> Result<StrategyModelDoc, ServiceError> {

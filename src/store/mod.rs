@@ -34,6 +34,7 @@
 
 #[macro_use]
 mod backend;
+mod cluster_jobs;
 mod competency;
 mod events;
 mod jobs;
@@ -54,6 +55,7 @@ use sqlx::sqlite::{
 };
 
 pub(crate) use backend::DbRow;
+pub use cluster_jobs::TaskOutcome;
 pub use events::{ClusterEvent, EVENTS_CHANNEL};
 pub use jobs::{JobRecord, JobStatus};
 pub use live::{LiveEventRow, LiveSessionRow, NewLiveSession};

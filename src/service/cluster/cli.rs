@@ -26,6 +26,10 @@ pub struct WorkerArgs {
     /// Lease renewal period in seconds (default `cluster.heartbeat_secs`).
     #[arg(long, value_name = "SECS")]
     pub heartbeat_secs: Option<u64>,
+    /// Task kinds to claim, comma-separated (default `cluster.kinds`: vv_run,
+    /// episodes, competency_model, strategies).
+    #[arg(long, value_name = "KINDS", value_delimiter = ',')]
+    pub kinds: Option<Vec<String>>,
     /// Exit once nothing is claimable (benchmarks, tests) instead of polling.
     #[arg(long)]
     pub exit_when_idle: bool,
@@ -49,6 +53,11 @@ fn options(settings: &Settings, a: &WorkerArgs) -> anyhow::Result<WorkerOptions>
         o.heartbeat < o.lease,
         "--heartbeat-secs must be below --lease-secs (the lease would lapse between renewals)"
     );
+    if let Some(k) = &a.kinds {
+        let k: Vec<String> = k.iter().map(|s| s.trim().to_string()).collect();
+        super::jobs::check_kinds(&k).map_err(|e| anyhow::anyhow!("--kinds: {e}"))?;
+        o.kinds = k;
+    }
     o.exit_when_idle = a.exit_when_idle;
     Ok(o)
 }

@@ -18,10 +18,14 @@
 //! run's items equal an in-process run's), for the non-boundary modes; boundary
 //! runs stay in-process (`run_queue`).
 //!
+//! The other background jobs (episodes batches, competency- and strategy-model
+//! builds) are claimed from the same queue and run by [`jobs`].
+//!
 //! `cli.rs` holds `alpaca worker` and `alpaca bench cluster`.
 
 pub mod cli;
 pub mod events;
+pub mod jobs;
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -66,7 +70,11 @@ impl WorkerOptions {
     pub fn from_settings(s: &ClusterSettings) -> WorkerOptions {
         WorkerOptions {
             owner: default_owner(),
-            kinds: vec![KIND_VV_RUN.to_string()],
+            kinds: if s.kinds.is_empty() {
+                vec![KIND_VV_RUN.to_string()]
+            } else {
+                s.kinds.clone()
+            },
             concurrency: s.concurrency.max(1),
             lease: Duration::from_secs(s.lease_secs.max(1)),
             heartbeat: Duration::from_secs(s.heartbeat_secs.max(1)),
@@ -188,6 +196,7 @@ pub async fn run_worker(
                     }
                     None => {
                         finalize_orphans(&deps, &opts, &plans).await;
+                        jobs::finalize_orphan_jobs(&deps, &opts).await;
                         if opts.exit_when_idle {
                             return Ok(());
                         }
@@ -295,6 +304,9 @@ async fn process(
     counters: &Counters,
     task: ClusterTask,
 ) -> Result<(), ServiceError> {
+    if task.kind != KIND_VV_RUN {
+        return jobs::process(deps, opts, counters, task).await;
+    }
     let store = &deps.store;
     let Some(run_id) = task.run_id.clone() else {
         store
@@ -334,30 +346,8 @@ async fn process(
             return finalize(deps, &opts.owner, &task.job_id, &run_id, None).await;
         }
     };
-    // Heartbeat: renew the lease until the chunk ends; flag a lost lease.
     let lost = Arc::new(AtomicBool::new(false));
-    let hb = {
-        let (store, id, owner, lost) = (
-            store.clone(),
-            task.id.clone(),
-            opts.owner.clone(),
-            lost.clone(),
-        );
-        let (every, lease) = (opts.heartbeat, opts.lease_us());
-        tokio::spawn(async move {
-            loop {
-                tokio::time::sleep(every).await;
-                match store.renew_lease(&id, &owner, lease).await {
-                    Ok(true) => {}
-                    Ok(false) => {
-                        lost.store(true, Ordering::SeqCst);
-                        return;
-                    }
-                    Err(e) => tracing::warn!(error = %e, "lease renewal failed"),
-                }
-            }
-        })
-    };
+    let hb = heartbeat(deps, opts, &task, lost.clone());
     let r = {
         let (deps, task, owner, lost, plan) = (
             deps.clone(),
@@ -423,6 +413,31 @@ async fn process(
         }
     }
     finalize(deps, &opts.owner, &task.job_id, &run_id, Some(&plan)).await
+}
+
+/// Renews `owner`'s lease on `task` every heartbeat until aborted; sets `lost`
+/// (and stops) once the lease is no longer this worker's.
+fn heartbeat(
+    deps: &WorkerDeps,
+    opts: &WorkerOptions,
+    task: &ClusterTask,
+    lost: Arc<AtomicBool>,
+) -> tokio::task::JoinHandle<()> {
+    let (store, id, owner) = (deps.store.clone(), task.id.clone(), opts.owner.clone());
+    let (every, lease) = (opts.heartbeat, opts.lease_us());
+    tokio::spawn(async move {
+        loop {
+            tokio::time::sleep(every).await;
+            match store.renew_lease(&id, &owner, lease).await {
+                Ok(true) => {}
+                Ok(false) => {
+                    lost.store(true, Ordering::SeqCst);
+                    return;
+                }
+                Err(e) => tracing::warn!(error = %e, "lease renewal failed"),
+            }
+        }
+    })
 }
 
 /// After a chunk: the job's progress, and once no chunk is queued or claimed,

@@ -308,3 +308,204 @@ async fn a_run_whose_last_worker_died_before_finalizing_is_finalized_by_another(
             .is_empty()
     );
 }
+
+// ---------------------------------------------------------------------------
+// Jobs other than V&V runs (`jobs.rs`)
+// ---------------------------------------------------------------------------
+
+fn job_opts(owner: &str, kinds: &[&str]) -> WorkerOptions {
+    WorkerOptions {
+        kinds: kinds.iter().map(|k| k.to_string()).collect(),
+        ..opts(owner)
+    }
+}
+
+async fn wait_job(store: &Store, id: &str) -> crate::store::JobRecord {
+    for _ in 0..3000 {
+        let r = store.get_job(id).await.unwrap();
+        if r.status.is_final() {
+            return r;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("job {id} did not finish");
+}
+
+/// The episodes job body in-process (`JobPart::Whole`), as `POST …/episodes` runs it.
+async fn in_process_episodes(
+    store: &Store,
+    hub: &StreamHub,
+    req: &Value,
+) -> crate::store::JobRecord {
+    let runner = crate::jobs::JobRunner::new(store.clone(), hub.clone(), 1)
+        .await
+        .unwrap();
+    let r: crate::service::episodes::EpisodesRequest = serde_json::from_value(req.clone()).unwrap();
+    let plan = tokio::task::spawn_blocking(move || r.plan(crate::app::get("pusher").unwrap()))
+        .await
+        .unwrap()
+        .unwrap();
+    let (s, rt) = (store.clone(), tokio::runtime::Handle::current());
+    let id = runner
+        .spawn("episodes", Some("pusher"), json!({}), move |ctx| {
+            plan.run_job(&ctx, &s, &rt, &crate::service::episodes::JobPart::Whole)
+        })
+        .await
+        .unwrap();
+    wait_job(store, &id).await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_queued_episodes_job_ends_like_the_in_process_one_and_a_dead_chunk_is_redone_once() {
+    let (store, _dir) = temp_store().await;
+    let hub = StreamHub::new(64);
+    let models = Arc::new(ModelRegistry::new("models"));
+    let req = json!({"policy": "random", "episodes": 9, "seed": 5});
+    let local = in_process_episodes(&store, &hub, &req).await;
+    assert_eq!(local.status, JobStatus::Succeeded, "{local:?}");
+    let local_result = local.result.unwrap();
+
+    let params = json!({"episodes": 9, "policy": "random", "store": true});
+    let job = run_queue::queue_job(
+        &store,
+        "episodes",
+        Some("pusher"),
+        params,
+        &req,
+        &run_queue::chunks(9, 4),
+    )
+    .await
+    .unwrap();
+    // A worker that died holding the first chunk after storing its first episode.
+    let dead = store
+        .claim_task("dead", &["episodes".to_string()], 1)
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!((dead.lo, dead.hi), (0, 4));
+    let first_id = local_result["ids"][0].as_str().unwrap();
+    let mut first = store.get_trajectory(first_id).await.unwrap();
+    first.id = Some(crate::service::episodes::job_trajectory_id(&job, 0));
+    store.insert_trajectories_once(&[first]).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(5)).await;
+
+    let deps = WorkerDeps {
+        store: store.clone(),
+        hub,
+        models,
+    };
+    let (_tx, rx) = watch::channel(false);
+    let stats = run_worker(deps, job_opts("w", &["episodes"]), rx)
+        .await
+        .unwrap();
+    assert_eq!(
+        (stats.chunks, stats.slots, stats.failed),
+        (3, 9, 0),
+        "{stats:?}"
+    );
+    let rec = store.get_job(&job).await.unwrap();
+    assert_eq!(rec.status, JobStatus::Succeeded, "{rec:?}");
+    assert_eq!(rec.progress, 1.0);
+    let result = rec.result.unwrap();
+    // The same document as in-process, but for the (deterministic) ids.
+    for k in ["episodes", "successes", "success_rate"] {
+        assert_eq!(
+            result[k], local_result[k],
+            "{k}: {result} vs {local_result}"
+        );
+    }
+    let ids: Vec<String> = (0..9)
+        .map(|i| crate::service::episodes::job_trajectory_id(&job, i))
+        .collect();
+    assert_eq!(result["ids"], json!(ids));
+    assert_eq!(store.trajectory_successes(&ids).await.unwrap().len(), 9);
+    // 9 in-process + 9 queued trajectories, nothing twice.
+    assert_eq!(
+        store.list_trajectories("pusher", 100).await.unwrap().len(),
+        18
+    );
+    assert_eq!(store.task_counts(&job).await.unwrap().reclaims, 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_queued_competency_build_starts_over_and_a_cancel_reaches_a_queued_job() {
+    let (store, _dir) = temp_store().await;
+    let hub = StreamHub::new(64);
+    let models = Arc::new(ModelRegistry::new("models"));
+    let seeded = in_process_episodes(
+        &store,
+        &hub,
+        &json!({"policy": "random", "episodes": 40, "seed": 3}),
+    )
+    .await;
+    assert_eq!(seeded.status, JobStatus::Succeeded);
+    let req = json!({"strategies": false, "max_depth": 2, "min_leaf": 10, "min_n": 30});
+    let job = run_queue::queue_job(
+        &store,
+        crate::service::competency_models::JOB_KIND,
+        Some("pusher"),
+        json!({}),
+        &req,
+        &[(0, 1)],
+    )
+    .await
+    .unwrap();
+    // A dead attempt's partial model row: discarded before the build starts over.
+    store
+        .insert_record(
+            crate::store::RecordKind::Model,
+            crate::store::NewRecord::new("pusher", &json!({"id": job}))
+                .status("building")
+                .with_id(&job),
+        )
+        .await
+        .unwrap();
+    // A second job, cancelled (through the runner, as `POST /jobs/{id}/cancel`
+    // does) before any worker claims it.
+    let other = run_queue::queue_job(
+        &store,
+        "episodes",
+        Some("pusher"),
+        json!({"episodes": 40, "store": true}),
+        &json!({"policy": "random", "episodes": 40}),
+        &run_queue::chunks(40, 10),
+    )
+    .await
+    .unwrap();
+    let runner = crate::jobs::JobRunner::new(store.clone(), hub.clone(), 1)
+        .await
+        .unwrap();
+    assert_eq!(
+        runner.cancel(&other).await.unwrap().status,
+        JobStatus::Queued
+    );
+    assert!(store.job_cancel_requested(&other).await.unwrap());
+
+    let deps = WorkerDeps {
+        store: store.clone(),
+        hub,
+        models,
+    };
+    let (_tx, rx) = watch::channel(false);
+    let kinds = ["episodes", crate::service::competency_models::JOB_KIND];
+    run_worker(deps, job_opts("w", &kinds), rx).await.unwrap();
+    let rec = store.get_job(&job).await.unwrap();
+    assert_eq!(rec.status, JobStatus::Succeeded, "{rec:?}");
+    let result = rec.result.unwrap();
+    assert_eq!(result["model_id"], json!(job));
+    let model = store
+        .get_record(crate::store::RecordKind::Model, &job)
+        .await
+        .unwrap();
+    assert_eq!(model.status, "ready");
+    let cancelled = store.get_job(&other).await.unwrap();
+    assert_eq!(
+        (cancelled.status, cancelled.error.as_deref()),
+        (JobStatus::Cancelled, Some("cancelled"))
+    );
+    // No episode of the cancelled job ran.
+    assert_eq!(
+        store.list_trajectories("pusher", 1000).await.unwrap().len(),
+        40
+    );
+}
