@@ -110,6 +110,10 @@ impl Default for RunSettings {
     }
 }
 
+/// The task kinds worker nodes run (`cluster.kinds`): V&V run chunks, episodes
+/// batch chunks, competency-model builds, strategy-model builds.
+pub const WORKER_KINDS: [&str; 4] = ["vv_run", "episodes", "competency_model", "strategies"];
+
 /// `[cluster]`: what this node does when several share one Postgres database.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -132,6 +136,9 @@ pub struct ClusterSettings {
     /// API nodes prune older rows; a websocket client can resume a subscription
     /// from any event still kept.
     pub event_retention_secs: u64,
+    /// Task kinds a worker claims (`vv_run`, `episodes`, `competency_model`,
+    /// `strategies`; default all of them).
+    pub kinds: Vec<String>,
 }
 
 impl Default for ClusterSettings {
@@ -144,6 +151,7 @@ impl Default for ClusterSettings {
             poll_ms: 500,
             concurrency: 1,
             event_retention_secs: 86_400,
+            kinds: WORKER_KINDS.iter().map(|k| k.to_string()).collect(),
         }
     }
 }
@@ -422,6 +430,22 @@ impl Settings {
             return Err(bad(
                 "cluster.chunk",
                 "cluster.chunk and cluster.concurrency must be at least 1".into(),
+            ));
+        }
+        if self.cluster.kinds.is_empty()
+            || self
+                .cluster
+                .kinds
+                .iter()
+                .any(|k| !WORKER_KINDS.contains(&k.as_str()))
+        {
+            return Err(bad(
+                "cluster.kinds",
+                format!(
+                    "{:?}: name one or more of {}",
+                    self.cluster.kinds,
+                    WORKER_KINDS.join(", ")
+                ),
             ));
         }
         if self.cluster.heartbeat_secs == 0
