@@ -112,7 +112,13 @@ impl Default for RunSettings {
 
 /// The task kinds worker nodes run (`cluster.kinds`): V&V run chunks, episodes
 /// batch chunks, competency-model builds, strategy-model builds.
-pub const WORKER_KINDS: [&str; 4] = ["vv_run", "episodes", "competency_model", "strategies"];
+pub const WORKER_KINDS: [&str; 5] = [
+    "vv_run",
+    "episodes",
+    "competency_model",
+    "strategies",
+    "train_world_model",
+];
 
 /// `[cluster]`: what this node does when several share one Postgres database.
 #[derive(Clone, Debug, Serialize, Deserialize)]

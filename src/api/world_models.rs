@@ -19,6 +19,13 @@
 //! hyper-parameters; `fresh: true` starts over). One training job per application
 //! and variant at a time (409 otherwise).
 //!
+//! On an API node of a cluster (`cluster.role = "api"`) the job is queued for a
+//! worker node (task kind `train_world_model`; the 409 rule then reads the
+//! database: a queued or running training of the same application and variant);
+//! the worker trains with its own `data_dir` for checkpoints, installs the version
+//! into the shared models directory and records it as the served version, which
+//! every node then serves (`service::models`).
+//!
 //! `<models>` is `models.dir` of the settings (default `models/`).
 
 use axum::extract::{Path, State};
@@ -29,8 +36,8 @@ use utoipa_axum::routes;
 
 use super::jobs::JobStarted;
 use super::{ApiError, AppState, Json};
+use crate::service::world_models::{JOB_KIND, plan, run_training_job};
 pub use crate::service::world_models::{MAX_EPISODES, MAX_EPOCHS, TrainRequest};
-use crate::service::world_models::{plan, train_world_model};
 
 /// Routes of this resource (nested under `/api/v1`).
 pub fn router() -> OpenApiRouter<AppState> {
@@ -60,30 +67,28 @@ async fn start_training(
     Json(req): Json<TrainRequest>,
 ) -> Result<(StatusCode, Json<JobStarted>), ApiError> {
     let app = crate::service::resolve_app(&app_id)?;
+    let request = serde_json::to_value(&req).map_err(|e| ApiError::internal(e.to_string()))?;
     let plan = plan(req, app.as_ref())?;
+    if crate::service::run_queue::queues_jobs(&st.services) {
+        let id = crate::service::run_queue::dispatch_training(
+            &st.services,
+            &app_id,
+            plan.stochastic,
+            plan.params(),
+            &request,
+        )
+        .await?;
+        return Ok((StatusCode::ACCEPTED, Json(JobStarted::new(id))));
+    }
     let claim = st.models.training.claim(&app_id, plan.stochastic)?;
     let models = st.models.clone();
     let data_dir = st.settings.data_dir.clone();
     let id = st
         .jobs
-        .spawn(
-            "train_world_model",
-            Some(&app_id),
-            plan.params(),
-            move |ctx| {
-                let _claim = claim;
-                let topic = ctx.topic();
-                Ok(train_world_model(
-                    app.as_ref(),
-                    &plan,
-                    &models,
-                    &data_dir,
-                    &mut |f, m| ctx.progress(f, m),
-                    &mut |p| ctx.publish(&topic, "train_progress", json!(p)),
-                    &|| ctx.is_cancelled(),
-                )?)
-            },
-        )
+        .spawn(JOB_KIND, Some(&app_id), plan.params(), move |ctx| {
+            let _claim = claim;
+            run_training_job(&ctx, app.as_ref(), &plan, &models, &data_dir)
+        })
         .await?;
     Ok((StatusCode::ACCEPTED, Json(JobStarted::new(id))))
 }

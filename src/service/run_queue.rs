@@ -127,6 +127,46 @@ pub async fn queue_job(
     Ok(job_id)
 }
 
+/// Queues a world-model training of `app` (`stochastic` variant) for the
+/// workers (one task), or a conflict when one of the same application and
+/// variant is already queued or running on the cluster (what the in-process
+/// path's per-node claim checks on one node).
+pub async fn dispatch_training(
+    services: &Services,
+    app: &str,
+    stochastic: bool,
+    params: serde_json::Value,
+    request: &serde_json::Value,
+) -> Result<String, ServiceError> {
+    let kind = super::world_models::JOB_KIND;
+    for status in [
+        crate::store::JobStatus::Queued,
+        crate::store::JobStatus::Running,
+    ] {
+        let open = services
+            .store
+            .list_jobs(Some(status), Some(app), 1000)
+            .await?;
+        if open.iter().any(|j| {
+            j.kind == kind
+                && j.params
+                    .get("stochastic")
+                    .and_then(serde_json::Value::as_bool)
+                    == Some(stochastic)
+        }) {
+            return Err(ServiceError::Conflict(format!(
+                "a training job for `{app}` ({}) is already queued or running",
+                if stochastic {
+                    "stochastic"
+                } else {
+                    "deterministic"
+                }
+            )));
+        }
+    }
+    queue_job(&services.store, kind, Some(app), params, request, &[(0, 1)]).await
+}
+
 /// [`dispatch_job`] for an episodes batch of `n` episodes (`request`: the
 /// `POST …/episodes` body), in chunks of `cluster.chunk` episodes.
 pub async fn dispatch_episodes(

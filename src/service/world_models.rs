@@ -25,9 +25,12 @@ pub const MAX_EPISODES: usize = 5000;
 /// Largest accepted `epochs`.
 pub const MAX_EPOCHS: usize = 200;
 
+/// The job kind of a training (`GET /jobs/{id}` → `kind`; the task kind workers claim).
+pub const JOB_KIND: &str = "train_world_model";
+
 /// A training request; every field is optional (the defaults are `alpaca pwm
 /// train`'s, sized for a 2-core machine).
-#[derive(Debug, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Deserialize, serde::Serialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct TrainRequest {
     /// Train on the stochastic simulator variant (default true).
@@ -164,6 +167,29 @@ impl TrainPlan {
             "seed": self.cfg.seed, "fresh": self.fresh,
         })
     }
+}
+
+/// The training job's body, the same in-process and on a worker node: progress
+/// (phases, epochs) and each epoch's record (`train_progress`) on the job's
+/// topic, cancellation between mini-batches, the new version installed through
+/// `models` (with a shared store: recorded as the served version of every node).
+pub fn run_training_job(
+    ctx: &crate::jobs::JobCtx,
+    app: &dyn Application,
+    plan: &TrainPlan,
+    models: &ModelRegistry,
+    data_dir: &FsPath,
+) -> anyhow::Result<Value> {
+    let topic = ctx.topic();
+    Ok(train_world_model(
+        app,
+        plan,
+        models,
+        data_dir,
+        &mut |f, m| ctx.progress(f, m),
+        &mut |p| ctx.publish(&topic, "train_progress", json!(p)),
+        &|| ctx.is_cancelled(),
+    )?)
 }
 
 /// Simulates the training data (or reuses the checkpoint's), trains, installs the

@@ -83,6 +83,7 @@ pub async fn worker_deps(settings: &Settings) -> anyhow::Result<WorkerDeps> {
         store,
         hub: StreamHub::new(settings.stream.topic_buffer),
         models,
+        data_dir: settings.data_dir.clone(),
     })
 }
 

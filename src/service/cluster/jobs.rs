@@ -32,11 +32,12 @@ use crate::service::competency_models::{self, BuildRequest, PreparedBuild};
 use crate::service::episodes::{self, EpisodesRequest, JobPart};
 use crate::service::run_queue::KIND_VV_RUN;
 use crate::service::strategies::{self, PreparedStrategies, StrategiesRequest};
+use crate::service::world_models::{self, TrainRequest};
 use crate::store::{ClusterTask, JobRecord, JobStatus, RecordKind, StoreError};
 
 /// The task kinds a worker can run (`cluster.kinds`, `alpaca worker --kinds`;
 /// the settings name them, a test checks they are the job kinds).
-pub const KINDS: [&str; 4] = crate::config::WORKER_KINDS;
+pub const KINDS: [&str; 5] = crate::config::WORKER_KINDS;
 
 /// Checks a list of task kinds against [`KINDS`] (non-empty, each known).
 pub fn check_kinds(kinds: &[String]) -> Result<(), String> {
@@ -96,6 +97,19 @@ async fn body_for(
             discard(deps, RecordKind::StrategyModel, &job.id).await?;
             let build = PreparedStrategies::prepare(&deps.store, &app, req).await?;
             Ok(Box::new(move |ctx| build.run(&ctx, &store, &rt)))
+        }
+        world_models::JOB_KIND => {
+            // Re-claimed after its worker died: trains again (from this node's
+            // checkpoint when it has one), installs and records the version.
+            let req: TrainRequest = request(job)?;
+            let a = crate::service::resolve_app(&app)?;
+            let plan = world_models::plan(req, a.as_ref())?;
+            let claim = deps.models.training.claim(&app, plan.stochastic)?;
+            let (models, data_dir) = (deps.models.clone(), deps.data_dir.clone());
+            Ok(Box::new(move |ctx| {
+                let _claim = claim;
+                world_models::run_training_job(&ctx, a.as_ref(), &plan, &models, &data_dir)
+            }))
         }
         other => Err(ServiceError::Internal(format!(
             "task kind `{other}` is not run by workers"
@@ -322,7 +336,8 @@ mod tests {
                 KIND_VV_RUN,
                 episodes::JOB_KIND,
                 competency_models::JOB_KIND,
-                strategies::JOB_KIND
+                strategies::JOB_KIND,
+                world_models::JOB_KIND
             ]
         );
         assert!(check_kinds(&["episodes".into()]).is_ok());

@@ -113,6 +113,8 @@ pub struct WorkerDeps {
     pub hub: StreamHub,
     /// The models (world models, calibration) this node serves.
     pub models: Arc<ModelRegistry>,
+    /// This node's data directory (world-model training checkpoints).
+    pub data_dir: std::path::PathBuf,
 }
 
 impl WorkerDeps {

@@ -83,6 +83,7 @@ async fn a_queued_run_equals_the_in_process_run_slot_for_slot() {
         store: store.clone(),
         hub,
         models,
+        data_dir: std::env::temp_dir(),
     };
     let (_tx, rx) = watch::channel(false);
     let stats = run_worker(deps, opts("w1"), rx).await.unwrap();
@@ -129,6 +130,7 @@ async fn a_dead_workers_chunk_is_claimed_again_and_nothing_is_written_twice() {
         store: store.clone(),
         hub,
         models: models.clone(),
+        data_dir: std::env::temp_dir(),
     };
     // A "dead" worker: claims the first chunk, writes one slot of it and stops
     // (no heartbeat) with a lease that has run out.
@@ -202,6 +204,7 @@ async fn a_workers_events_reach_the_api_nodes_hub_through_the_log() {
         store: store.clone(),
         hub: StreamHub::new(16),
         models: Arc::new(ModelRegistry::new("models")),
+        data_dir: std::env::temp_dir(),
     };
     worker
         .publish("w9", "runs/r1", "trajectory", json!({"idx": 3}))
@@ -269,6 +272,7 @@ async fn two_finalizers_of_one_complete_run_write_its_report_once() {
         store: store.clone(),
         hub: StreamHub::new(16),
         models: models.clone(),
+        data_dir: std::env::temp_dir(),
     };
     store.set_job_running(&job).await.unwrap();
     run_every_chunk_without_finalizing(&deps, &plan).await;
@@ -316,6 +320,7 @@ async fn a_run_whose_last_worker_died_before_finalizing_is_finalized_by_another(
         store: store.clone(),
         hub: StreamHub::new(16),
         models: models.clone(),
+        data_dir: std::env::temp_dir(),
     };
     // A worker runs and finishes every chunk, then dies (kill -9) before
     // `finalize`: all chunks done, the run and its job still open (running, as
@@ -454,6 +459,7 @@ async fn a_queued_episodes_job_ends_like_the_in_process_one_and_a_dead_chunk_is_
         store: store.clone(),
         hub,
         models,
+        data_dir: std::env::temp_dir(),
     };
     let (_tx, rx) = watch::channel(false);
     let stats = run_worker(deps, job_opts("w", &["episodes"]), rx)
@@ -546,6 +552,7 @@ async fn a_queued_competency_build_starts_over_and_a_cancel_reaches_a_queued_job
         store: store.clone(),
         hub,
         models,
+        data_dir: std::env::temp_dir(),
     };
     let (_tx, rx) = watch::channel(false);
     let kinds = ["episodes", crate::service::competency_models::JOB_KIND];
@@ -568,5 +575,82 @@ async fn a_queued_competency_build_starts_over_and_a_cancel_reaches_a_queued_job
     assert_eq!(
         store.list_trajectories("pusher", 1000).await.unwrap().len(),
         40
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_queued_training_is_trained_by_a_worker_and_becomes_the_served_version() {
+    let (store, _dir) = temp_store().await;
+    let models_dir = tempfile::tempdir().unwrap();
+    let data_dir = tempfile::tempdir().unwrap();
+    let request = json!({"episodes": 24, "epochs": 2, "members": 2, "hidden": 8, "batch": 8,
+                         "agent_fraction": 0.5, "stochastic": true, "seed": 3});
+    let job = run_queue::queue_job(
+        &store,
+        crate::service::world_models::JOB_KIND,
+        Some("lingauss"),
+        json!({"stochastic": true}),
+        &request,
+        &[(0, 1)],
+    )
+    .await
+    .unwrap();
+    let models = Arc::new(ModelRegistry::new(models_dir.path()));
+    models.share(store.clone(), true);
+    let deps = WorkerDeps {
+        store: store.clone(),
+        hub: StreamHub::new(16),
+        models: models.clone(),
+        data_dir: data_dir.path().to_path_buf(),
+    };
+    let (_tx, rx) = watch::channel(false);
+    let stats = run_worker(
+        deps,
+        job_opts("w", &[crate::service::world_models::JOB_KIND]),
+        rx,
+    )
+    .await
+    .unwrap();
+    assert_eq!(stats.failed, 0, "{stats:?}");
+    let rec = store.get_job(&job).await.unwrap();
+    assert_eq!(rec.status, JobStatus::Succeeded, "{rec:?}");
+    let version = rec.result.unwrap()["version"].as_str().unwrap().to_string();
+    assert!(version.starts_with("lingauss-stochastic-"), "{version}");
+    // Installed in the shared models directory, recorded as the served version
+    // (what every node then pins), announced on the event log.
+    let vdir = models_dir.path().join("lingauss/versions").join(&version);
+    assert!(vdir.join("pwm-stochastic.safetensors").exists());
+    let served = store.served_models().await.unwrap();
+    assert_eq!(
+        served
+            .iter()
+            .map(|s| (s.app.as_str(), s.artefact.as_str(), s.version.as_str()))
+            .collect::<Vec<_>>(),
+        vec![("lingauss", "pwm-stochastic", version.as_str())]
+    );
+    assert_eq!(
+        models.pinned_version("lingauss", true).as_deref(),
+        Some(version.as_str())
+    );
+    let logged = store.events_after(0, 1000).await.unwrap();
+    assert!(
+        logged
+            .iter()
+            .any(|e| e.topic == "apps/lingauss/world-models" && e.kind == "installed"),
+        "{logged:?}"
+    );
+    let topic = format!("jobs/{job}");
+    assert!(
+        logged
+            .iter()
+            .any(|e| e.topic == topic && e.kind == "train_progress")
+    );
+    // A second worker sees the version once it syncs.
+    let other = ModelRegistry::new(models_dir.path());
+    other.share(store.clone(), true);
+    assert_eq!(other.sync_served().await.unwrap(), 1);
+    assert_eq!(
+        other.served_meta("lingauss", true).unwrap()["version"],
+        json!(version)
     );
 }
