@@ -316,7 +316,7 @@ impl ModelRegistry {
         let Ok(rt) = tokio::runtime::Handle::try_current() else {
             return Ok(());
         };
-        let node = super::cluster::default_owner();
+        let node = crate::store::node_name();
         std::thread::scope(|sc| {
             sc.spawn(|| {
                 rt.block_on(async {

@@ -250,6 +250,23 @@ pub fn new_id() -> String {
     uuid::Uuid::new_v4().to_string()
 }
 
+/// A name for this process in the shared store (`<host>:<pid>:<8 random hex>`):
+/// a worker's queue owner, the node column of the event log and of recorded
+/// installs.
+pub fn node_name() -> String {
+    let host = std::env::var("HOSTNAME")
+        .ok()
+        .filter(|h| !h.is_empty())
+        .or_else(|| {
+            std::fs::read_to_string("/etc/hostname")
+                .ok()
+                .map(|h| h.trim().to_string())
+        })
+        .unwrap_or_else(|| "node".into());
+    let rnd = uuid::Uuid::new_v4().simple().to_string();
+    format!("{host}:{}:{}", std::process::id(), &rnd[..8])
+}
+
 fn parse_json_opt(s: Option<String>) -> StoreResult<Option<serde_json::Value>> {
     s.map(|s| serde_json::from_str(&s))
         .transpose()

@@ -201,3 +201,42 @@ async fn training_job_streams_progress_and_installs_a_version_the_server_serves(
     node.stop().await;
     app.stop().await;
 }
+
+#[tokio::test]
+async fn an_api_node_queues_a_training_for_the_workers_and_refuses_a_second() {
+    let app = spawn_app_with(|s| s.cluster.role = "api".into()).await;
+    let url = "/api/v1/apps/lingauss/world-models";
+    let body = json!({"episodes": 24, "epochs": 2, "stochastic": true});
+    let r = app.client.post(url, &body).await.assert_status(202).json();
+    let id = r["id"].as_str().unwrap().to_string();
+    let job = app
+        .client
+        .get(&format!("/api/v1/jobs/{id}"))
+        .await
+        .assert_status(200)
+        .json();
+    // Queued for a worker node (none runs here), not trained on the API node.
+    assert_eq!(
+        (job["kind"].as_str(), job["status"].as_str()),
+        (Some("train_world_model"), Some("queued")),
+        "{job}"
+    );
+    // One training per application and variant on the whole cluster.
+    app.client
+        .post(url, &body)
+        .await
+        .assert_error(409, "conflict");
+    app.client
+        .post(
+            url,
+            &json!({"episodes": 24, "epochs": 2, "stochastic": false}),
+        )
+        .await
+        .assert_status(202);
+    // Bad input is still refused before anything is queued.
+    app.client
+        .post(url, &json!({"epochs": 0}))
+        .await
+        .assert_error(422, "invalid_field");
+    app.stop().await;
+}

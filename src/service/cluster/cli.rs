@@ -27,7 +27,7 @@ pub struct WorkerArgs {
     #[arg(long, value_name = "SECS")]
     pub heartbeat_secs: Option<u64>,
     /// Task kinds to claim, comma-separated (default `cluster.kinds`: vv_run,
-    /// episodes, competency_model, strategies).
+    /// episodes, competency_model, strategies, train_world_model).
     #[arg(long, value_name = "KINDS", value_delimiter = ',')]
     pub kinds: Option<Vec<String>>,
     /// Exit once nothing is claimable (benchmarks, tests) instead of polling.

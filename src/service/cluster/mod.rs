@@ -88,19 +88,9 @@ impl WorkerOptions {
     }
 }
 
-/// `<host>:<pid>:<8 random hex>`.
+/// `<host>:<pid>:<8 random hex>` ([`crate::store::node_name`]).
 pub fn default_owner() -> String {
-    let host = std::env::var("HOSTNAME")
-        .ok()
-        .filter(|h| !h.is_empty())
-        .or_else(|| {
-            std::fs::read_to_string("/etc/hostname")
-                .ok()
-                .map(|h| h.trim().to_string())
-        })
-        .unwrap_or_else(|| "node".into());
-    let rnd = uuid::Uuid::new_v4().simple().to_string();
-    format!("{host}:{}:{}", std::process::id(), &rnd[..8])
+    crate::store::node_name()
 }
 
 /// What a worker needs: the shared store, a hub for events, the models.
