@@ -143,7 +143,7 @@ pub struct ClusterSettings {
     /// from any event still kept.
     pub event_retention_secs: u64,
     /// Task kinds a worker claims (`vv_run`, `episodes`, `competency_model`,
-    /// `strategies`; default all of them).
+    /// `strategies`, `train_world_model`; default all of them).
     pub kinds: Vec<String>,
 }
 
