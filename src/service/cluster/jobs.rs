@@ -231,22 +231,11 @@ pub async fn finalize_job(
                 .sum();
             let fraction = done as f64 / total as f64;
             let message = format!("{done} of {total} episodes");
-            store.set_job_progress(job_id, fraction, &message).await?;
-            deps.publish(
-                node,
-                &format!("jobs/{job_id}"),
-                "progress",
-                json!({"fraction": fraction, "message": message}),
-            )
-            .await;
+            deps.job_progress(node, job_id, fraction, message).await?;
         }
         return Ok(());
     }
-    let claimant = format!("{node}/{}", crate::store::new_id());
-    if !store
-        .claim_finalization(job_id, &claimant, lease_us)
-        .await?
-    {
+    if !deps.claim_end(node, job_id, lease_us).await? {
         return Ok(());
     }
     let failed = tasks.iter().find(|t| t.status != "done");

@@ -108,6 +108,44 @@ pub struct WorkerDeps {
 }
 
 impl WorkerDeps {
+    /// Stores a job's progress and publishes it on `jobs/<id>` (log and hub).
+    async fn job_progress(
+        &self,
+        node: &str,
+        job_id: &str,
+        fraction: f64,
+        message: String,
+    ) -> Result<(), ServiceError> {
+        self.store
+            .set_job_progress(job_id, fraction, &message)
+            .await?;
+        self.publish(
+            node,
+            &format!("jobs/{job_id}"),
+            "progress",
+            json!({"fraction": fraction, "message": message}),
+        )
+        .await;
+        Ok(())
+    }
+
+    /// Claims the end of job `job_id` (`Store::claim_finalization`) under a name
+    /// of its own per call: two chunks of one worker process (same `node`)
+    /// finishing at once must not both finalize. False: finished already, or
+    /// another worker is finalizing it.
+    async fn claim_end(
+        &self,
+        node: &str,
+        job_id: &str,
+        lease_us: i64,
+    ) -> Result<bool, ServiceError> {
+        let claimant = format!("{node}/{}", crate::store::new_id());
+        Ok(self
+            .store
+            .claim_finalization(job_id, &claimant, lease_us)
+            .await?)
+    }
+
     /// Publishes on this node's hub and appends to the shared event log.
     async fn publish(&self, node: &str, topic: &str, kind: &str, data: Value) {
         match self.store.append_event(topic, kind, &data, node).await {
@@ -498,25 +536,11 @@ pub async fn finalize(
                 done as f64 / total as f64,
                 format!("{done}/{total} trajectories"),
             );
-            store.set_job_progress(job_id, fraction, &message).await?;
-            deps.publish(
-                node,
-                &format!("jobs/{job_id}"),
-                "progress",
-                json!({"fraction": fraction, "message": message}),
-            )
-            .await;
+            deps.job_progress(node, job_id, fraction, message).await?;
         }
         return Ok(());
     }
-    // One claimant per call: two chunks of one worker process (same `node`)
-    // finishing at once must not both finalize.
-    let claimant = format!("{node}/{}", crate::store::new_id());
-    if !store
-        .claim_finalization(job_id, &claimant, lease_us)
-        .await?
-    {
-        // Finished already, or another worker is finalizing it.
+    if !deps.claim_end(node, job_id, lease_us).await? {
         return Ok(());
     }
     let run = store.get_run(run_id).await?;

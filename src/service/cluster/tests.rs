@@ -228,6 +228,24 @@ async fn a_workers_events_reach_the_api_nodes_hub_through_the_log() {
     assert_eq!(relay.await.unwrap(), 1);
 }
 
+/// A queued 4-slot Pusher run without baselines in chunks of 2, and the deps
+/// of a worker on its store.
+async fn queued_four_slot_run() -> (tempfile::TempDir, WorkerDeps, RunPlan, String, String) {
+    let (store, dir) = temp_store().await;
+    let models = Arc::new(ModelRegistry::new("models"));
+    let mut req = request(4);
+    req.baseline = false;
+    let plan = request_plan(&store, &models, req).await;
+    let (run_id, job) = submit_run(&store, &plan, 2).await.unwrap();
+    let deps = WorkerDeps {
+        store,
+        hub: StreamHub::new(16),
+        models,
+        data_dir: std::env::temp_dir(),
+    };
+    (dir, deps, plan, run_id, job)
+}
+
 /// Claims and runs every chunk of the queued run as worker "ghost" (chunks of
 /// 2 slots), finishing each chunk but never finalizing: what a worker killed
 /// right after its last chunk leaves.
@@ -262,18 +280,8 @@ async fn run_every_chunk_without_finalizing(deps: &WorkerDeps, plan: &RunPlan) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_finalizers_of_one_complete_run_write_its_report_once() {
-    let (store, _dir) = temp_store().await;
-    let models = Arc::new(ModelRegistry::new("models"));
-    let mut req = request(4);
-    req.baseline = false;
-    let plan = request_plan(&store, &models, req).await;
-    let (run_id, job) = submit_run(&store, &plan, 2).await.unwrap();
-    let deps = WorkerDeps {
-        store: store.clone(),
-        hub: StreamHub::new(16),
-        models: models.clone(),
-        data_dir: std::env::temp_dir(),
-    };
+    let (_dir, deps, plan, run_id, job) = queued_four_slot_run().await;
+    let store = deps.store.clone();
     store.set_job_running(&job).await.unwrap();
     run_every_chunk_without_finalizing(&deps, &plan).await;
     // Two chunks of one worker process (same node name) and another worker all
@@ -310,18 +318,8 @@ async fn two_finalizers_of_one_complete_run_write_its_report_once() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_run_whose_last_worker_died_before_finalizing_is_finalized_by_another() {
-    let (store, _dir) = temp_store().await;
-    let models = Arc::new(ModelRegistry::new("models"));
-    let mut req = request(4);
-    req.baseline = false;
-    let plan = request_plan(&store, &models, req).await;
-    let (run_id, job) = submit_run(&store, &plan, 2).await.unwrap();
-    let deps = WorkerDeps {
-        store: store.clone(),
-        hub: StreamHub::new(16),
-        models: models.clone(),
-        data_dir: std::env::temp_dir(),
-    };
+    let (_dir, deps, plan, run_id, job) = queued_four_slot_run().await;
+    let store = deps.store.clone();
     // A worker runs and finishes every chunk, then dies (kill -9) before
     // `finalize`: all chunks done, the run and its job still open (running, as
     // `process` left them).
