@@ -490,7 +490,12 @@ mod tests {
         let (store, _dir) = temp_store().await;
         let v = serde_json::json!({});
         store.insert_job("j", "vv_run", None, &v).await.unwrap();
-        assert!(store.claim_finalization("j", "wa", 1_000).await.unwrap());
+        assert!(
+            store
+                .claim_finalization("j", "wa", 60_000_000)
+                .await
+                .unwrap()
+        );
         // Held: another worker leaves it alone; the holder may renew its claim.
         assert!(
             !store
@@ -498,7 +503,8 @@ mod tests {
                 .await
                 .unwrap()
         );
-        assert!(store.claim_finalization("j", "wa", 1_000).await.unwrap());
+        // (renewed with a lease that runs out at once)
+        assert!(store.claim_finalization("j", "wa", 1).await.unwrap());
         // The holder died: once its claim expired the job is someone else's.
         tokio::time::sleep(std::time::Duration::from_millis(5)).await;
         assert!(
