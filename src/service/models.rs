@@ -132,7 +132,13 @@ impl ModelRegistry {
             }
         }
         for (app, stochastic) in &changed {
-            tracing::info!(app = %app, stochastic, "served world-model version changed; reloading on next use");
+            let version = self.pinned_version(app, *stochastic).unwrap_or_default();
+            if self.served_dir(app, *stochastic) == self.app_dir(app) {
+                // Said once per change, not on every forecast.
+                tracing::warn!(app = %app, version = %version, "the served version's files are not in this node's models directory (is it the shared one?); serving <app>/ until they are");
+            } else {
+                tracing::info!(app = %app, stochastic, version = %version, "served world-model version changed; reloading on next use");
+            }
             self.invalidate(app, *stochastic);
         }
         Ok(changed.len())
@@ -155,7 +161,6 @@ impl ModelRegistry {
             if j.exists() {
                 return vdir;
             }
-            tracing::warn!(app, version = %v, "the served version's files are not in this node's models directory; serving <app>/");
         }
         self.app_dir(app)
     }
