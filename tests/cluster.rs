@@ -47,14 +47,19 @@ async fn fresh_database(admin_url: &str) -> String {
 }
 
 fn worker(url: &str, lease_secs: u64) -> Child {
+    worker_claiming(url, lease_secs, None)
+}
+
+/// `alpaca worker` with a `lease_secs` lease, claiming only `kinds` when given
+/// (else `cluster.kinds`, every kind).
+fn worker_claiming(url: &str, lease_secs: u64, kinds: Option<&str>) -> Child {
+    let lease = lease_secs.to_string();
+    let mut args = vec!["worker", "--lease-secs", &lease, "--heartbeat-secs", "1"];
+    if let Some(k) = kinds {
+        args.extend(["--kinds", k]);
+    }
     Command::new(env!("CARGO_BIN_EXE_alpaca"))
-        .args([
-            "worker",
-            "--lease-secs",
-            &lease_secs.to_string(),
-            "--heartbeat-secs",
-            "1",
-        ])
+        .args(args)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .env("ALPACA__DATABASE__URL", url)
         .env("ALPACA__CLUSTER__POLL_MS", "100")
@@ -237,18 +242,8 @@ fn free_port() -> u16 {
 
 /// `alpaca serve --role api` on `port` (plain HTTP) against database `url`.
 fn api_node(url: &str, data_dir: &std::path::Path, port: u16) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_alpaca"))
-        .args(["serve", "--role", "api", "--port", &port.to_string()])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .env("ALPACA__DATABASE__URL", url)
-        .env("ALPACA__DATA_DIR", data_dir)
-        .env("ALPACA__SERVER__TLS", "false")
-        .env("ALPACA__AUTH__TOKENS", "cluster-test-token")
-        .env("ALPACA__CLUSTER__POLL_MS", "100")
-        .env("ALPACA__LOG__LEVEL", "warn")
-        .stdout(Stdio::null())
-        .spawn()
-        .expect("starting alpaca serve --role api")
+    // `cluster.chunk`'s default.
+    api_node_chunked(url, data_dir, port, 10)
 }
 
 type Ws =
@@ -478,24 +473,7 @@ const TOKEN: &str = "cluster-test-token";
 
 /// `alpaca worker` claiming only `kinds`.
 fn job_worker(url: &str, kinds: &str) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_alpaca"))
-        .args([
-            "worker",
-            "--lease-secs",
-            "5",
-            "--heartbeat-secs",
-            "1",
-            "--kinds",
-            kinds,
-        ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .env("ALPACA__DATABASE__URL", url)
-        .env("ALPACA__CLUSTER__POLL_MS", "100")
-        .env("ALPACA__LOG__LEVEL", "warn")
-        .env("RAYON_NUM_THREADS", "1")
-        .stdout(Stdio::null())
-        .spawn()
-        .expect("starting alpaca worker")
+    worker_claiming(url, 5, Some(kinds))
 }
 
 /// POSTs `body` to the API node on `port`; the status and the JSON answer
