@@ -192,11 +192,9 @@ impl ModelRegistry {
         // Many nodes, one shared models directory (issue 23): a version another
         // node installed replaced the served files, so their stamp changed and
         // the cached copy is dropped here.
-        let stamp = self.served_stamp(&key.0, stochastic);
-        let pinned = self
-            .pinned_version(&key.0, stochastic)
-            .map(|_| self.served_dir(&key.0, stochastic))
-            .filter(|d| *d != self.app_dir(&key.0));
+        let dir = self.served_dir(&key.0, stochastic);
+        let stamp = served_stamp(&dir, stochastic);
+        let pinned = Some(dir).filter(|d| *d != self.app_dir(&key.0));
         let mut map = self.forecasters.lock();
         if let Some(f) = map.get(&key) {
             if self.stamps.lock().get(&key) == Some(&stamp) {
@@ -220,17 +218,6 @@ impl ModelRegistry {
         self.stamps.lock().insert(key.clone(), stamp);
         map.insert(key, f.clone());
         Ok(f)
-    }
-
-    /// The served artefact's modification times (weights, metadata), `None` where
-    /// a file is missing: what identifies the served version on disk.
-    fn served_stamp(&self, app: &str, stochastic: bool) -> ServedStamp {
-        let (w, j) = artefact_paths(
-            &self.served_dir(app, stochastic),
-            crate::pwm::artefact_name(stochastic),
-        );
-        let m = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
-        (m(&w), m(&j))
     }
 
     /// Drops the loaded model of `(app, stochastic)` (a new version was installed):
@@ -346,6 +333,15 @@ impl ModelRegistry {
             .map_err(ServiceError::from)
         })
     }
+}
+
+/// The modification times (weights, metadata) of the artefact of variant
+/// `stochastic` in `dir`, `None` where a file is missing: what identifies the
+/// served version on disk.
+fn served_stamp(dir: &Path, stochastic: bool) -> ServedStamp {
+    let (w, j) = artefact_paths(dir, crate::pwm::artefact_name(stochastic));
+    let m = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    (m(&w), m(&j))
 }
 
 /// Pins the database's served versions every `period` until `shutdown` turns true
